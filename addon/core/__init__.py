@@ -1,0 +1,1 @@
+"""Array code shared by every layer: numpy only, no Blender."""

@@ -1,0 +1,23 @@
+"""Where the bundled assets live, in a source checkout and in the packaged extension."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+_PACKAGE_DIR = Path(__file__).resolve().parents[1]
+# The extension zip stages assets/ inside the add-on folder; a checkout keeps it beside addon/.
+_CANDIDATES = (_PACKAGE_DIR / "assets", _PACKAGE_DIR.parent / "assets")
+
+
+def asset_path(relative: str) -> Path:
+    """Absolute path of a bundled asset, e.g. ``asset_path("hand_model.npz")``.
+
+    Raises:
+        FileNotFoundError: naming every folder searched.
+    """
+    for folder in _CANDIDATES:
+        path = folder / relative
+        if path.exists():
+            return path
+    searched = ", ".join(str(folder) for folder in _CANDIDATES)
+    raise FileNotFoundError(f"bundled asset {relative!r} not found in {searched}")
