@@ -1,22 +1,40 @@
 """The ``handmocap`` command line.
 
-Commands arrive with the issues that build them; today: ``handmocap hand-model [PATH]`` loads the
-bundled open hand model (or a ``.npz``/MANO ``.pkl`` the user names) and prints what it holds.
+Commands arrive with the issues that build them; today:
+
+- ``handmocap capture INPUT -o OUT.npz [...]`` captures the hand in a video or image folder (``--help`` lists
+  the options) and writes the ``CaptureResult``, with ``--overlay preview.mp4`` for checking it by eye;
+- ``handmocap bench [INPUT]`` times one capture per stage (on a synthesised clip while no sample ships);
+- ``handmocap hand-model [PATH]`` loads the bundled open hand model (or a ``.npz``/MANO ``.pkl`` the
+  user names) and prints what it holds;
+- ``handmocap info MODEL.onnx`` prints the contract and provenance an exported model carries.
+
+Errors are one line naming the file, with exit status 1 (130 when interrupted); nothing partial is written.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
+import time
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .core.hand_model import HandModel, HandModelError, default_hand_model
+from .core.errors import HandMocapError
+from .core.filters import DEFAULT_SMOOTH
+from .core.hand_model import HandModel, default_hand_model
 from .core.kinematics import bone_vectors, reference_length
-from .core.mano_pickle import ManoPickleError
 from .core.skeleton import BONES, JOINT_NAMES, PARENTS
+from .inference.model_file import read_model_file
+
+if TYPE_CHECKING:
+    # The capture commands import OpenCV and onnxruntime (the ``inference`` extra) only when they run.
+    from .inference.pipeline import CaptureSettings
 
 log = logging.getLogger(__name__)
 
@@ -31,7 +49,51 @@ def build_parser() -> argparse.ArgumentParser:
     hand = commands.add_parser("hand-model", help="describe a hand model (default: the bundled open hand)")
     hand.add_argument("path", nargs="?", help="a hand_model .npz or an official MANO_RIGHT.pkl/MANO_LEFT.pkl")
     hand.set_defaults(handler=_describe_hand_model)
+    info = commands.add_parser("info", help="print the contract and provenance stored in an ONNX model")
+    info.add_argument("model", type=Path, help="a detnet.onnx or iknet.onnx")
+    info.set_defaults(handler=_describe_onnx_model)
+    capture = commands.add_parser("capture", help="capture the hand in a video or image folder into a .npz")
+    capture.add_argument("input", type=Path, help="a video file, an image file, or a folder of numbered images")
+    capture.add_argument("-o", "--output", type=Path, required=True, help="the result, .npz")
+    _add_capture_options(capture)
+    capture.add_argument("--overlay", type=Path, help="also write a preview video with the 2D skeleton (.mp4, .avi)")
+    capture.set_defaults(handler=_capture)
+    bench = commands.add_parser("bench", help="time one capture per stage (decode, crop, DetNet, shape, IKNet, filter)")
+    bench.add_argument("input", type=Path, nargs="?", help="footage to time (default: the sample clip)")
+    _add_capture_options(bench)
+    bench.set_defaults(handler=_bench)
     return parser
+
+
+def _box(text: str) -> tuple[int, int, int, int]:
+    try:
+        x, y, w, h = (round(float(part)) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y,w,h in pixels, got {text!r}") from None
+    return x, y, w, h
+
+
+def _add_capture_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--hand", choices=("right", "left", "auto"), default="right", help="default: right")
+    parser.add_argument("--box", type=_box, help="x,y,w,h around the hand in the first frame (default: search)")
+    parser.add_argument(
+        "--crop", choices=("track", "full"), default="track", help="follow the hand, or use whole (pre-cropped) frames"
+    )
+    parser.add_argument("--start", type=int, default=0, help="first frame, 0-based (default 0)")
+    parser.add_argument("--end", type=int, help="stop before this frame (default: the last)")
+    parser.add_argument("--step", type=int, default=1, help="use every STEP-th frame (default 1)")
+    parser.add_argument("--fps", type=float, help="frame rate instead of the file's (image folders: 30)")
+    smooth = parser.add_mutually_exclusive_group()
+    smooth.add_argument(
+        "--smooth", type=float, default=DEFAULT_SMOOTH, help=f"One Euro strength in [0, 1] (default {DEFAULT_SMOOTH})"
+    )
+    smooth.add_argument("--no-smooth", action="store_true", help="no temporal filtering")
+    parser.add_argument("--focal", type=float, help="focal length in pixels (default: a 60° field of view)")
+    parser.add_argument("--threads", type=int, default=0, help="onnxruntime threads (default: one per core)")
+    parser.add_argument("--provider", choices=("cpu", "cuda"), default="cpu", help="onnxruntime provider")
+    parser.add_argument("--detnet", type=Path, help="a DetNet .onnx instead of the bundled one")
+    parser.add_argument("--iknet", type=Path, help="an IKNet .onnx instead of the bundled one")
+    parser.add_argument("--hand-model", type=Path, help="a hand model .npz or MANO .pkl instead of the bundled one")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -39,14 +101,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s: %(message)s")
+    # OpenCV and its FFmpeg print their own notes on stderr about files they cannot read; our errors say it once.
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     if args.command is None:
         parser.print_help()
         return 0
     try:
         return args.handler(args)
-    except (HandModelError, ManoPickleError, FileNotFoundError) as error:
+    except (HandMocapError, FileNotFoundError) as error:
         log.error("%s", error)
         return 1
+    except KeyboardInterrupt:
+        log.error("interrupted; nothing written")
+        return 130
 
 
 def _describe_hand_model(args: argparse.Namespace) -> int:
@@ -63,6 +131,111 @@ def _describe_hand_model(args: argparse.Namespace) -> int:
         *(f"    {JOINT_NAMES[PARENTS[b]]:>11} → {JOINT_NAMES[b]:<11} {lengths_mm[b]:6.1f}" for b in BONES),
     ]
     sys.stdout.write("\n".join(lines) + "\n")
+    return 0
+
+
+def _describe_onnx_model(args: argparse.Namespace) -> int:
+    model = read_model_file(args.model)
+    lines = [f"{args.model}:"]
+    lines += [f"  input {item.name}: {item.type} {item.shape}" for item in model.inputs]
+    lines += [f"  output {item.name}: {item.type} {item.shape}" for item in model.outputs]
+    width = max((len(key) for key in model.metadata), default=0)
+    lines += [f"  {key:<{width}}  {value}" for key, value in sorted(model.metadata.items())]
+    sys.stdout.write("\n".join(lines) + "\n")
+    return 0
+
+
+def _capture_settings(args: argparse.Namespace, output: Path | None, overlay: Path | None) -> CaptureSettings:
+    from .inference.frame_source import FrameRange
+    from .inference.pipeline import CaptureSettings
+
+    return CaptureSettings(
+        input=args.input,
+        output=output,
+        overlay=overlay,
+        hand=args.hand,
+        box=args.box,
+        crop=args.crop,
+        frame_range=FrameRange(args.start, args.end, args.step),
+        fps=args.fps,
+        smooth=0.0 if args.no_smooth else args.smooth,
+        focal=args.focal,
+        threads=args.threads,
+        provider=args.provider,
+        detnet=args.detnet,
+        iknet=args.iknet,
+        hand_model=args.hand_model,
+    )
+
+
+class _ProgressLine:
+    """``[####....] done/total  fps`` on one rewritten stderr line while stderr is a terminal; silent otherwise.
+
+    The rate counts from the first frame (model loading excluded).
+    """
+
+    def __init__(self) -> None:
+        self.start: float | None = None
+        self.shown = 0.0
+        self.active = sys.stderr.isatty()
+        self.done = 0
+
+    def __call__(self, done: int, total: int | None) -> None:
+        now = time.perf_counter()
+        if self.start is None:
+            self.start = now
+        self.done = done
+        if not self.active or now - self.shown < 0.25:
+            return
+        self.shown = now
+        rate = self.fps()
+        if total:
+            filled = round(30 * min(done / total, 1.0))
+            bar = f"[{'#' * filled}{'.' * (30 - filled)}] {done}/{total}"
+        else:
+            bar = f"{done} frames"
+        sys.stderr.write(f"\r{bar}  {rate:5.1f} fps")
+        sys.stderr.flush()
+
+    def clear(self) -> None:
+        if self.active and self.shown:
+            sys.stderr.write("\r\033[K")
+            sys.stderr.flush()
+            self.shown = 0.0
+
+    def fps(self) -> float:
+        """Frames per second after the first frame."""
+        if self.start is None or self.done < 2:
+            return 0.0
+        return (self.done - 1) / max(time.perf_counter() - self.start, 1e-9)
+
+
+def _capture(args: argparse.Namespace) -> int:
+    from .inference.pipeline import run_capture
+
+    settings = _capture_settings(args, args.output, args.overlay)
+    progress = _ProgressLine()
+
+    def report(level: str, message: str) -> None:
+        progress.clear()
+        log.log(logging.WARNING if level == "WARNING" else logging.INFO, "%s", message)
+
+    try:
+        result = run_capture(settings, report=report, progress=progress)
+    finally:
+        progress.clear()
+    written = f"{args.output}" + (f" and {args.overlay}" if args.overlay else "")
+    summary = f"captured {result.num_frames} frames ({result.hand} hand) at {progress.fps():.1f} fps"
+    log.info("%s; wrote %s", summary, written)
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from .inference.bench import run_bench
+
+    settings = _capture_settings(args, None, None)
+    result = run_bench(args.input, settings, report=lambda level, message: log.debug("%s: %s", level, message))
+    sys.stdout.write(result.table() + "\n")
     return 0
 
 

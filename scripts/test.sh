@@ -3,7 +3,7 @@
 # tests inside Blender (bpy). Extra arguments go to both pytest runs (e.g. -k rotations).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh test blender
+bash scripts/setup.sh test blender training inference
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from . import kinematics
 from .assets import asset_path
+from .errors import HandMocapError
 from .mano_pickle import load_mano_pickle
 from .skeleton import (
     ARTICULATED_JOINTS,
@@ -36,7 +37,7 @@ MANO_TIP_VERTICES: dict[str, int] = {"thumb": 744, "index": 333, "middle": 444, 
 ``kinematics.py``, ``MANOHandJoints.mesh_mapping``)."""
 
 
-class HandModelError(ValueError):
+class HandModelError(HandMocapError, ValueError):
     """A hand-model file is missing, malformed, or inconsistent; the message names the file and field."""
 
 

@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from .errors import HandMocapError
+
 log = logging.getLogger(__name__)
 
 MANO_VERTICES = 778
@@ -45,7 +47,7 @@ _EXPECTED_SHAPES: dict[str, tuple[int | None, ...]] = {
 """Required keys and their shapes; ``None`` is a free axis."""
 
 
-class ManoPickleError(ValueError):
+class ManoPickleError(HandMocapError, ValueError):
     """A MANO pickle could not be read or is not a MANO model; the message names the file and the problem."""
 
 

@@ -1,0 +1,199 @@
+"""The result of one capture: per-frame joints, rotations and confidence, the fitted shape, and its ``.npz`` file.
+
+Fields (DESIGN.md, CaptureResult), ``T`` frames, joints in DESIGN.md order (``skeleton.JOINT_NAMES``):
+
+- ``joints_uv`` ``(T, 21, 2)``: joint pixels in the original frame (u right, v down, pixel centres at integers);
+- ``joints_xyz`` ``(T, 21, 3)``: DetNet's frame: camera axes, relative to the middle MCP, divided by the
+  wrist → middle-MCP length;
+- ``quat_global`` ``(T, 21, 4)``: unit (w, x, y, z) global bone rotations, hand-model rest frame → camera axes;
+- ``beta`` ``(10,)``: hand shape, fitted once per sequence;
+- ``confidence`` ``(T, 21)``: DetNet's heatmap peak per joint, 0 for frames that could not be read;
+- ``frame_index`` ``(T,)``: each entry's frame number in the source (0-based; increasing);
+- ``fps``: frames per second of the source (``frame_index / fps`` is the time in seconds);
+- ``image_size``: ``(width, height)`` of the source frames, pixels;
+- ``hand``: ``"right"`` or ``"left"`` (a left hand's values are already mirrored back, DESIGN.md Handedness);
+- ``root_cam`` ``(T, 3)`` or absent: the wrist's camera-space position, metres (OpenCV camera axes);
+- ``joint_names`` ``(21,)``: the joint order the arrays use.
+
+Every float array is float64 in memory and in the file.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import HandMocapError
+from .hand_model import NUM_BETAS
+from .skeleton import JOINT_NAMES, NUM_JOINTS
+
+HANDS: tuple[str, ...] = ("right", "left")
+
+_REQUIRED_FIELDS: tuple[str, ...] = (
+    "joints_uv",
+    "joints_xyz",
+    "quat_global",
+    "beta",
+    "confidence",
+    "frame_index",
+    "fps",
+    "image_size",
+    "hand",
+    "joint_names",
+)
+
+
+class CaptureResultError(HandMocapError, ValueError):
+    """A capture result is inconsistent, or its file is missing or malformed; the message names the file."""
+
+
+@dataclass(frozen=True, eq=False)
+class CaptureResult:
+    """One capture's arrays (see the module docstring for shapes, units and frames)."""
+
+    joints_uv: np.ndarray
+    joints_xyz: np.ndarray
+    quat_global: np.ndarray
+    beta: np.ndarray
+    confidence: np.ndarray
+    frame_index: np.ndarray
+    fps: float
+    image_size: tuple[int, int]
+    hand: str
+    root_cam: np.ndarray | None = None
+    joint_names: tuple[str, ...] = JOINT_NAMES
+    source: str = ""
+    """Where the result came from (a file name), for messages only; not saved."""
+
+    def __post_init__(self) -> None:
+        label = self.source or "capture result"
+        set_field = object.__setattr__
+        for name in ("joints_uv", "joints_xyz", "quat_global", "beta", "confidence"):
+            set_field(self, name, np.asarray(getattr(self, name), dtype=np.float64))
+        if self.root_cam is not None:
+            set_field(self, "root_cam", np.asarray(self.root_cam, dtype=np.float64))
+        set_field(self, "frame_index", np.asarray(self.frame_index, dtype=np.int64))
+        set_field(self, "fps", float(self.fps))
+        set_field(self, "image_size", tuple(int(v) for v in np.asarray(self.image_size).reshape(-1)))
+        set_field(self, "joint_names", tuple(str(name) for name in self.joint_names))
+        set_field(self, "hand", str(self.hand))
+
+        frames = len(self.frame_index)
+        expected = {
+            "joints_uv": (frames, NUM_JOINTS, 2),
+            "joints_xyz": (frames, NUM_JOINTS, 3),
+            "quat_global": (frames, NUM_JOINTS, 4),
+            "beta": (NUM_BETAS,),
+            "confidence": (frames, NUM_JOINTS),
+            "frame_index": (frames,),
+        }
+        if self.root_cam is not None:
+            expected["root_cam"] = (frames, 3)
+        for name, shape in expected.items():
+            actual = np.shape(getattr(self, name))
+            if actual != shape:
+                raise CaptureResultError(f"{label}: {name} has shape {actual}, expected {shape}")
+        if frames == 0:
+            raise CaptureResultError(f"{label}: holds no frames")
+        for name in ("joints_uv", "joints_xyz", "quat_global", "beta", "confidence", "root_cam"):
+            value = getattr(self, name)
+            if value is not None and not np.all(np.isfinite(value)):
+                raise CaptureResultError(f"{label}: {name} has non-finite values")
+        if not np.allclose(np.linalg.norm(self.quat_global, axis=-1), 1.0, atol=1e-4):
+            raise CaptureResultError(f"{label}: quat_global holds quaternions that are not unit")
+        if frames > 1 and np.any(np.diff(self.frame_index) <= 0):
+            raise CaptureResultError(f"{label}: frame_index is not strictly increasing")
+        if not (np.isfinite(self.fps) and self.fps > 0.0):
+            raise CaptureResultError(f"{label}: fps is {self.fps}, expected a positive number")
+        if len(self.image_size) != 2 or min(self.image_size) <= 0:
+            raise CaptureResultError(f"{label}: image_size is {self.image_size}, expected (width, height) > 0")
+        if self.hand not in HANDS:
+            raise CaptureResultError(f"{label}: hand is {self.hand!r}, expected 'right' or 'left'")
+        if self.joint_names != JOINT_NAMES:
+            raise CaptureResultError(f"{label}: joint_names differ from this version's order {JOINT_NAMES}")
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.frame_index)
+
+    @property
+    def times(self) -> np.ndarray:
+        """``(T,)`` seconds of each entry from the source's frame 0: ``frame_index / fps``."""
+        return self.frame_index / self.fps
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The fields as the ``.npz`` stores them (``root_cam`` only when present)."""
+        arrays = {
+            "joints_uv": self.joints_uv,
+            "joints_xyz": self.joints_xyz,
+            "quat_global": self.quat_global,
+            "beta": self.beta,
+            "confidence": self.confidence,
+            "frame_index": self.frame_index,
+            "fps": np.float64(self.fps),
+            "image_size": np.array(self.image_size, dtype=np.int64),
+            "hand": np.str_(self.hand),
+            "joint_names": np.array(self.joint_names),
+        }
+        if self.root_cam is not None:
+            arrays["root_cam"] = self.root_cam
+        return arrays
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the ``.npz`` atomically: a temporary file in the same folder, then a rename.
+
+        On any failure the temporary file is removed and an existing file at ``path`` is left as it was.
+
+        Returns:
+            The path written.
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            raise CaptureResultError(f"{path}: a capture result is saved as .npz")
+        if not path.parent.is_dir():
+            raise CaptureResultError(f"{path}: folder {path.parent} does not exist")
+        handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz.tmp")
+        try:
+            with os.fdopen(handle, "wb") as file:
+                np.savez_compressed(file, **self.arrays())
+                file.flush()
+                os.fsync(file.fileno())
+            os.replace(temporary, path)
+        except OSError as error:
+            raise CaptureResultError(f"{path}: could not write ({error.strerror or error})") from None
+        finally:
+            Path(temporary).unlink(missing_ok=True)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> CaptureResult:
+        """Read a ``.npz`` written by ``save``; errors name the file and the missing or malformed field."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {name: data[name] for name in data.files}
+        except FileNotFoundError:
+            raise CaptureResultError(f"{path}: no such capture file") from None
+        except (OSError, ValueError) as error:
+            raise CaptureResultError(f"{path}: not a readable .npz capture ({error})") from None
+        missing = [name for name in _REQUIRED_FIELDS if name not in arrays]
+        if missing:
+            raise CaptureResultError(f"{path}: capture lacks {', '.join(missing)}")
+        return cls(
+            joints_uv=arrays["joints_uv"],
+            joints_xyz=arrays["joints_xyz"],
+            quat_global=arrays["quat_global"],
+            beta=arrays["beta"],
+            confidence=arrays["confidence"],
+            frame_index=arrays["frame_index"],
+            fps=float(arrays["fps"]),
+            image_size=tuple(arrays["image_size"]),
+            hand=str(arrays["hand"]),
+            root_cam=arrays.get("root_cam"),
+            joint_names=tuple(arrays["joint_names"]),
+            source=str(path),
+        )

@@ -1,0 +1,119 @@
+"""Temporal smoothing: the One Euro filter (Casiez, Roussel and Vogel, "1€ Filter: A Simple Speed-based Low-pass
+Filter for Noisy Input in Interactive Systems", CHI 2012), on plain arrays and on quaternions.
+
+The published recurrence, per scalar channel, for samples ``x_i`` at times ``t_i``::
+
+    x̂_1 = x_1,  dx̂_1 = 0
+    T_e = t_i − t_{i−1}
+    α(f_c) = 1 / (1 + τ / T_e),  τ = 1 / (2π f_c)
+    dx̂_i = α(d_cutoff) · (x_i − x̂_{i−1}) / T_e + (1 − α(d_cutoff)) · dx̂_{i−1}
+    f_c  = min_cutoff + beta · |dx̂_i|
+    x̂_i = α(f_c) · x_i + (1 − α(f_c)) · x̂_{i−1}
+
+Slow motion is smoothed hard (cut-off near ``min_cutoff``), fast motion passes with little lag (the cut-off
+rises with the filtered speed). Arrays are ``(T, ...)`` with time first; every trailing element is its own
+channel, filtered in one vectorised pass over time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import rotations
+
+
+@dataclass(frozen=True)
+class OneEuroSettings:
+    """One Euro parameters of one signal.
+
+    Attributes:
+        min_cutoff: cut-off frequency at rest, Hz.
+        beta: cut-off increase per unit of speed, Hz per (signal unit / s).
+        d_cutoff: cut-off of the speed estimate, Hz (1 Hz, as the paper recommends).
+    """
+
+    min_cutoff: float = 1.0
+    beta: float = 0.5
+    d_cutoff: float = 1.0
+
+
+DEFAULT_SMOOTH = 0.5
+"""The ``--smooth`` strength used when none is given: the defaults below, unscaled."""
+
+JOINT_FILTER = OneEuroSettings(min_cutoff=1.5, beta=0.5)
+"""DetNet's xyz (units of the wrist → middle-MCP bone, ≈ 9 cm): a finger flick moves several units per second,
+which lifts the cut-off by a few Hz."""
+
+ROTATION_FILTER = OneEuroSettings(min_cutoff=1.5, beta=0.5)
+"""Quaternion components (unitless): a turn of π rad/s changes them by ≈ 1.5 per second."""
+
+PIXEL_FILTER = OneEuroSettings(min_cutoff=1.5, beta=0.01)
+"""Joint pixels: a hand crossing a 1280-pixel frame in 2 s moves ≈ 600 px/s, +6 Hz."""
+
+POSITION_FILTER = OneEuroSettings(min_cutoff=1.0, beta=5.0)
+"""Camera-space wrist position, metres (its depth from a single view is the noisiest signal)."""
+
+
+def for_strength(settings: OneEuroSettings, strength: float) -> OneEuroSettings | None:
+    """Scale a signal's settings by a smoothing strength in ``[0, 1]`` (``None``: no filtering).
+
+    ``strength = DEFAULT_SMOOTH`` (0.5) gives ``settings`` unchanged; each 0.5 step divides (stronger) or
+    multiplies (weaker) ``min_cutoff`` and ``beta`` by 10, so 1.0 smooths ten times harder and 0.0 turns the
+    filter off. ``d_cutoff`` stays.
+    """
+    if not 0.0 <= strength <= 1.0:
+        raise ValueError(f"smoothing strength must be in [0, 1], got {strength}")
+    if strength == 0.0:
+        return None
+    factor = 100.0 ** (DEFAULT_SMOOTH - strength)
+    return replace(settings, min_cutoff=settings.min_cutoff * factor, beta=settings.beta * factor)
+
+
+def _alpha(cutoff: np.ndarray | float, period: float) -> np.ndarray | float:
+    tau = 1.0 / (2.0 * math.pi * cutoff)
+    return 1.0 / (1.0 + tau / period)
+
+
+def one_euro(values: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -> np.ndarray:
+    """The One Euro filter (module docstring) along axis 0.
+
+    Args:
+        values: ``(T, ...)`` samples; every trailing element is a channel.
+        times: ``(T,)`` strictly increasing sample times, seconds (e.g. ``frame_index / fps``).
+        settings: the filter's parameters.
+
+    Returns:
+        ``(T, ...)`` float64 filtered samples; the first equals the input.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    times = np.asarray(times, dtype=np.float64)
+    if times.shape != values.shape[:1]:
+        raise ValueError(f"times has shape {times.shape}, expected ({len(values)},)")
+    periods = np.diff(times)
+    if np.any(periods <= 0.0):
+        raise ValueError("sample times must increase strictly")
+    filtered = np.empty_like(values)
+    if len(values) == 0:
+        return filtered
+    filtered[0] = values[0]
+    speed = np.zeros_like(values[0])
+    for i, period in enumerate(periods, start=1):
+        speed_alpha = _alpha(settings.d_cutoff, float(period))
+        speed = speed_alpha * (values[i] - filtered[i - 1]) / period + (1.0 - speed_alpha) * speed
+        alpha = _alpha(settings.min_cutoff + settings.beta * np.abs(speed), float(period))
+        filtered[i] = alpha * values[i] + (1.0 - alpha) * filtered[i - 1]
+    return filtered
+
+
+def one_euro_quaternions(quats: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -> np.ndarray:
+    """One Euro on unit quaternions ``(T, ..., 4)`` along time (axis 0).
+
+    Consecutive quaternions are first put in the same hemisphere (``rotations.make_continuous``), so the
+    filter never averages ``q`` with ``−q``; the components are filtered as channels and renormalised. The
+    result stays continuous (consecutive dot products ≥ 0) and unit.
+    """
+    continuous = rotations.make_continuous(quats, axis=0)
+    return rotations.make_continuous(rotations.normalize(one_euro(continuous, times, settings)), axis=0)

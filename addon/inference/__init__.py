@@ -1,0 +1,1 @@
+"""Frame sources, tracking, and the ONNX Runtime sessions of DetNet and IKNet."""

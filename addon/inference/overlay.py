@@ -1,0 +1,124 @@
+"""A preview video of a capture: each source frame with the captured 2D skeleton drawn on it, for checking by eye.
+
+One output frame per ``CaptureResult`` entry (frames the source could not read come out black with a note),
+at the result's fps, written to a temporary file beside the target and renamed when complete. Bones are
+coloured by finger; joints below ``LOW_CONFIDENCE`` are drawn grey.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..core.capture_result import CaptureResult
+from ..core.errors import HandMocapError
+from ..core.skeleton import JOINTS
+from .frame_source import Frame
+from .report import CaptureCancelledError, ShouldCancel, never_cancel
+
+log = logging.getLogger(__name__)
+
+CODECS: dict[str, str] = {".mp4": "mp4v", ".m4v": "mp4v", ".mov": "mp4v", ".mkv": "mp4v", ".avi": "MJPG"}
+"""FourCC per container suffix (codecs that OpenCV's bundled FFmpeg can encode)."""
+
+LOW_CONFIDENCE = 0.3
+
+FINGER_COLOURS: dict[str | None, tuple[int, int, int]] = {
+    None: (255, 255, 255),
+    "thumb": (230, 60, 60),
+    "index": (240, 200, 40),
+    "middle": (60, 200, 80),
+    "ring": (60, 140, 240),
+    "little": (200, 80, 220),
+}
+"""RGB colour of each finger's bones and joints (the wrist: white)."""
+
+_GREY = (128, 128, 128)
+
+
+class OverlayError(HandMocapError, ValueError):
+    """The preview video cannot be written; the message names the file."""
+
+
+def draw_skeleton(image: np.ndarray, uv: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+    """A copy of ``(H, W, 3)`` RGB uint8 ``image`` with ``(21, 2)`` joint pixels drawn as a coloured skeleton."""
+    canvas = image.copy()
+    thickness = max(1, round(min(image.shape[:2]) / 240))
+    points = np.round(uv).astype(np.int32)
+    for joint in JOINTS[1:]:
+        low = min(confidence[joint.index], confidence[joint.parent]) < LOW_CONFIDENCE
+        colour = _GREY if low else FINGER_COLOURS[joint.finger]
+        start, end = tuple(int(v) for v in points[joint.parent]), tuple(int(v) for v in points[joint.index])
+        cv2.line(canvas, start, end, colour, thickness, cv2.LINE_AA)
+    for joint in JOINTS:
+        colour = _GREY if confidence[joint.index] < LOW_CONFIDENCE else FINGER_COLOURS[joint.finger]
+        centre = tuple(int(v) for v in points[joint.index])
+        cv2.circle(canvas, centre, thickness + 1, colour, -1, cv2.LINE_AA)
+    return canvas
+
+
+def _caption(canvas: np.ndarray, text: str) -> None:
+    scale = max(0.4, min(canvas.shape[:2]) / 720)
+    origin = (8, int(24 * scale) + 4)
+    cv2.putText(canvas, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
+
+
+def write_overlay(
+    frames: Iterable[Frame], result: CaptureResult, path: Path, should_cancel: ShouldCancel = never_cancel
+) -> Path:
+    """Write the preview of ``result`` over ``frames`` (the same source and range the capture read) to ``path``.
+
+    Args:
+        frames: the source's frames; those whose index is not in ``result.frame_index`` are passed over.
+        result: the capture.
+        path: ``.mp4``, ``.m4v``, ``.mov``, ``.mkv`` or ``.avi``.
+        should_cancel: checked between frames; when it returns ``True`` nothing is left at ``path``.
+
+    Returns:
+        ``path``, holding exactly ``result.num_frames`` frames.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in CODECS:
+        raise OverlayError(f"{path}: preview videos are {', '.join(CODECS)}")
+    if not path.parent.is_dir():
+        raise OverlayError(f"{path}: folder {path.parent} does not exist")
+    handle, temporary_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=suffix)
+    os.close(handle)
+    temporary = Path(temporary_name)
+    width, height = result.image_size
+    writer = cv2.VideoWriter(str(temporary), cv2.VideoWriter_fourcc(*CODECS[suffix]), result.fps, (width, height))
+    try:
+        if not writer.isOpened():
+            raise OverlayError(f"{path}: OpenCV cannot write {suffix} video here")
+        entry_of = {int(index): entry for entry, index in enumerate(result.frame_index)}
+        written = 0
+        for frame in frames:
+            entry = entry_of.get(frame.index)
+            if entry is None:
+                continue
+            if should_cancel():
+                raise CaptureCancelledError(f"{path}: cancelled")
+            if frame.image is None:
+                canvas = np.zeros((height, width, 3), dtype=np.uint8)
+                _caption(canvas, f"frame {frame.index}: unreadable")
+            else:
+                canvas = draw_skeleton(frame.image, result.joints_uv[entry], result.confidence[entry])
+                _caption(canvas, f"frame {frame.index}  confidence {result.confidence[entry].mean():.2f}")
+            writer.write(cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
+            written += 1
+        writer.release()
+        if written != result.num_frames:
+            raise OverlayError(f"{path}: the source gave {written} of the capture's {result.num_frames} frames")
+        os.replace(temporary, path)
+    finally:
+        writer.release()
+        temporary.unlink(missing_ok=True)
+    log.debug("wrote %s (%d frames)", path, written)
+    return path

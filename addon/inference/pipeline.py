@@ -1,0 +1,270 @@
+"""One capture, start to finish: frames → crops → DetNet → shape fit → IKNet → filters → placement → result.
+
+``run_capture(settings)`` is the single worker behind the command line, the tests and Blender's operator.
+It keeps no global state: the caller passes ``report(level, message)`` for warnings, ``progress(done,
+total)`` and ``should_cancel()`` (checked between frames), and gets a ``CaptureResult`` back; the files it
+writes (``settings.output``, ``settings.overlay``) appear complete or not at all.
+
+Per sequence:
+
+1. frames stream from the source, are cropped and read by DetNet (``detection``: tracking, left-hand
+   mirroring, the ``auto`` hand choice; unreadable frames kept with zero confidence);
+2. the whole sequence's joints are then in memory (≈ 0.6 kB per frame; frames are not);
+3. β is fitted once from the bone-length ratios of the sequence (``shape_fit.fit_shape_to_sequence``);
+4. IKNet maps each frame's joints (in the right-hand view), with the rest joints at β, to global rotations
+   (a left hand's mirrored back, ``rotations.mirror_x``), made continuous in time;
+5. One Euro filters smooth pixels, joints and rotations (``settings.smooth``; 0 turns them off);
+6. the wrist is placed in the camera by a PnP solve with the known rotation (``placement``), and smoothed.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..core import filters, kinematics, rotations
+from ..core.capture_result import CaptureResult
+from ..core.errors import HandMocapError
+from ..core.hand_model import HandModel, default_hand_model
+from ..core.shape_fit import fit_shape_to_sequence
+from .detection import detect_sequence
+from .frame_source import FrameRange, open_frame_source
+from .overlay import CODECS, write_overlay
+from .placement import place_wrist
+from .report import CaptureCancelledError, Progress, Report, ShouldCancel, log_report, never_cancel, no_progress
+from .runners import DetNetRunner, IKNetRunner
+from .timing import StageTimes
+from .tracker import CropBox, TrackerSettings
+
+log = logging.getLogger(__name__)
+
+HAND_CHOICES: tuple[str, ...] = ("right", "left", "auto")
+CROP_CHOICES: tuple[str, ...] = ("track", "full")
+BLENDER_FORMATS: tuple[str, ...] = (".blend", ".fbx", ".bvh")
+
+
+class CaptureSettingsError(HandMocapError, ValueError):
+    """A capture setting is out of range or names an unsupported output."""
+
+
+@dataclass(frozen=True)
+class CaptureSettings:
+    """Every input of one capture.
+
+    Attributes:
+        input: a video file, an image file or a folder of images.
+        output: where to save the ``.npz`` result (``None``: only return it).
+        overlay: where to write a preview video with the skeleton drawn (``None``: none).
+        hand: ``"right"``, ``"left"`` or ``"auto"`` (decided once per sequence from DetNet's confidence).
+        box: ``(x, y, w, h)`` original-frame pixels around the hand in the first frame (``None``: search).
+        crop: ``"track"`` (a box following the hand) or ``"full"`` (each whole frame, for pre-cropped footage).
+        frame_range: which source frames to use.
+        fps: frames per second instead of the file's.
+        smooth: One Euro strength in [0, 1] (``filters.for_strength``; 0 = off).
+        focal: focal length, pixels (``None``: ``placement.DEFAULT_FOV_DEGREES``).
+        threads: onnxruntime intra-op threads (0: its default, one per core).
+        provider: ``"cpu"`` or ``"cuda"``.
+        detnet, iknet, hand_model: model files instead of the bundled ones.
+        tracker: how the crop follows the hand.
+        auto_hand_frames: readable frames both views are run on when ``hand="auto"``.
+        batch_size: frames per DetNet call with ``crop="full"``.
+    """
+
+    input: Path
+    output: Path | None = None
+    overlay: Path | None = None
+    hand: str = "right"
+    box: tuple[int, int, int, int] | None = None
+    crop: str = "track"
+    frame_range: FrameRange = field(default_factory=FrameRange)
+    fps: float | None = None
+    smooth: float = filters.DEFAULT_SMOOTH
+    focal: float | None = None
+    threads: int = 0
+    provider: str = "cpu"
+    detnet: Path | None = None
+    iknet: Path | None = None
+    hand_model: Path | None = None
+    tracker: TrackerSettings = field(default_factory=TrackerSettings)
+    auto_hand_frames: int = 10
+    batch_size: int = 8
+
+    def __post_init__(self) -> None:
+        if self.hand not in HAND_CHOICES:
+            raise CaptureSettingsError(f"hand is {self.hand!r}; expected one of {', '.join(HAND_CHOICES)}")
+        if self.crop not in CROP_CHOICES:
+            raise CaptureSettingsError(f"crop is {self.crop!r}; expected one of {', '.join(CROP_CHOICES)}")
+        if self.box is not None and (len(self.box) != 4 or self.box[2] <= 0 or self.box[3] <= 0):
+            raise CaptureSettingsError(f"box {self.box}: expected x, y, width, height with width and height > 0")
+        if not 0.0 <= self.smooth <= 1.0:
+            raise CaptureSettingsError(f"smooth is {self.smooth}; expected a strength in [0, 1]")
+        if self.focal is not None and not self.focal > 0.0:
+            raise CaptureSettingsError(f"focal is {self.focal}; expected a length in pixels > 0")
+        if self.threads < 0 or self.batch_size < 1 or self.auto_hand_frames < 1:
+            raise CaptureSettingsError("threads must be ≥ 0, batch_size and auto_hand_frames ≥ 1")
+        if self.output is not None:
+            suffix = Path(self.output).suffix.lower()
+            if suffix in BLENDER_FORMATS:
+                raise CaptureSettingsError(
+                    f"{self.output}: writing {suffix} needs Blender and comes with the Blender integration; "
+                    "write .npz for now"
+                )
+            if suffix != ".npz":
+                raise CaptureSettingsError(f"{self.output}: results are written as .npz")
+            if not Path(self.output).parent.is_dir():
+                raise CaptureSettingsError(f"{self.output}: folder {Path(self.output).parent} does not exist")
+        if self.overlay is not None:
+            if Path(self.overlay).suffix.lower() not in CODECS:
+                raise CaptureSettingsError(f"{self.overlay}: preview videos are {', '.join(CODECS)}")
+            if not Path(self.overlay).parent.is_dir():
+                raise CaptureSettingsError(f"{self.overlay}: folder {Path(self.overlay).parent} does not exist")
+
+
+@dataclass(frozen=True)
+class CaptureModels:
+    """The loaded models of a capture; load once and pass to several ``run_capture`` calls to reuse sessions."""
+
+    detnet: DetNetRunner
+    iknet: IKNetRunner
+    hand_model: HandModel
+
+    @classmethod
+    def load(cls, settings: CaptureSettings) -> CaptureModels:
+        """The models ``settings`` names (the bundled ones by default) on its provider and threads."""
+        return cls(
+            DetNetRunner(settings.detnet, settings.provider, settings.threads),
+            IKNetRunner(settings.iknet, settings.provider, settings.threads),
+            HandModel.load(settings.hand_model) if settings.hand_model else default_hand_model(),
+        )
+
+
+def _start_box(settings: CaptureSettings, image_size: tuple[int, int]) -> CropBox | None:
+    if settings.box is None:
+        return None
+    x, y, w, h = settings.box
+    width, height = image_size
+    if x >= width or y >= height or x + w <= 0 or y + h <= 0:
+        raise CaptureSettingsError(f"box {settings.box} lies outside the {width} x {height} frame of {settings.input}")
+    return CropBox.around(x + (w - 1) / 2, y + (h - 1) / 2, max(w, h))
+
+
+def run_capture(
+    settings: CaptureSettings,
+    report: Report = log_report,
+    progress: Progress = no_progress,
+    should_cancel: ShouldCancel = never_cancel,
+    times: StageTimes | None = None,
+    models: CaptureModels | None = None,
+) -> CaptureResult:
+    """Capture the hand in ``settings.input`` (see the module docstring for the steps).
+
+    Args:
+        settings: the capture's inputs.
+        report: receives ``("WARNING", message)`` for skipped frames and ``("INFO", message)`` notes.
+        progress: called after each source frame with ``(done, expected total or None)``.
+        should_cancel: checked between frames; ``True`` raises ``CaptureCancelledError`` and writes nothing.
+        times: accumulates seconds per stage (for ``handmocap bench``).
+        models: loaded models to reuse (``CaptureModels.load(settings)`` when omitted).
+
+    Raises:
+        HandMocapError: unreadable input, a model that breaks its contract, a setting out of range, or
+            ``CaptureCancelledError``; the message names the file.
+    """
+    times = times or StageTimes()
+    source = open_frame_source(settings.input, settings.frame_range, settings.fps, report)
+    models = models or CaptureModels.load(settings)
+    model = models.hand_model
+
+    found = detect_sequence(
+        source,
+        models.detnet,
+        hand=settings.hand,
+        crop=settings.crop,
+        start=_start_box(settings, source.image_size),
+        tracker_settings=settings.tracker,
+        batch_size=settings.batch_size,
+        auto_hand_frames=settings.auto_hand_frames,
+        report=report,
+        progress=progress,
+        should_cancel=should_cancel,
+        times=times,
+    )
+    frame_index, uv, xyz, confidence = found.frame_index, found.uv, found.xyz, found.confidence
+    mirrored = found.hand == "left"
+
+    with times.stage("shape"):
+        beta = fit_shape_to_sequence(model, xyz[found.readable], confidence[found.readable])
+        rest_joints = model.rest_joints(beta)
+    with times.stage("iknet"):
+        mirror = np.array([-1.0, 1.0, 1.0]) if mirrored else np.ones(3)
+        quat = models.iknet(kinematics.iknet_input(xyz * mirror, rest_joints))
+        if mirrored:
+            quat = rotations.mirror_x(quat)
+        quat = rotations.make_continuous(rotations.canonical(quat), axis=0)
+    seconds = frame_index / source.fps
+    with times.stage("filter"):
+        uv, xyz, quat = _smooth(uv, xyz, quat, seconds, settings.smooth)
+    with times.stage("placement"):
+        root = _place(uv, xyz, confidence, rest_joints, source.image_size, settings, seconds)
+    result = CaptureResult(
+        joints_uv=uv,
+        joints_xyz=xyz,
+        quat_global=quat,
+        beta=beta,
+        confidence=confidence,
+        frame_index=frame_index,
+        fps=source.fps,
+        image_size=source.image_size,
+        hand=found.hand,
+        root_cam=root,
+        source=str(settings.input),
+    )
+    if should_cancel():
+        raise CaptureCancelledError(f"{settings.input}: capture cancelled")
+    if settings.overlay is not None:
+        with times.stage("overlay"):
+            replay = open_frame_source(settings.input, settings.frame_range, settings.fps, report=_quiet)
+            write_overlay(replay.frames(), result, settings.overlay, should_cancel)
+    if settings.output is not None:
+        with times.stage("save"):
+            result.save(settings.output)
+    return result
+
+
+def _smooth(
+    uv: np.ndarray, xyz: np.ndarray, quat: np.ndarray, seconds: np.ndarray, strength: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One Euro on pixels, joints and rotations at ``strength`` (unchanged at 0)."""
+    pixel = filters.for_strength(filters.PIXEL_FILTER, strength)
+    if pixel is None or len(seconds) < 2:
+        return uv, xyz, quat
+    joint = filters.for_strength(filters.JOINT_FILTER, strength)
+    rotation = filters.for_strength(filters.ROTATION_FILTER, strength)
+    return (
+        filters.one_euro(uv, seconds, pixel),
+        filters.one_euro(xyz, seconds, joint),
+        filters.one_euro_quaternions(quat, seconds, rotation),
+    )
+
+
+def _place(
+    uv: np.ndarray,
+    xyz: np.ndarray,
+    confidence: np.ndarray,
+    rest_joints: np.ndarray,
+    image_size: tuple[int, int],
+    settings: CaptureSettings,
+    seconds: np.ndarray,
+) -> np.ndarray:
+    """``root_cam`` ``(T, 3)``: the PnP wrist position, smoothed like the rest."""
+    root = place_wrist(uv, xyz, float(kinematics.reference_length(rest_joints)), image_size, settings.focal, confidence)
+    position = filters.for_strength(filters.POSITION_FILTER, settings.smooth)
+    return root if position is None or len(seconds) < 2 else filters.one_euro(root, seconds, position)
+
+
+def _quiet(level: str, message: str) -> None:
+    """Report for the overlay's second pass over the source: its warnings were given on the first."""
+    log.debug("%s: %s", level, message)

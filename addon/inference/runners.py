@@ -1,0 +1,144 @@
+"""ONNX Runtime sessions of DetNet and IKNet, with explicit providers and threads, checked against their contract.
+
+Each runner opens its model once, refuses a file whose ``metadata_props`` differ from the contract in
+``core.model_contract`` (``ModelContractError`` naming the field) or whose input/output names differ, and
+then maps numpy batches to numpy batches. ``provider="cpu"`` (the default) runs on the CPU only;
+``"cuda"`` puts the CUDA provider first (CPU as fallback for unsupported nodes) and needs an onnxruntime build
+that has it (``onnxruntime-gpu``).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..core import rotations
+from ..core.assets import asset_path
+from ..core.model_contract import DETNET_CONTRACT, IKNET_CONTRACT, check_contract
+from ..core.skeleton import NUM_JOINTS
+from .model_file import ModelFileError
+
+if TYPE_CHECKING:
+    import onnxruntime
+
+log = logging.getLogger(__name__)
+
+PROVIDERS: dict[str, tuple[str, ...]] = {
+    "cpu": ("CPUExecutionProvider",),
+    "cuda": ("CUDAExecutionProvider", "CPUExecutionProvider"),
+}
+
+DETNET_BATCH = 16
+"""Crops per DetNet call when more are given at once (bounds the session's working memory)."""
+
+IKNET_BATCH = 1024
+"""Frames per IKNet call."""
+
+
+def open_session(
+    path: Path, contract: dict[str, str], inputs: tuple[str, ...], outputs: tuple[str, ...], provider: str, threads: int
+) -> onnxruntime.InferenceSession:
+    """An onnxruntime session of the model at ``path``, its contract and signature checked.
+
+    Args:
+        contract: the metadata fields the file must carry (``core.model_contract``).
+        inputs, outputs: the tensor names the graph must have, in order.
+        provider: ``"cpu"`` or ``"cuda"``.
+        threads: intra-op threads; 0 lets onnxruntime choose (one per physical core).
+
+    Raises:
+        ModelFileError: the file is missing or unreadable, its signature differs (names, or a fixed batch size), or
+            the provider is unavailable.
+        ModelContractError: its metadata differs from ``contract``.
+    """
+    import onnxruntime  # imported here so that commands which need no model start without it
+
+    if provider not in PROVIDERS:
+        raise ModelFileError(f"{path}: unknown provider {provider!r}; expected one of {sorted(PROVIDERS)}")
+    available = onnxruntime.get_available_providers()
+    if PROVIDERS[provider][0] not in available:
+        raise ModelFileError(
+            f"{path}: provider {provider!r} needs {PROVIDERS[provider][0]}, which this onnxruntime lacks "
+            f"(it has {', '.join(available)}; CUDA needs the onnxruntime-gpu package)"
+        )
+    if not path.is_file():
+        raise ModelFileError(f"{path}: no such model file")
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = max(0, threads)
+    options.inter_op_num_threads = 1
+    options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
+    options.log_severity_level = 3
+    try:
+        session = onnxruntime.InferenceSession(str(path), options, providers=list(PROVIDERS[provider]))
+    except Exception as error:  # onnxruntime raises its own untyped errors for files it cannot parse
+        raise ModelFileError(f"{path}: not a readable ONNX model ({error})") from None
+    check_contract(session.get_modelmeta().custom_metadata_map, contract, str(path))
+    names = tuple(item.name for item in session.get_inputs()), tuple(item.name for item in session.get_outputs())
+    if names != (inputs, outputs):
+        expected = f"expected {inputs} and {outputs}"
+        raise ModelFileError(f"{path}: graph has inputs {names[0]} and outputs {names[1]}, {expected}")
+    batch = session.get_inputs()[0].shape[0]
+    if isinstance(batch, int):
+        raise ModelFileError(f"{path}: input {inputs[0]!r} has a fixed batch of {batch}; the contract's N is dynamic")
+    log.debug("opened %s on %s with %d threads", path, session.get_providers(), threads)
+    return session
+
+
+@dataclass(frozen=True)
+class Detections:
+    """DetNet's read-out for ``N`` crops (float32).
+
+    Attributes:
+        uv: ``(N, 21, 2)`` crop pixels (u right, v down, pixel centres at integers, 0 … 127).
+        xyz: ``(N, 21, 3)`` camera axes, relative to the middle MCP, in units of the wrist → middle-MCP length.
+        confidence: ``(N, 21)`` heatmap peak per joint, in (0, 1).
+    """
+
+    uv: np.ndarray
+    xyz: np.ndarray
+    confidence: np.ndarray
+
+
+class DetNetRunner:
+    """``detnet.onnx`` (the bundled one unless ``path`` is given): 128 × 128 RGB crops → ``Detections``."""
+
+    def __init__(self, path: Path | None = None, provider: str = "cpu", threads: int = 0) -> None:
+        self.path = path or asset_path("models/detnet.onnx")
+        self.session = open_session(
+            self.path, DETNET_CONTRACT, ("images",), ("uv", "xyz", "confidence"), provider, threads
+        )
+
+    def __call__(self, crops: np.ndarray) -> Detections:
+        """``(N, 128, 128, 3)`` RGB uint8 (right-hand view: a left hand's crop is mirrored first) → ``Detections``."""
+        crops = np.asarray(crops)
+        if crops.ndim != 4 or crops.shape[1:] != (128, 128, 3):
+            raise ValueError(f"DetNet takes (N, 128, 128, 3) crops, got {crops.shape}")
+        parts = [
+            self.session.run(None, {"images": crops[i : i + DETNET_BATCH].astype(np.float32)})
+            for i in range(0, len(crops), DETNET_BATCH)
+        ]
+        uv, xyz, confidence = (np.concatenate(outputs) for outputs in zip(*parts, strict=True))
+        return Detections(uv, xyz, confidence)
+
+
+class IKNetRunner:
+    """``iknet.onnx`` (the bundled one unless ``path`` is given): IKNet features → global bone rotations."""
+
+    def __init__(self, path: Path | None = None, provider: str = "cpu", threads: int = 0) -> None:
+        self.path = path or asset_path("models/iknet.onnx")
+        self.session = open_session(self.path, IKNET_CONTRACT, ("features",), ("quat_global",), provider, threads)
+
+    def __call__(self, features: np.ndarray) -> np.ndarray:
+        """``(N, 84, 3)`` ``kinematics.iknet_input`` → ``(N, 21, 4)`` float64 unit (w, x, y, z) global rotations."""
+        features = np.asarray(features, dtype=np.float32)
+        if features.ndim != 3 or features.shape[1:] != (4 * NUM_JOINTS, 3):
+            raise ValueError(f"IKNet takes (N, {4 * NUM_JOINTS}, 3) features, got {features.shape}")
+        parts = [
+            self.session.run(None, {"features": features[i : i + IKNET_BATCH]})[0]
+            for i in range(0, len(features), IKNET_BATCH)
+        ]
+        return rotations.normalize(np.concatenate(parts))

@@ -1,0 +1,94 @@
+import math
+
+import numpy as np
+import pytest
+
+from addon.core import filters, rotations
+from addon.core.filters import OneEuroSettings, for_strength, one_euro, one_euro_quaternions
+
+
+def reference_one_euro(samples, times, min_cutoff, beta, d_cutoff):
+    """Casiez et al. 2012, written out for one scalar signal as the paper's pseudo-code states it."""
+
+    def smoothing_factor(rate, cutoff):
+        r = 2 * math.pi * cutoff / rate
+        return r / (r + 1)
+
+    x_hat, dx_hat, t_prev = samples[0], 0.0, times[0]
+    out = [x_hat]
+    for x, t in zip(samples[1:], times[1:], strict=True):
+        rate = 1.0 / (t - t_prev)
+        dx = (x - x_hat) * rate
+        a_d = smoothing_factor(rate, d_cutoff)
+        dx_hat = a_d * dx + (1 - a_d) * dx_hat
+        a = smoothing_factor(rate, min_cutoff + beta * abs(dx_hat))
+        x_hat = a * x + (1 - a) * x_hat
+        t_prev = t
+        out.append(x_hat)
+    return np.array(out)
+
+
+def test_matches_the_published_recurrence_on_a_noisy_chirp():
+    rng = np.random.default_rng(0)
+    times = np.cumsum(rng.uniform(1 / 40, 1 / 20, 200))  # irregular sampling, 20-40 Hz
+    signal = np.sin(2 * np.pi * (0.2 + 0.5 * times) * times) + rng.normal(0, 0.05, times.shape)
+    settings = OneEuroSettings(min_cutoff=1.2, beta=0.7, d_cutoff=1.0)
+    expected = reference_one_euro(list(signal), list(times), 1.2, 0.7, 1.0)
+    assert np.allclose(one_euro(signal, times, settings), expected, rtol=0, atol=1e-12)
+
+    # Every trailing element is its own channel: a (T, 2, 3) stack filters like six scalar signals.
+    stack = signal[:, None, None] * rng.uniform(0.5, 3.0, (1, 2, 3)) + rng.normal(size=(1, 2, 3))
+    filtered = one_euro(stack, times, settings)
+    for i in range(2):
+        for j in range(3):
+            channel = reference_one_euro(list(stack[:, i, j]), list(times), 1.2, 0.7, 1.0)
+            assert np.allclose(filtered[:, i, j], channel, rtol=0, atol=1e-12)
+
+
+def test_smooths_jitter_and_follows_fast_motion():
+    times = np.arange(120) / 30.0
+    jitter = np.random.default_rng(1).normal(0, 0.1, 120)
+    still = one_euro(jitter, times, OneEuroSettings(min_cutoff=1.0, beta=0.0))
+    assert np.std(still[30:]) < 0.4 * np.std(jitter[30:])
+    ramp = 10.0 * times  # fast, steady motion
+    slow = one_euro(ramp, times, OneEuroSettings(min_cutoff=1.0, beta=0.0))
+    adaptive = one_euro(ramp, times, OneEuroSettings(min_cutoff=1.0, beta=1.0))
+    assert abs(ramp[-1] - adaptive[-1]) < 0.2 * abs(ramp[-1] - slow[-1])
+
+
+def test_rejects_non_increasing_times():
+    with pytest.raises(ValueError, match="increase strictly"):
+        one_euro(np.zeros(3), np.array([0.0, 1.0, 1.0]), OneEuroSettings())
+
+
+def test_quaternion_filter_keeps_unit_norm_and_continuity():
+    rng = np.random.default_rng(2)
+    steps = rotations.from_axis_angle(rng.normal(0, 0.05, (90, 21, 3)))
+    quats = np.empty((90, 21, 4))
+    quats[0] = rotations.normalize(rng.normal(size=(21, 4)))
+    for t in range(1, 90):
+        quats[t] = rotations.multiply(steps[t], quats[t - 1])
+    flipped = quats * np.where(rng.uniform(size=(90, 21, 1)) < 0.3, -1.0, 1.0)  # random signs: same rotations
+    times = np.arange(90) / 30.0
+    filtered = one_euro_quaternions(flipped, times, filters.ROTATION_FILTER)
+    assert np.allclose(np.linalg.norm(filtered, axis=-1), 1.0, atol=1e-12)
+    assert np.all(np.sum(filtered[1:] * filtered[:-1], axis=-1) >= 0.0)
+    # Close to the unfiltered rotations (it smooths, it does not drift) and identical whatever the signs.
+    assert np.degrees(rotations.angle_between(filtered, quats)).max() < 15.0
+    unflipped = one_euro_quaternions(quats, times, filters.ROTATION_FILTER)
+    assert rotations.angle_between(filtered, unflipped).max() < 1e-6
+
+    constant = np.broadcast_to(quats[0], (30, 21, 4)) * np.where(np.arange(30) % 2, -1.0, 1.0)[:, None, None]
+    held = one_euro_quaternions(constant, times[:30], filters.ROTATION_FILTER)
+    assert np.degrees(rotations.angle_between(held, quats[0])).max() < 1e-6
+
+
+def test_strength_scales_cutoffs_by_decades():
+    base = OneEuroSettings(min_cutoff=2.0, beta=0.4, d_cutoff=1.0)
+    assert for_strength(base, 0.0) is None
+    assert for_strength(base, filters.DEFAULT_SMOOTH) == base
+    strong, weak = for_strength(base, 1.0), for_strength(base, 0.25)
+    assert strong.min_cutoff == pytest.approx(0.2) and strong.beta == pytest.approx(0.04)
+    assert weak.min_cutoff == pytest.approx(2.0 * 10**0.5) and weak.d_cutoff == 1.0
+    with pytest.raises(ValueError, match="\\[0, 1\\]"):
+        for_strength(base, 1.5)

@@ -1,0 +1,100 @@
+import csv
+from pathlib import Path
+
+import numpy as np
+import onnxruntime
+import pytest
+import torch
+
+from addon import cli
+from addon.core import kinematics, rotations
+from addon.core.model_contract import IKNET_CONTRACT, ModelContractError, check_contract
+from training.export import read_metadata
+from training.export_model import export_iknet
+from training.loop import LoopConfig, load_checkpoint, train
+from training.models.iknet import IKNet, IKNetConfig
+from training.run_dirs import outside_repository
+from training.train_iknet import IKNetTask
+
+TINY = IKNetConfig(width=64, depth=2)
+TINY_PLAIN = IKNetConfig(width=64, depth=2, residual=False)
+"""Without the swing-solution residual the untrained loss is far from its floor, so learning shows in 60 steps."""
+
+
+def tiny_loop(steps):
+    return LoopConfig(steps=steps, batch_size=64, learning_rate=3e-3, warmup_steps=5, log_every=5, checkpoint_every=10)
+
+
+def read_losses(run_dir):
+    with (run_dir / "losses.csv").open() as file:
+        return [{key: float(value) for key, value in row.items()} for row in csv.DictReader(file)]
+
+
+def test_output_follows_a_global_rotation_of_the_input():
+    torch.manual_seed(0)
+    model = IKNet(TINY).eval()
+    task = IKNetTask(TINY)
+    poses = task.sampler.sample(np.random.default_rng(0), 16)
+    turn = rotations.normalize(np.array([0.3, -0.5, 0.8, 0.1]))
+    features = kinematics.iknet_input(poses.joints, poses.rest_joints)
+    turned = kinematics.iknet_input(rotations.rotate(turn, poses.joints), poses.rest_joints)
+    with torch.no_grad():
+        quat = model(torch.tensor(features, dtype=torch.float32)).numpy()
+        quat_turned = model(torch.tensor(turned, dtype=torch.float32)).numpy()
+    assert quat.shape == (16, 21, 4)
+    assert np.allclose(np.linalg.norm(quat, axis=-1), 1.0, atol=1e-5)
+    expected = rotations.multiply(turn, quat)
+    assert np.degrees(rotations.angle_between(quat_turned, expected)).max() < 0.05
+
+
+def held_out_loss(task, model):
+    batch = task.batch(np.random.default_rng(12345), 256)
+    with torch.no_grad():
+        return float(task.losses(model.eval(), batch)["total"])
+
+
+def test_tiny_training_lowers_the_loss_and_resumes(tmp_path):
+    task = IKNetTask(TINY_PLAIN)
+    torch.manual_seed(0)
+    before = held_out_loss(task, task.build_model())
+    first = train(task, tiny_loop(60), tmp_path, progress=False)
+    rows = read_losses(tmp_path)
+    assert first.step == 60 and len(rows) == 12
+    assert held_out_loss(task, first.model) < 0.5 * before
+    assert (tmp_path / "losses.png").stat().st_size > 1000
+
+    resumed = train(task, tiny_loop(80), tmp_path, progress=False)
+    assert resumed.step == 80 and load_checkpoint(tmp_path / "checkpoint.pt")["step"] == 80
+    assert [r["step"] for r in read_losses(tmp_path)] == [5.0 * k for k in range(1, 17)]
+
+    with pytest.raises(ValueError, match="'width' was 64, now 32"):
+        train(IKNetTask(IKNetConfig(width=32, depth=2, residual=False)), tiny_loop(90), tmp_path, progress=False)
+
+
+def test_run_folders_stay_outside_the_repository(tmp_path):
+    assert outside_repository(tmp_path) == tmp_path.resolve()
+    with pytest.raises(ValueError, match="inside the repository"):
+        outside_repository(Path(__file__).parent / "runs")
+
+
+def test_export_parity_contract_and_info(tmp_path, capsys):
+    train(IKNetTask(TINY), tiny_loop(10), tmp_path / "run", progress=False)
+    out = tmp_path / "iknet.onnx"
+    error = export_iknet(tmp_path / "run" / "checkpoint.pt", out)
+    assert error <= 1e-4
+    metadata = read_metadata(out)
+    check_contract(metadata, IKNET_CONTRACT, str(out))
+    assert metadata["training_commit"] and "pose sampler" in metadata["training_data"]
+
+    session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == ["features"]
+    batch = np.random.default_rng(0).normal(size=(5, 84, 3)).astype(np.float32)
+    assert session.run(None, {"features": batch})[0].shape == (5, 21, 4)
+
+    assert cli.main(["info", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "handmocap.model" in printed and "iknet" in printed and "output quat_global" in printed
+
+    wrong = dict(metadata, **{"handedness": "left"})
+    with pytest.raises(ModelContractError, match="'handedness' is 'left'"):
+        check_contract(wrong, IKNET_CONTRACT, str(out))

@@ -1,0 +1,117 @@
+"""End-to-end captures on real files with the shipped (possibly untrained) models: shapes, files, mirroring,
+cancellation. Nothing here depends on DetNet's accuracy."""
+
+import logging
+
+import numpy as np
+import pytest
+
+from addon import cli
+from addon.core import rotations
+from addon.core.capture_result import CaptureResult
+from addon.core.skeleton import JOINT_NAMES
+from addon.inference.frame_source import FrameRange
+from addon.inference.pipeline import CaptureSettings, run_capture
+from addon.inference.report import CaptureCancelledError
+from tests.media import count_video_frames, shipped_models, synthetic_frames, write_image_folder, write_video
+
+DESIGN_SHAPES = {
+    "joints_uv": (8, 21, 2),
+    "joints_xyz": (8, 21, 3),
+    "quat_global": (8, 21, 4),
+    "beta": (10,),
+    "confidence": (8, 21),
+    "frame_index": (8,),
+    "fps": (),
+    "image_size": (2,),
+    "hand": (),
+    "root_cam": (8, 3),
+    "joint_names": (21,),
+}
+
+
+def capture(source, **options):
+    settings = CaptureSettings(input=source, threads=2, **options)
+    messages = []
+    result = run_capture(settings, report=lambda level, text: messages.append((level, text)), models=shipped_models())
+    return result, messages
+
+
+def test_cli_capture_writes_every_design_array_and_a_matching_overlay(tmp_path, caplog):
+    caplog.set_level(logging.INFO)
+    video = write_video(tmp_path / "take.mp4", synthetic_frames(8), fps=25.0)
+    out, overlay = tmp_path / "take.npz", tmp_path / "preview.mp4"
+    assert cli.main(["capture", str(video), "-o", str(out), "--overlay", str(overlay), "--threads", "2"]) == 0
+    assert "captured 8 frames (right hand)" in caplog.text
+    with np.load(out, allow_pickle=False) as data:
+        assert {name: data[name].shape for name in data.files} == DESIGN_SHAPES
+        assert data["frame_index"].tolist() == list(range(8)) and float(data["fps"]) == 25.0
+        assert data["image_size"].tolist() == [160, 120] and str(data["hand"]) == "right"
+        assert tuple(data["joint_names"]) == JOINT_NAMES
+        quat = data["quat_global"]
+        assert np.allclose(np.linalg.norm(quat, axis=-1), 1.0, atol=1e-9)
+        assert np.all(np.sum(quat[1:] * quat[:-1], axis=-1) >= 0.0)  # continuous in time
+        assert np.all(np.isfinite(data["root_cam"])) and np.all(data["confidence"] > 0.0)
+    assert count_video_frames(overlay) == 8
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["preview.mp4", "take.mp4", "take.npz"]
+
+
+def test_left_hand_capture_of_a_mirrored_clip_is_the_mirrored_right_hand_capture(tmp_path):
+    # 128 px wide frames: the full-frame crop needs no resampling, so mirroring commutes with cropping exactly.
+    frames = synthetic_frames(6, size=(128, 96), seed=1)
+    original = write_image_folder(tmp_path / "original", frames)
+    mirrored = write_image_folder(tmp_path / "mirrored", [np.ascontiguousarray(f[:, ::-1]) for f in frames])
+    right, _ = capture(original, hand="right", crop="full")
+    left, _ = capture(mirrored, hand="left", crop="full")
+    assert left.hand == "left" and right.hand == "right"
+    flip = np.array([-1.0, 1.0, 1.0])
+    assert np.allclose(left.joints_uv[..., 0], 127 - right.joints_uv[..., 0], atol=1e-4)
+    assert np.allclose(left.joints_uv[..., 1], right.joints_uv[..., 1], atol=1e-4)
+    assert np.allclose(left.joints_xyz, right.joints_xyz * flip, atol=1e-5)
+    assert np.allclose(left.quat_global, rotations.mirror_x(right.quat_global), atol=1e-5)
+    assert np.allclose(left.root_cam, right.root_cam * flip, atol=1e-6)
+    assert np.allclose(left.beta, right.beta) and np.allclose(left.confidence, right.confidence, atol=1e-6)
+
+
+def test_auto_hand_picks_a_view_and_equals_that_explicit_capture(tmp_path):
+    folder = write_image_folder(tmp_path / "clip", synthetic_frames(5, size=(128, 96), seed=2))
+    auto, messages = capture(folder, hand="auto", crop="full")
+    assert [level for level, _ in messages] == ["INFO"] and f"hand auto: {auto.hand}" in messages[0][1]
+    explicit, _ = capture(folder, hand=auto.hand, crop="full")
+    assert np.array_equal(auto.quat_global, explicit.quat_global)
+    assert np.array_equal(auto.joints_uv, explicit.joints_uv)
+
+
+def test_tracking_from_a_user_box_and_the_frame_range(tmp_path):
+    video = write_video(tmp_path / "take.avi", synthetic_frames(9, size=(200, 150)), fps=30.0)
+    result, messages = capture(video, box=(40, 40, 90, 70), frame_range=FrameRange(1, 9, 2))
+    assert result.frame_index.tolist() == [1, 3, 5, 7] and result.fps == 30.0 and not messages
+    assert np.allclose(result.times, [1 / 30, 3 / 30, 5 / 30, 7 / 30])
+
+
+def test_smoothing_reduces_frame_to_frame_jitter(tmp_path):
+    folder = write_image_folder(tmp_path / "clip", synthetic_frames(8, size=(128, 96), seed=3))
+    raw, _ = capture(folder, crop="full", smooth=0.0)
+    smooth, _ = capture(folder, crop="full", smooth=1.0)
+    for name in ("joints_uv", "joints_xyz", "quat_global"):
+        jitter_raw = np.abs(np.diff(getattr(raw, name), axis=0)).mean()
+        assert np.abs(np.diff(getattr(smooth, name), axis=0)).mean() < 0.8 * jitter_raw, name
+    assert np.array_equal(raw.confidence, smooth.confidence) and np.array_equal(raw.beta, smooth.beta)
+
+
+@pytest.mark.parametrize("cancel_after", [2, 8], ids=["while-detecting", "while-writing-the-overlay"])
+def test_cancellation_leaves_no_output(tmp_path, cancel_after):
+    folder = write_image_folder(tmp_path / "clip", synthetic_frames(5, size=(128, 96)))
+    out, overlay = tmp_path / "take.npz", tmp_path / "preview.mp4"
+    calls = []
+
+    def should_cancel():
+        calls.append(1)
+        return len(calls) > cancel_after
+
+    settings = CaptureSettings(input=folder, output=out, overlay=overlay, crop="full", threads=2)
+    with pytest.raises(CaptureCancelledError, match="cancelled"):
+        run_capture(settings, should_cancel=should_cancel, models=shipped_models())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip"]
+    run_capture(settings, models=shipped_models())  # the same settings, not cancelled
+    assert CaptureResult.load(out).num_frames == 5 and count_video_frames(overlay) == 5

@@ -1,0 +1,110 @@
+"""Export a checkpoint (or an untrained DetNet) to ONNX with its contract in the metadata.
+
+    python -m training.export_model iknet --checkpoint RUN/checkpoint.pt --out assets/models/iknet.onnx
+    python -m training.export_model detnet --untrained --variant lite --out assets/models/detnet.onnx
+
+The contract fields come from ``addon.core.model_contract``; provenance (commit, data, configs,
+final training losses) from the checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from addon.core.model_contract import DETNET_CONTRACT, IKNET_CONTRACT
+
+from .export import export_onnx, provenance
+from .loop import load_checkpoint
+from .models.detnet import DetNet, DetNetConfig, DetNetInference
+from .models.iknet import INPUT_ROWS, IKNet, IKNetConfig
+
+log = logging.getLogger(__name__)
+
+
+def export_iknet(checkpoint_path: Path, out: Path) -> float:
+    """Export a trained IKNet checkpoint; returns the parity error."""
+    checkpoint = load_checkpoint(checkpoint_path)
+    model = IKNet(IKNetConfig(**checkpoint["model_config"]))
+    model.load_state_dict(checkpoint["model"])
+    example = torch.randn(4, INPUT_ROWS, 3, generator=torch.Generator().manual_seed(0))
+    metadata = {
+        **IKNET_CONTRACT,
+        **provenance(checkpoint["data"], _training_config(checkpoint), checkpoint["metrics"]),
+    }
+    return export_onnx(model, example, out, "features", ["quat_global"], metadata)
+
+
+def export_detnet(checkpoint_path: Path | None, variant: str, out: Path) -> float:
+    """Export a trained DetNet checkpoint, or an untrained ``variant`` when ``checkpoint_path`` is None."""
+    if checkpoint_path is None:
+        torch.manual_seed(0)
+        detnet = DetNet(DetNetConfig(variant=variant))
+        details = provenance({"source": "untrained: random initialisation, seed 0"}, {"variant": variant}, {})
+    else:
+        checkpoint = load_checkpoint(checkpoint_path)
+        detnet = DetNet(DetNetConfig(**checkpoint["model_config"]))
+        detnet.load_state_dict(checkpoint["model"])
+        details = provenance(checkpoint["data"], _training_config(checkpoint), checkpoint["metrics"])
+    example = torch.rand(2, 128, 128, 3, generator=torch.Generator().manual_seed(0)) * 255.0
+    return export_onnx(
+        DetNetInference(detnet),
+        example,
+        out,
+        "images",
+        ["uv", "xyz", "confidence"],
+        {**DETNET_CONTRACT, **details},
+        parity=readout_parity,
+    )
+
+
+def readout_parity(expected: Sequence[np.ndarray], actual: Sequence[np.ndarray]) -> float:
+    """Parity of DetNet's read-out, robust to argmax near-ties.
+
+    The peak value (confidence) must agree everywhere. Where two heatmap cells are within float
+    rounding of each other (an untrained net's maps are nearly flat) torch and onnxruntime may pick
+    different ones, so uv and xyz are compared on the joints whose peak both picked (uv within one
+    map cell); at least 90% of joints must be such, or the error is infinite.
+    """
+    (uv, xyz, confidence), (uv_ort, xyz_ort, confidence_ort) = expected, actual
+    same_peak = np.all(np.abs(uv - uv_ort) < 2.0, axis=-1)
+    if same_peak.mean() < 0.9:
+        return float("inf")
+    return max(
+        float(np.max(np.abs(confidence - confidence_ort))),
+        float(np.max(np.abs(uv - uv_ort)[same_peak])),
+        float(np.max(np.abs(xyz - xyz_ort)[same_peak])),
+    )
+
+
+def _training_config(checkpoint: dict) -> dict:
+    return {"model": checkpoint["model_config"], "loop": checkpoint["loop_config"], "step": checkpoint["step"]}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("model", choices=("iknet", "detnet"))
+    parser.add_argument("--checkpoint", type=Path)
+    parser.add_argument("--untrained", action="store_true", help="detnet only: export a randomly initialised model")
+    parser.add_argument("--variant", default="lite", help="detnet only, with --untrained")
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
+    if args.model == "iknet":
+        if args.checkpoint is None:
+            parser.error("iknet needs --checkpoint")
+        error = export_iknet(args.checkpoint, args.out)
+    else:
+        if (args.checkpoint is None) != args.untrained:
+            parser.error("detnet needs exactly one of --checkpoint and --untrained")
+        error = export_detnet(args.checkpoint, args.variant, args.out)
+    log.info("wrote %s; onnxruntime vs torch max abs diff %.2g", args.out, error)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,207 @@
+"""The resumable training loop shared by DetNet and IKNet.
+
+A run lives in a folder outside the repository::
+
+    RUN/checkpoint.pt   model config, weights, optimiser, scheduler, step, metrics, data description
+    RUN/losses.csv      every loss term every ``log_every`` steps
+    RUN/losses.png      their curves, redrawn at each checkpoint
+
+Batches are drawn from ``np.random.default_rng((seed, step))``, so a resumed run sees exactly the
+batches the uninterrupted one would have, without saving generator state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .run_log import LossLog
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_NAME = "checkpoint.pt"
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """How long and how to optimise (saved in every checkpoint; a resume must match it).
+
+    Attributes:
+        steps: total optimiser steps.
+        batch_size: samples per step.
+        learning_rate: peak AdamW learning rate, after linear warm-up; cosine decay to 1% by ``steps``.
+        warmup_steps: linear warm-up length.
+        weight_decay: AdamW's decoupled weight decay (the paper's weight regulariser).
+        log_every: steps between rows of ``losses.csv``.
+        checkpoint_every: steps between checkpoints (one is also written at the end).
+        seed: seeds the model initialisation and every batch.
+        bf16: run forward and loss under bfloat16 autocast (AMX on recent Xeons).
+        grad_clip: largest gradient norm; larger gradients are scaled down to it.
+    """
+
+    steps: int = 1000
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    warmup_steps: int = 100
+    weight_decay: float = 1e-4
+    log_every: int = 50
+    checkpoint_every: int = 1000
+    seed: int = 0
+    bf16: bool = False
+    grad_clip: float = 1.0
+
+
+class TrainingTask(Protocol):
+    """What a model's trainer supplies to the loop."""
+
+    name: str
+
+    def build_model(self) -> torch.nn.Module: ...
+
+    def model_config(self) -> dict[str, Any]: ...
+
+    def data_description(self) -> dict[str, Any]: ...
+
+    def batch(self, generator: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]: ...
+
+    def losses(self, model: torch.nn.Module, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Named loss terms; ``"total"`` is the one optimised."""
+        ...
+
+
+@dataclass
+class TrainingResult:
+    model: torch.nn.Module
+    step: int
+    metrics: dict[str, float]
+    seconds: float
+
+
+def train(
+    task: TrainingTask,
+    config: LoopConfig,
+    run_dir: Path,
+    progress: bool = True,
+    init_from: Path | None = None,
+) -> TrainingResult:
+    """Train ``task`` to ``config.steps``, resuming from ``run_dir/checkpoint.pt`` when it exists.
+
+    ``init_from`` starts a new run from another run's weights (fine-tuning: new data, learning rate or
+    schedule); it is recorded in the checkpoint's data description and ignored once the run has its own.
+    """
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(config.seed)
+    model = task.build_model()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: _learning_rate_factor(step, config))
+    checkpoint_path = run_dir / CHECKPOINT_NAME
+    step, seconds, metrics = 0, 0.0, {}
+    data = task.data_description()
+    if init_from is not None and not checkpoint_path.exists():
+        source = load_checkpoint(init_from)
+        _check_same_model(source, task, init_from)
+        model.load_state_dict(source["model"])
+        data = {
+            **data,
+            "initialised_from": {"checkpoint": str(init_from), "step": source["step"], "data": source["data"]},
+        }
+        log.info("initialising %s from %s (step %d)", task.name, init_from, source["step"])
+    if checkpoint_path.exists():
+        checkpoint = load_checkpoint(checkpoint_path)
+        _check_resumable(checkpoint, task, config, checkpoint_path)
+        model.load_state_dict(checkpoint["model"])
+        optimizer.load_state_dict(checkpoint["optimizer"])
+        scheduler.load_state_dict(checkpoint["scheduler"])
+        step, seconds, metrics = checkpoint["step"], checkpoint["seconds"], checkpoint["metrics"]
+        data = checkpoint["data"]
+        log.info("resuming %s from step %d of %d (%s)", task.name, step, config.steps, checkpoint_path)
+    loss_log = LossLog(run_dir / "losses.csv", resume_step=step)
+
+    def save() -> None:
+        state = {
+            "task": task.name,
+            "model_config": task.model_config(),
+            "loop_config": dataclasses.asdict(config),
+            "data": data,
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "step": step,
+            "seconds": seconds,
+            "metrics": metrics,
+        }
+        temporary = checkpoint_path.with_suffix(".tmp")
+        torch.save(state, temporary)
+        temporary.replace(checkpoint_path)
+        loss_log.plot(run_dir / "losses.png", f"{task.name}: step {step}")
+
+    model.train()
+    bar = tqdm(total=config.steps, initial=step, desc=task.name, disable=not progress, dynamic_ncols=True)
+    while step < config.steps:
+        started = time.perf_counter()
+        batch = task.batch(np.random.default_rng((config.seed, step)), config.batch_size)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
+            terms = task.losses(model, batch)
+        optimizer.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        step += 1
+        seconds += time.perf_counter() - started
+        if step % config.log_every == 0 or step == config.steps:
+            metrics = {name: float(value.detach()) for name, value in terms.items()}
+            loss_log.append(step, metrics)
+            bar.set_postfix(loss=f"{metrics['total']:.4g}")
+        if step % config.checkpoint_every == 0 or step == config.steps:
+            save()
+        bar.update(1)
+    bar.close()
+    model.eval()
+    return TrainingResult(model=model, step=step, metrics=metrics, seconds=seconds)
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """A checkpoint written by ``train`` (weights only in tensors; configs as plain dicts)."""
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def _learning_rate_factor(step: int, config: LoopConfig) -> float:
+    if step < config.warmup_steps:
+        return (step + 1) / config.warmup_steps
+    progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
+    return 0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0)))
+
+
+def _check_resumable(checkpoint: dict[str, Any], task: TrainingTask, config: LoopConfig, path: Path) -> None:
+    """Refuse to resume a run whose model or optimisation settings differ, naming the field.
+
+    ``steps`` may change (to train longer, or to end the schedule sooner); nothing else may.
+    """
+    _check_same_model(checkpoint, task, path)
+    saved_loop = {k: v for k, v in checkpoint["loop_config"].items() if k != "steps"}
+    wanted_loop = {k: v for k, v in dataclasses.asdict(config).items() if k != "steps"}
+    _check_same("loop", saved_loop, wanted_loop, path)
+
+
+def _check_same_model(checkpoint: dict[str, Any], task: TrainingTask, path: Path) -> None:
+    saved = {"task": checkpoint["task"], **checkpoint["model_config"]}
+    _check_same("model", saved, {"task": task.name, **task.model_config()}, path)
+
+
+def _check_same(label: str, old: dict[str, Any], new: dict[str, Any], path: Path) -> None:
+    for key in sorted(old.keys() | new.keys()):
+        if old.get(key) != new.get(key):
+            raise ValueError(
+                f"{path}: cannot continue: {label} setting {key!r} was {old.get(key)!r}, now {new.get(key)!r}; "
+                "use another run folder or the same settings"
+            )

@@ -1,0 +1,1 @@
+"""The networks: DetNet (image → joint maps) and IKNet (joints → rotations)."""
