@@ -4,6 +4,7 @@ Commands arrive with the issues that build them; today:
 
 - ``handmocap capture INPUT -o OUT.npz [...]`` captures the hand in a video or image folder (``--help`` lists
   the options) and writes the ``CaptureResult``, with ``--overlay preview.mp4`` for checking it by eye;
+  ``-o OUT.blend|OUT.fbx|OUT.bvh`` writes the rig with the capture's keys instead (needs the ``bpy`` module);
 - ``handmocap bench [INPUT]`` times one capture per stage (on a synthesised clip while no sample ships);
 - ``handmocap hand-model [PATH]`` loads the bundled open hand model (or a ``.npz``/MANO ``.pkl`` the
   user names) and prints what it holds;
@@ -19,7 +20,7 @@ import logging
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -52,11 +53,16 @@ def build_parser() -> argparse.ArgumentParser:
     info = commands.add_parser("info", help="print the contract and provenance stored in an ONNX model")
     info.add_argument("model", type=Path, help="a detnet.onnx or iknet.onnx")
     info.set_defaults(handler=_describe_onnx_model)
-    capture = commands.add_parser("capture", help="capture the hand in a video or image folder into a .npz")
+    capture = commands.add_parser("capture", help="capture the hand in a video or image folder into a file")
     capture.add_argument("input", type=Path, help="a video file, an image file, or a folder of numbered images")
-    capture.add_argument("-o", "--output", type=Path, required=True, help="the result, .npz")
+    capture.add_argument(
+        "-o", "--output", type=Path, required=True, help="the result: .npz, or a keyed hand rig as .blend, .fbx, .bvh"
+    )
     _add_capture_options(capture)
     capture.add_argument("--overlay", type=Path, help="also write a preview video with the 2D skeleton (.mp4, .avi)")
+    capture.add_argument(
+        "--root-motion", action="store_true", help="Blender output: key the wrist's camera-space position too"
+    )
     capture.set_defaults(handler=_capture)
     bench = commands.add_parser("bench", help="time one capture per stage (decode, crop, DetNet, shape, IKNet, filter)")
     bench.add_argument("input", type=Path, nargs="?", help="footage to time (default: the sample clip)")
@@ -211,9 +217,11 @@ class _ProgressLine:
 
 
 def _capture(args: argparse.Namespace) -> int:
-    from .inference.pipeline import run_capture
+    from .inference.pipeline import BLENDER_FORMATS, run_capture
 
     settings = _capture_settings(args, args.output, args.overlay)
+    # Blender output: import bpy now, so that a missing one is said before the capture rather than after it.
+    save_blender = _blender_writer(args.output) if args.output.suffix.lower() in BLENDER_FORMATS else None
     progress = _ProgressLine()
 
     def report(level: str, message: str) -> None:
@@ -224,10 +232,27 @@ def _capture(args: argparse.Namespace) -> int:
         result = run_capture(settings, report=report, progress=progress)
     finally:
         progress.clear()
+    if save_blender is not None:
+        hand_model = HandModel.load(args.hand_model) if args.hand_model else None
+        save_blender(result, args.output, hand_model, root_motion=args.root_motion, focal=args.focal)
     written = f"{args.output}" + (f" and {args.overlay}" if args.overlay else "")
     summary = f"captured {result.num_frames} frames ({result.hand} hand) at {progress.fps():.1f} fps"
     log.info("%s; wrote %s", summary, written)
     return 0
+
+
+def _blender_writer(output: Path) -> Callable[..., Path]:
+    """``addon.blender.output.save_capture_output``, or a one-line error when ``bpy`` cannot be imported."""
+    try:
+        from .blender.output import save_capture_output
+    except ModuleNotFoundError as error:
+        if error.name != "bpy":
+            raise
+        raise HandMocapError(
+            f"{output}: writing {output.suffix} needs Blender's bpy module (bash scripts/setup.sh blender), "
+            "or write .npz and convert it inside Blender (python -m addon.blender.output)"
+        ) from None
+    return save_capture_output
 
 
 def _bench(args: argparse.Namespace) -> int:

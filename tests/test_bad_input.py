@@ -118,12 +118,13 @@ def test_settings_out_of_range(tmp_path, caplog, options, fragment):
     assert_refused(run_cli(tmp_path, caplog, folder, *options), fragment)
 
 
-def test_outputs_other_than_npz_are_refused(tmp_path, caplog):
+def test_unsupported_outputs_and_missing_folders_are_refused(tmp_path, caplog):
     folder = write_image_folder(tmp_path / "shots", synthetic_frames(2, size=(64, 48)))
-    for suffix in (".fbx", ".blend", ".bvh"):
+    assert cli.main(["capture", str(folder), "-o", str(tmp_path / "take.obj")]) == 1
+    assert "take.obj: results are written as .npz, .blend, .fbx or .bvh" in caplog.text
+    assert not (tmp_path / "take.obj").exists()
+    # The output folder is checked before any work (and, for Blender formats, before bpy is imported).
+    for name in ("take.npz", "take.fbx"):
         caplog.clear()
-        assert cli.main(["capture", str(folder), "-o", str(tmp_path / f"take{suffix}")]) == 1
-        assert f"take{suffix}: writing {suffix} needs Blender" in caplog.text
-        assert not (tmp_path / f"take{suffix}").exists()
-    assert cli.main(["capture", str(folder), "-o", str(tmp_path / "missing" / "take.npz")]) == 1
-    assert "folder" in caplog.text and "does not exist" in caplog.text
+        assert cli.main(["capture", str(folder), "-o", str(tmp_path / "missing" / name)]) == 1
+        assert "does not exist" in caplog.text

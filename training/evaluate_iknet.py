@@ -6,7 +6,7 @@ Held-out poses come from the pose sampler under its own seed (training draws fro
 pairs, evaluation from ``EVALUATION_SEED``), each with a random β and global rotation. Two inputs:
 clean joints, and joints with 5 mm Gaussian noise per coordinate. Metrics per method:
 
-- ``rotation_deg``: mean angle between predicted and true global rotations over the 21 bones;
+- ``rotation_deg``: mean angle between predicted and true global rotations over all 21 (wrist + 20 bones);
 - ``fk_mm``: mean joint distance after FK of the predicted and of the true rotations on the default
   hand (β = 0, wrist at the origin), in millimetres;
 - ``twist_deg``: mean |twist| about each bone of the error rotation, over the 15 finger bones.

@@ -88,7 +88,7 @@ def read_metadata(path: Path) -> dict[str, str]:
     return {prop.key: prop.value for prop in onnx.load(path, load_external_data=False).metadata_props}
 
 
-def provenance(data: Mapping[str, Any], config: Mapping[str, Any], metrics: Mapping[str, float]) -> dict[str, str]:
+def provenance(data: Mapping[str, Any], config: Mapping[str, Any], metrics: Mapping[str, Any]) -> dict[str, str]:
     """The provenance fields (``model_contract.PROVENANCE_FIELDS``) for a model trained from this checkout."""
     return {
         "training_commit": _git_commit(),

@@ -1,6 +1,7 @@
 """Export a checkpoint (or an untrained DetNet) to ONNX with its contract in the metadata.
 
-    python -m training.export_model iknet --checkpoint RUN/checkpoint.pt --out assets/models/iknet.onnx
+    python -m training.export_model iknet --checkpoint RUN/checkpoint.pt --out assets/models/iknet.onnx \
+        [--evaluation evaluation.json]
     python -m training.export_model detnet --untrained --variant lite --out assets/models/detnet.onnx
 
 The contract fields come from ``addon.core.model_contract``; provenance (commit, data, configs,
@@ -10,6 +11,7 @@ final training losses) from the checkpoint.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,16 +29,25 @@ from .models.iknet import INPUT_ROWS, IKNet, IKNetConfig
 log = logging.getLogger(__name__)
 
 
-def export_iknet(checkpoint_path: Path, out: Path) -> float:
-    """Export a trained IKNet checkpoint; returns the parity error."""
+def export_iknet(checkpoint_path: Path, out: Path, evaluation: dict | None = None) -> float:
+    """Export a trained IKNet checkpoint; returns the parity error.
+
+    ``evaluation`` (the JSON ``training.evaluate_iknet --json`` writes for these weights) puts the
+    held-out headline metrics beside the final training losses in the file's ``metrics``.
+    """
     checkpoint = load_checkpoint(checkpoint_path)
     model = IKNet(IKNetConfig(**checkpoint["model_config"]))
     model.load_state_dict(checkpoint["model"])
     example = torch.randn(4, INPUT_ROWS, 3, generator=torch.Generator().manual_seed(0))
-    metadata = {
-        **IKNET_CONTRACT,
-        **provenance(checkpoint["data"], _training_config(checkpoint), checkpoint["metrics"]),
-    }
+    metrics = {"training_losses": checkpoint["metrics"]}
+    if evaluation is not None:
+        metrics["held_out"] = {
+            f"{input_name}.{method}.{name}": values[name]
+            for input_name, methods in evaluation.items()
+            for method, values in methods.items()
+            for name in ("rotation_deg", "fk_mm", "twist_deg")
+        }
+    metadata = {**IKNET_CONTRACT, **provenance(checkpoint["data"], _training_config(checkpoint), metrics)}
     return export_onnx(model, example, out, "features", ["quat_global"], metadata)
 
 
@@ -93,12 +104,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--untrained", action="store_true", help="detnet only: export a randomly initialised model")
     parser.add_argument("--variant", default="lite", help="detnet only, with --untrained")
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--evaluation", type=Path, help="iknet only: evaluate_iknet --json output to embed")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     if args.model == "iknet":
         if args.checkpoint is None:
             parser.error("iknet needs --checkpoint")
-        error = export_iknet(args.checkpoint, args.out)
+        evaluation = json.loads(args.evaluation.read_text()) if args.evaluation else None
+        error = export_iknet(args.checkpoint, args.out, evaluation)
     else:
         if (args.checkpoint is None) != args.untrained:
             parser.error("detnet needs exactly one of --checkpoint and --untrained")

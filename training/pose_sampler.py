@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from addon.core import kinematics, rotations
+from addon.core import bone_space, kinematics, rotations
 from addon.core.hand_model import HandModel
 from addon.core.skeleton import ARTICULATED_JOINTS, ARTICULATED_TAIL, FINGERS, JOINTS
 
@@ -41,9 +41,6 @@ JOINT_LIMITS_DEG: dict[str, tuple[tuple[float, float], tuple[float, float], tupl
 
 SPREAD_SIGN: dict[str, float] = {"index": 1.0, "middle": 0.2, "ring": -0.8, "little": -1.4}
 """How a gesture's ``spread`` angle abducts each finger's MCP (fingers fan out from the middle one)."""
-
-THUMB_DORSAL_TILT_DEG = 50.0
-"""The thumb's nail faces sideways: its dorsal normal is the palm's turned this far about the thumb."""
 
 
 @dataclass(frozen=True)
@@ -232,19 +229,13 @@ def gesture_angles(gesture: Gesture, dip_coupling: float = 2.0 / 3.0) -> np.ndar
 def anatomical_axes(rest_joints: np.ndarray) -> np.ndarray:
     """``(15, 3, 3)`` unit flexion, abduction and twist axes of each posed joint, hand-model rest frame.
 
-    Twist is the rest direction ``d`` of the bone starting at the joint; abduction is the dorsal
-    normal ``n`` (+y for the fingers, tilted about the thumb for the thumb) made orthogonal to ``d``;
-    flexion is ``n × d``, so a positive flexion turns ``d`` towards −n, into the palm.
+    They are the hand rig's bone axes (``bone_space.bone_rest_axes``), so a sampled flexion is a turn about
+    each Blender bone's local X: twist is the rest direction ``d`` of the bone starting at the joint (local
+    Y), abduction the dorsal normal ``n`` made orthogonal to ``d`` (−local Z; tilted about the thumb), and
+    flexion ``n × d`` (local X), so a positive flexion turns ``d`` towards −n, into the palm.
     """
-    directions = kinematics.bone_directions(rest_joints)[ARTICULATED_TAIL[1:]]
-    dorsal = np.tile([0.0, 1.0, 0.0], (len(FINGER_JOINTS), 1))
-    thumb = np.array([JOINTS[joint].finger == "thumb" for joint in FINGER_JOINTS])
-    tilt = rotations.from_axis_angle(directions[thumb] * -np.radians(THUMB_DORSAL_TILT_DEG))
-    dorsal[thumb] = rotations.rotate(tilt, dorsal[thumb])
-    dorsal -= np.sum(dorsal * directions, axis=-1, keepdims=True) * directions
-    dorsal /= np.linalg.norm(dorsal, axis=-1, keepdims=True)
-    flexion = np.cross(dorsal, directions)
-    return np.stack((flexion, dorsal, directions), axis=1)
+    axes = bone_space.bone_rest_axes(rest_joints, "right")[1:]
+    return np.stack((axes[..., 0], -axes[..., 2], axes[..., 1]), axis=1)
 
 
 def random_rotations(generator: np.random.Generator, count: int) -> np.ndarray:

@@ -3,7 +3,7 @@
 ``run_capture(settings)`` is the single worker behind the command line, the tests and Blender's operator.
 It keeps no global state: the caller passes ``report(level, message)`` for warnings, ``progress(done,
 total)`` and ``should_cancel()`` (checked between frames), and gets a ``CaptureResult`` back; the files it
-writes (``settings.output``, ``settings.overlay``) appear complete or not at all.
+writes (``settings.output`` when it is ``.npz``, ``settings.overlay``) appear complete or not at all.
 
 Per sequence:
 
@@ -56,7 +56,9 @@ class CaptureSettings:
 
     Attributes:
         input: a video file, an image file or a folder of images.
-        output: where to save the ``.npz`` result (``None``: only return it).
+        output: where to save the result (``None``: only return it). ``run_capture`` writes ``.npz`` itself;
+            ``.blend``/``.fbx``/``.bvh`` are accepted for callers with Blender, which write them from the returned
+            result with ``addon.blender.output.save_capture_output`` (as the command line does).
         overlay: where to write a preview video with the skeleton drawn (``None``: none).
         hand: ``"right"``, ``"left"`` or ``"auto"`` (decided once per sequence from DetNet's confidence).
         box: ``(x, y, w, h)`` original-frame pixels around the hand in the first frame (``None``: search).
@@ -106,14 +108,8 @@ class CaptureSettings:
         if self.threads < 0 or self.batch_size < 1 or self.auto_hand_frames < 1:
             raise CaptureSettingsError("threads must be ≥ 0, batch_size and auto_hand_frames ≥ 1")
         if self.output is not None:
-            suffix = Path(self.output).suffix.lower()
-            if suffix in BLENDER_FORMATS:
-                raise CaptureSettingsError(
-                    f"{self.output}: writing {suffix} needs Blender and comes with the Blender integration; "
-                    "write .npz for now"
-                )
-            if suffix != ".npz":
-                raise CaptureSettingsError(f"{self.output}: results are written as .npz")
+            if Path(self.output).suffix.lower() not in (".npz", *BLENDER_FORMATS):
+                raise CaptureSettingsError(f"{self.output}: results are written as .npz, .blend, .fbx or .bvh")
             if not Path(self.output).parent.is_dir():
                 raise CaptureSettingsError(f"{self.output}: folder {Path(self.output).parent} does not exist")
         if self.overlay is not None:
@@ -228,7 +224,7 @@ def run_capture(
         with times.stage("overlay"):
             replay = open_frame_source(settings.input, settings.frame_range, settings.fps, report=_quiet)
             write_overlay(replay.frames(), result, settings.overlay, should_cancel)
-    if settings.output is not None:
+    if settings.output is not None and Path(settings.output).suffix.lower() == ".npz":
         with times.stage("save"):
             result.save(settings.output)
     return result

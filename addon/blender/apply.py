@@ -1,0 +1,151 @@
+"""Put a capture into a scene: a new rig (or the user's), a new Action, a matching frame range and rate.
+
+All or nothing: when any step fails, every datablock the call created is removed and what it changed (the
+target's animation assignment and rotation modes, the scene's frame range, rate, resolution and camera) is set
+back, so the user's scene, objects, actions and keys are as before; the error goes on to the caller.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import bpy
+
+from ..core.capture_result import CaptureResult
+from ..core.hand_model import HandModel, default_hand_model
+from ..core.skeleton import blender_bone_names
+from ..inference.placement import focal_from_fov
+from .keyframes import capture_frames, write_capture_action
+from .rig import build_hand_rig
+
+log = logging.getLogger(__name__)
+
+_DATA_KINDS: tuple[str, ...] = ("objects", "meshes", "armatures", "cameras", "actions", "collections")
+"""The ``bpy.data`` collections ``apply_capture`` may add to, in the order their new members are removed."""
+
+
+def capture_name(result: CaptureResult) -> str:
+    """The name a capture's collection and Action take: the source file's stem, or ``HandCapture``."""
+    return Path(result.source).stem or "HandCapture"
+
+
+def apply_capture(
+    scene: bpy.types.Scene,
+    result: CaptureResult,
+    target: bpy.types.Object | None = None,
+    hand_model: HandModel | None = None,
+    frame_offset: int = 1,
+    root_motion: bool = False,
+    action_name: str | None = None,
+    focal: float | None = None,
+) -> bpy.types.Object:
+    """Animate a hand rig with ``result`` in ``scene``.
+
+    Args:
+        scene: the scene to add to; its view layer must be the context's (edit mode builds the bones).
+        result: the capture.
+        target: a rig with the capture's 16 bones (one ``build_hand_rig`` made); ``None`` builds one at the
+            capture's β into a new collection named after the source.
+        hand_model: the model the new rig is built from (the bundled one by default).
+        frame_offset: the Blender frame of the capture's first entry.
+        root_motion: key the wrist position from ``root_cam`` and add a camera, parented to the rig, that sees
+            the rig as the capture's camera did (scene resolution set to the capture's image size).
+        action_name: the new Action's name (the source's stem by default).
+        focal: the capture camera's focal length in pixels for that camera (default: the pipeline's 60° view).
+
+    Returns:
+        The animated rig.
+    """
+    name = capture_name(result)
+    undo = _Undo.record(scene, target)
+    try:
+        if target is None:
+            collection = bpy.data.collections.new(name)
+            scene.collection.children.link(collection)
+            model = hand_model or default_hand_model()
+            target = build_hand_rig(collection, model, result.beta, result.hand, name=f"{name}_rig")
+        write_capture_action(target, result, action_name or name, frame_offset, root_motion)
+        if root_motion:
+            _add_camera(scene, target, result, focal)
+        frames = capture_frames(result, frame_offset)
+        scene.frame_start, scene.frame_end = int(frames[0]), int(frames[-1])
+        scene.render.fps = max(1, round(result.fps))
+        scene.render.fps_base = scene.render.fps / result.fps
+    except BaseException:
+        undo.restore()
+        raise
+    log.info("%s: %d frames on %s (%s hand)", name, result.num_frames, target.name, result.hand)
+    return target
+
+
+def _add_camera(scene: bpy.types.Scene, rig: bpy.types.Object, result: CaptureResult, focal: float | None) -> None:
+    """The capture's camera: at the rig's origin with the rig's axes, since armature space is that camera's frame
+    in a Blender camera's own axes (looking down −Z, +Y up)."""
+    camera = bpy.data.cameras.new(f"{rig.name}_camera")
+    camera.sensor_fit = "AUTO"  # the angle spans the longer side of the render, as ``focal_from_fov``'s does
+    camera.angle = 2.0 * math.atan(0.5 * max(result.image_size) / (focal or focal_from_fov(result.image_size)))
+    camera.clip_start = 0.01
+    camera_object = bpy.data.objects.new(camera.name, camera)
+    for collection in rig.users_collection:
+        collection.objects.link(camera_object)
+    camera_object.parent = rig
+    if scene.camera is None:
+        scene.camera = camera_object
+    scene.render.resolution_x, scene.render.resolution_y = result.image_size
+
+
+@dataclass
+class _Undo:
+    """What ``apply_capture`` may change, recorded before it starts, and how to set it back."""
+
+    target: bpy.types.Object | None
+    existing: dict[str, set[int]]
+    settings: list[tuple[bpy.types.bpy_struct, str, object]]
+    animation: tuple[bpy.types.Action | None, bpy.types.ActionSlot | None] | None = None
+    fake_users: dict[int, bool] = field(default_factory=dict)
+
+    @classmethod
+    def record(cls, scene: bpy.types.Scene, target: bpy.types.Object | None) -> _Undo:
+        render = scene.render
+        fields = [(scene, "frame_start"), (scene, "frame_end"), (scene, "camera")]
+        fields += [(render, name) for name in ("fps", "fps_base", "resolution_x", "resolution_y")]
+        undo = cls(
+            target=target,
+            existing={kind: {item.session_uid for item in getattr(bpy.data, kind)} for kind in _DATA_KINDS},
+            settings=[(owner, name, getattr(owner, name)) for owner, name in fields],
+            fake_users={action.session_uid: action.use_fake_user for action in bpy.data.actions},
+        )
+        if target is not None:
+            animation = target.animation_data
+            undo.animation = None if animation is None else (animation.action, animation.action_slot)
+            if target.pose is not None:
+                names = {bone for hand in ("right", "left") for bone in blender_bone_names(hand)}
+                bones = [bone for bone in target.pose.bones if bone.name in names]
+                undo.settings += [(bone, "rotation_mode", bone.rotation_mode) for bone in bones]
+        return undo
+
+    def restore(self) -> None:
+        if self.target is not None:
+            if self.animation is None:
+                self.target.animation_data_clear()
+            else:
+                action, slot = self.animation
+                self.target.animation_data.action = action
+                if action is not None:
+                    self.target.animation_data.action_slot = slot
+        for action in bpy.data.actions:
+            if action.session_uid in self.fake_users:
+                action.use_fake_user = self.fake_users[action.session_uid]
+        for owner, name, value in self.settings:
+            setattr(owner, name, value)
+        created = [
+            item
+            for kind in _DATA_KINDS
+            for item in getattr(bpy.data, kind)
+            if item.session_uid not in self.existing[kind]
+        ]
+        bpy.data.batch_remove(created)
+        log.debug("rolled back %d new datablocks", len(created))

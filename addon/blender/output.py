@@ -1,0 +1,189 @@
+"""Headless Blender output of a capture: ``.blend``, ``.fbx`` or ``.bvh``, from the ``bpy`` module or a Blender binary.
+
+``save_capture_output`` starts from an empty factory scene, builds the rig, writes the Action
+(``apply.apply_capture``) and saves or exports; it is for headless use (the command line, ``blender -b``),
+since it discards whatever the session held. Every file appears complete or not at all: it is written under
+a temporary name in the target folder and renamed over the target.
+
+From the ``bpy`` module (``bash scripts/setup.sh blender``)::
+
+    python -m addon.blender.output capture.npz out.fbx [--root-motion] [--frame-offset 1] [--hand-model M.npz]
+
+From a Blender binary (4.4+), with the checkout on ``sys.path`` (Blender ignores ``PYTHONPATH`` unless started
+with ``--python-use-system-env``)::
+
+    blender -b --python-exit-code 1 --python-expr "import sys; sys.path.insert(0, '/path/to/handmocap'); \\
+        from addon.blender.output import main; sys.exit(main())" -- capture.npz out.fbx
+
+``handmocap capture VIDEO -o out.blend|out.fbx|out.bvh`` captures and calls ``save_capture_output`` in one go.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+
+import bpy
+
+from ..core.capture_result import CaptureResult
+from ..core.errors import HandMocapError
+from ..core.hand_model import HandModel
+from .apply import apply_capture
+
+log = logging.getLogger(__name__)
+
+FORMATS: tuple[str, ...] = (".blend", ".fbx", ".bvh")
+
+
+class OutputError(HandMocapError, ValueError):
+    """A Blender output cannot be written: unknown suffix, missing folder, or an exporter that failed."""
+
+
+def save_capture_output(
+    result: CaptureResult,
+    path: str | os.PathLike,
+    hand_model: HandModel | None = None,
+    frame_offset: int = 1,
+    root_motion: bool = False,
+    focal: float | None = None,
+) -> Path:
+    """Build a rig for ``result`` in a fresh empty scene and write it, animated, to ``path``.
+
+    Args:
+        result: the capture.
+        path: ``.blend`` (the whole scene: rig, mesh, Action, camera with root motion), ``.fbx`` (armature and
+            mesh with shape keys, the animation baked per frame) or ``.bvh`` (the armature's animation).
+        hand_model: the model the rig is built from (the bundled one by default).
+        frame_offset, root_motion, focal: as for ``apply.apply_capture``.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in FORMATS:
+        raise OutputError(f"{path}: Blender output is one of {', '.join(FORMATS)}")
+    if not path.parent.is_dir():
+        raise OutputError(f"{path}: folder {path.parent} does not exist")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    rig = apply_capture(bpy.context.scene, result, None, hand_model, frame_offset, root_motion, focal=focal)
+    writer = {".blend": write_blend, ".fbx": export_fbx, ".bvh": export_bvh}[suffix]
+    with _replacing(path) as temporary:
+        writer(rig, temporary)
+    log.info("wrote %s (%d frames, %s hand)", path, result.num_frames, result.hand)
+    return path
+
+
+def write_blend(rig: bpy.types.Object, path: Path) -> None:
+    """Save the open file's data as ``path`` (a copy: the session keeps its own file name)."""
+    _run(path, bpy.ops.wm.save_as_mainfile, filepath=str(path), check_existing=False, copy=True)
+
+
+def export_fbx(rig: bpy.types.Object, path: Path) -> None:
+    """Export ``rig`` and its meshes (shape keys kept, so modifiers are not applied), the active Action baked on
+    every frame of the scene's range."""
+    with _selected(rig, [child for child in rig.children if child.type == "MESH"]):
+        _run(
+            path,
+            bpy.ops.export_scene.fbx,
+            filepath=str(path),
+            check_existing=False,
+            use_selection=True,
+            object_types={"ARMATURE", "MESH"},
+            use_mesh_modifiers=False,
+            mesh_smooth_type="FACE",
+            add_leaf_bones=False,
+            bake_anim=True,
+            bake_anim_use_all_actions=False,
+            bake_anim_use_nla_strips=False,
+            bake_anim_force_startend_keying=True,
+            bake_anim_simplify_factor=0.0,
+        )
+
+
+def export_bvh(rig: bpy.types.Object, path: Path) -> None:
+    """Export ``rig``'s animation over the scene's range: armature axes (x right, y up, metres), with position
+    channels on the hand bone only."""
+    scene = bpy.context.scene
+    with _selected(rig, []):
+        _run(
+            path,
+            bpy.ops.export_anim.bvh,
+            filepath=str(path),
+            check_existing=False,
+            frame_start=scene.frame_start,
+            frame_end=scene.frame_end,
+            root_transform_only=True,
+        )
+
+
+def _run(path: Path, operator: Callable[..., set[str]], **options: object) -> None:
+    """Call an export operator and turn its failure (a return value, or an exception) into ``OutputError``."""
+    try:
+        outcome = operator(**options)
+    except RuntimeError as error:
+        raise OutputError(f"{path.name}: Blender could not write it ({error})") from None
+    if outcome != {"FINISHED"} or not path.is_file():
+        raise OutputError(f"{path.name}: Blender's exporter returned {sorted(outcome)} and wrote nothing")
+
+
+@contextlib.contextmanager
+def _selected(active: bpy.types.Object, others: list[bpy.types.Object]) -> Iterator[None]:
+    """Select exactly ``active`` and ``others`` (``active`` active) for an operator, then restore the selection."""
+    view_layer = bpy.context.view_layer
+    previous_active = view_layer.objects.active
+    previous = [obj for obj in view_layer.objects if obj.select_get()]
+    for obj in previous:
+        obj.select_set(False)
+    for obj in (active, *others):
+        obj.select_set(True)
+    view_layer.objects.active = active
+    try:
+        yield
+    finally:
+        for obj in (active, *others):
+            obj.select_set(False)
+        for obj in previous:
+            obj.select_set(True)
+        view_layer.objects.active = previous_active
+
+
+@contextlib.contextmanager
+def _replacing(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` with the same name; renamed over ``path`` when the block succeeds."""
+    with tempfile.TemporaryDirectory(dir=path.parent, prefix=f".{path.stem}.") as folder:
+        temporary = Path(folder) / path.name
+        yield temporary
+        os.replace(temporary, path)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``CAPTURE.npz OUT.blend|OUT.fbx|OUT.bvh [options]``; inside Blender, the arguments after ``--``."""
+    if argv is None:
+        argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else sys.argv[1:]
+    parser = argparse.ArgumentParser(prog="addon.blender.output", description="Write a capture .npz as Blender output.")
+    parser.add_argument("capture", type=Path, help="a CaptureResult .npz (handmocap capture -o take.npz)")
+    parser.add_argument("output", type=Path, help="the file to write: .blend, .fbx or .bvh")
+    parser.add_argument("--hand-model", type=Path, help="a hand model .npz or MANO .pkl instead of the bundled one")
+    parser.add_argument("--frame-offset", type=int, default=1, help="Blender frame of the first capture frame")
+    parser.add_argument("--root-motion", action="store_true", help="key the wrist position from root_cam")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
+    try:
+        result = CaptureResult.load(args.capture)
+        model = HandModel.load(args.hand_model) if args.hand_model else None
+        save_capture_output(result, args.output, model, args.frame_offset, args.root_motion)
+    except HandMocapError as error:
+        log.error("%s", error)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
