@@ -1,10 +1,17 @@
 #!/usr/bin/env bash
-# Create (or reuse) the virtual environment .venv inside the checkout and install handmocap into it.
-#   scripts/setup.sh            the command line and its runtime dependencies
+# Create (or reuse) a virtual environment inside the checkout and install handmocap into it.
+#   scripts/setup.sh            the command line and its runtime dependencies, in .venv
 #   scripts/setup.sh test       + what the test command needs (pytest, scipy, ruff)
 # Extras are those of pyproject.toml; several may be given: scripts/setup.sh test training
+# Two variables select a second environment, e.g. the Blender 4.5 LTS one of scripts/test.sh:
+#   VENV=.venv-bpy45 REQUIREMENTS="bpy==4.5.*" scripts/setup.sh test inference
+#   VENV          the environment's folder, relative to the checkout (default .venv)
+#   REQUIREMENTS  extra requirement specifiers, space-separated, installed in the same pip call
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+venv="${VENV:-.venv}"
+read -r -a requirements <<<"${REQUIREMENTS:-}"
 
 python_bin="${PYTHON:-}"
 if [ -z "$python_bin" ]; then
@@ -17,11 +24,11 @@ if ! "$python_bin" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' 2>
   exit 1
 fi
 
-if [ ! -x .venv/bin/python ]; then
-  "$python_bin" -m venv .venv
+if [ ! -x "$venv/bin/python" ]; then
+  "$python_bin" -m venv "$venv"
 fi
 
 extras=$(IFS=,; echo "$*")
 target="."
 [ -n "$extras" ] && target=".[$extras]"
-.venv/bin/python -m pip install --quiet --disable-pip-version-check -e "$target"
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$target" "${requirements[@]}"

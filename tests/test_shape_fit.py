@@ -53,3 +53,10 @@ def test_sequence_fit_ignores_unconfident_outliers(model):
     unweighted = sequence_bone_ratios(joints)
     mean = bone_length_ratios(joints).mean(axis=0)
     assert np.abs(unweighted - target).max() < np.abs(mean - target).max()
+
+
+def test_implausible_ratios_give_a_bounded_shape(model):
+    # Fingers three times too long for any hand in the shape space.
+    target = bone_length_ratios(model.joint_template) * 3.0
+    beta = fit_shape(model, target, ShapeFitSettings(beta_limit=3.0))
+    assert np.all(np.abs(beta) <= 3.0) and np.isclose(np.abs(beta).max(), 3.0)

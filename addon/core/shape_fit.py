@@ -34,12 +34,15 @@ class ShapeFitSettings:
         min_confidence: a bone's ratio is taken from frames where both its joints reach this confidence.
         iterations: most Levenberg–Marquardt steps.
         tolerance: stop once an accepted step changes β by less than this (β is in standard deviations).
+        beta_limit: |β| bound. β is standardised, so real hands sit within about ±3; joints that fit
+            beyond it (an untrained or confused DetNet) get the nearest plausible hand instead.
     """
 
     regularization: float = 1e-6
     min_confidence: float = 0.3
     iterations: int = 15
     tolerance: float = 1e-6
+    beta_limit: float = 3.0
 
 
 def bone_length_ratios(joints: np.ndarray) -> np.ndarray:
@@ -91,7 +94,8 @@ def fit_shape(model: HandModel, target_ratios: np.ndarray, settings: ShapeFitSet
     """β minimising the paper's energy for ``(19,)`` target bone ratios (see ``bone_length_ratios``).
 
     Returns:
-        ``(S,)`` shape parameters (standardised: β ~ N(0, I) spans the model's shape space).
+        ``(S,)`` shape parameters (standardised: β ~ N(0, I) spans the model's shape space), each within
+        ``±settings.beta_limit``: every step is projected onto that box.
     """
     settings = settings or ShapeFitSettings()
     template = bone_vectors(model.joint_template)
@@ -106,11 +110,12 @@ def fit_shape(model: HandModel, target_ratios: np.ndarray, settings: ShapeFitSet
         hessian = jacobian.T @ jacobian + regularization * np.eye(beta.size)
         gradient = jacobian.T @ residual + regularization * beta
         step = np.linalg.solve(hessian + damping * np.diag(np.diag(hessian)), -gradient)
-        candidate = beta + step
+        candidate = np.clip(beta + step, -settings.beta_limit, settings.beta_limit)
         candidate_energy = _energy(template, directions, candidate, target_ratios, regularization)
         if candidate_energy < energy:
+            change = np.linalg.norm(candidate - beta)
             beta, energy, damping = candidate, candidate_energy, damping * 0.3
-            if np.linalg.norm(step) < settings.tolerance:
+            if change < settings.tolerance:
                 break
         else:
             damping *= 10.0

@@ -1,0 +1,216 @@
+"""The operators: Capture (footage → a new action on a new or existing rig) and Build Rig.
+
+Both are thin: Capture hands a frozen ``CaptureSettings`` to a ``worker.CaptureJob`` and, back on the main thread,
+gives the job's result to ``blender.apply.apply_capture``; Build Rig calls ``blender.rig.build_hand_rig``. Errors a
+user can act on become ``self.report({'ERROR'}, ...)`` and ``{'CANCELLED'}``. A capture that is cancelled or
+fails leaves the scene as it was: nothing touches Blender data before the capture succeeded, and
+``apply_capture`` removes what it created when it fails.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import bpy
+import numpy as np
+
+from ..blender.apply import apply_capture
+from ..blender.rig import build_hand_rig
+from ..core.hand_model import HandModel, default_hand_model
+from ..inference.pipeline import CaptureSettings
+from ..inference.report import CaptureCancelledError
+from . import preferences
+from .worker import USER_ERRORS, CaptureJob
+
+log = logging.getLogger(__name__)
+
+TIMER_SECONDS = 0.1
+"""How often the modal capture looks at its worker thread."""
+
+NAVIGATION_EVENTS = frozenset(
+    {"MIDDLEMOUSE", "WHEELUPMOUSE", "WHEELDOWNMOUSE", "TRACKPADPAN", "TRACKPADZOOM", "MOUSEMOVE", "INBETWEEN_MOUSEMOVE"}
+)
+"""Events a running capture lets through, so the view can be moved; every other one (but Esc) is held back,
+so that the scene cannot change under the capture."""
+
+
+def _object_mode_problem(context: bpy.types.Context) -> str:
+    return "" if context.mode == "OBJECT" else "Switch to Object Mode first"
+
+
+def _select(context: bpy.types.Context, rig: bpy.types.Object) -> None:
+    """Make ``rig`` the only selected object and the active one, where the view layer holds it."""
+    if rig.name not in context.view_layer.objects:
+        return
+    for obj in context.selected_objects:
+        obj.select_set(False)
+    rig.select_set(True)
+    context.view_layer.objects.active = rig
+
+
+class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class naming)
+    """Capture the hand in the footage into a new action, on a new hand rig or on the chosen one"""
+
+    bl_idname = "handmocap.capture"
+    bl_label = "Capture"
+    bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012  (a class attribute Blender reads)
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        settings = context.scene.handmocap
+        problem = _object_mode_problem(context) or settings.source_problem()
+        if not problem and settings.target == "EXISTING" and settings.target_rig is None:
+            problem = "Choose the armature that gets the new action"
+        if problem:
+            cls.poll_message_set(problem)
+        return not problem
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        """The whole capture in this call: scripts, and Blender without a window (``bpy.app.background``), which
+        runs ``execute()`` even for ``'INVOKE_DEFAULT'`` (there is no event to invoke with, and timers never fire).
+        """
+        job = self._new_job(context)
+        if job is None:
+            return {"CANCELLED"}
+        job.run()
+        return self._finish(context, job)
+
+    def invoke(self, context: bpy.types.Context, _event: bpy.types.Event) -> set[str]:
+        """With a window: the capture runs in a thread while a timer updates the progress bar; Esc cancels."""
+        job = self._new_job(context)
+        if job is None:
+            return {"CANCELLED"}
+        window_manager = context.window_manager
+        self._job = job
+        self._workspace = context.workspace
+        self._timer = window_manager.event_timer_add(TIMER_SECONDS, window=context.window)
+        window_manager.progress_begin(0.0, 1.0)
+        window_manager.modal_handler_add(self)
+        job.start()
+        self._show_progress(context)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        job = self._job
+        if event.type == "ESC" and event.value == "PRESS":
+            job.cancel()
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"} if event.type in NAVIGATION_EVENTS else {"RUNNING_MODAL"}
+        for level, message in job.messages():
+            self.report({level}, message)
+        if job.running:
+            self._show_progress(context)
+            return {"RUNNING_MODAL"}
+        self._end_modal(context)
+        return self._finish(context, job)
+
+    def cancel(self, context: bpy.types.Context) -> None:
+        """Blender ends the modal capture (a file is loaded, the window closes): stop the thread, keep nothing."""
+        self._job.cancel()
+        self._job.wait()
+        self._end_modal(context)
+
+    def _new_job(self, context: bpy.types.Context) -> CaptureJob | None:
+        """A job for the scene's settings, or ``None`` after reporting why the settings are unusable."""
+        scene = context.scene
+        settings = scene.handmocap
+        try:
+            options = preferences.model_options(context)
+            capture_settings = CaptureSettings(
+                input=settings.source_path(),
+                hand=settings.hand.lower(),
+                frame_range=settings.frame_range(),
+                fps=settings.source_fps(scene),
+                smooth=settings.smooth,
+                threads=options.threads,
+                provider=options.provider,
+                detnet=options.detnet,
+                iknet=options.iknet,
+                hand_model=options.hand_model,
+            )
+        except USER_ERRORS as error:
+            self.report({"ERROR"}, str(error))
+            return None
+        return CaptureJob(capture_settings)
+
+    def _show_progress(self, context: bpy.types.Context) -> None:
+        job = self._job
+        fraction = job.done / job.total if job.total else 0.0
+        context.window_manager.progress_update(min(fraction, 1.0))
+        frames = f"{job.done}/{job.total}" if job.total else f"{job.done}"
+        state = "cancelling" if job.should_cancel() else "Esc to cancel"
+        self._workspace.status_text_set(f"HandMocap: captured {frames} frames ({state})")
+
+    def _end_modal(self, context: bpy.types.Context) -> None:
+        window_manager = context.window_manager
+        window_manager.event_timer_remove(self._timer)
+        window_manager.progress_end()
+        self._workspace.status_text_set(None)
+
+    def _finish(self, context: bpy.types.Context, job: CaptureJob) -> set[str]:
+        """Report the job's messages and outcome; on success, write the animation (main thread only)."""
+        for level, message in job.messages():
+            self.report({level}, message)
+        if isinstance(job.error, CaptureCancelledError):
+            self.report({"WARNING"}, "Capture cancelled; the scene is unchanged")
+            return {"CANCELLED"}
+        if isinstance(job.error, USER_ERRORS):
+            self.report({"ERROR"}, str(job.error))
+            return {"CANCELLED"}
+        if job.error is not None:
+            raise job.error
+        settings = context.scene.handmocap
+        try:
+            rig = apply_capture(
+                context.scene,
+                job.result,
+                target=settings.target_object(),
+                hand_model=job.hand_model,
+                frame_offset=settings.frame_offset,
+                root_motion=settings.root_motion,
+            )
+        except USER_ERRORS as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        _select(context, rig)
+        action = rig.animation_data.action
+        self.report({"INFO"}, f"Captured {job.result.num_frames} frames into action {action.name!r} on {rig.name}")
+        log.info("captured %s into %s on %s", job.settings.input, action.name, rig.name)
+        return {"FINISHED"}
+
+
+class HANDMOCAP_OT_build_rig(bpy.types.Operator):  # noqa: N801  (Blender's class naming)
+    """Build an unanimated hand rig (armature, skinned mesh, shape keys) at the average hand shape"""
+
+    bl_idname = "handmocap.build_rig"
+    bl_label = "Build Rig"
+    bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012  (a class attribute Blender reads)
+
+    hand: bpy.props.EnumProperty(
+        name="Hand",
+        items=(("RIGHT", "Right", "A right hand"), ("LEFT", "Left", "A left hand (the mirrored right one)")),
+        default="RIGHT",
+    )
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        problem = _object_mode_problem(context)
+        if not problem and context.collection is None:
+            problem = "There is no active collection to add the rig to"
+        if problem:
+            cls.poll_message_set(problem)
+        return not problem
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        hand = self.hand.lower()
+        try:
+            options = preferences.model_options(context)
+            model = HandModel.load(options.hand_model) if options.hand_model else default_hand_model()
+            name = f"HandRig.{hand[0].upper()}"
+            rig = build_hand_rig(context.collection, model, np.zeros(model.num_betas), hand, name)
+        except USER_ERRORS as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        _select(context, rig)
+        self.report({"INFO"}, f"Built {rig.name} ({hand} hand, {model.source})")
+        return {"FINISHED"}

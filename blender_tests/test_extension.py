@@ -1,0 +1,450 @@
+"""The extension shell: registration, poll messages, the operators on real footage, the capture worker's thread,
+and the built linux-x64 zip installed into a clean user folder, enabled and run.
+
+Captures use the shipped (possibly untrained) models on short synthetic clips: these tests check where the
+animation goes and that failures leave nothing behind, not DetNet's accuracy.
+"""
+
+import shutil
+import subprocess
+import sys
+import types
+import zipfile
+from pathlib import Path
+
+import addon_utils
+import bpy
+import numpy as np
+import pytest
+from bpy_extras import anim_utils
+
+import addon
+import addon.ui
+import build_addon
+from addon.core.skeleton import blender_bone_names
+from addon.inference.pipeline import CaptureSettings
+from addon.inference.report import CaptureCancelledError
+from addon.ui import operators, panels, worker
+from tests.media import synthetic_frames, write_image_folder, write_video
+
+CLASS_NAMES = (
+    "HandMocapPreferences",
+    "HANDMOCAP_PG_settings",
+    "HANDMOCAP_OT_capture",
+    "HANDMOCAP_OT_build_rig",
+    "VIEW3D_PT_handmocap_capture",
+    "VIEW3D_PT_handmocap_rig",
+)
+INSTALLED = "bl_ext.user_default.handmocap"
+FRAMES = 5
+
+
+def registered_classes(package="addon"):
+    """Names of the extension's classes (those of ``package``'s ``ui``) that Blender has registered."""
+    return {cls.__name__ for cls in sys.modules[f"{package}.ui"].classes if cls.is_registered}
+
+
+def has_scene_settings():
+    return "handmocap" in bpy.types.Scene.bl_rna.properties
+
+
+@pytest.fixture
+def registered():
+    """The checkout's ``addon`` package registered directly, as Blender would on enabling it."""
+    addon.register()
+    yield bpy.context.scene.handmocap
+    addon.unregister()
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    return write_video(tmp_path_factory.mktemp("footage") / "wave.mp4", synthetic_frames(FRAMES), fps=25.0)
+
+
+def fcurve_keys(action):
+    """``{(slot, data_path, index): [(frame, value), ...]}`` of every F-curve of ``action``."""
+    keys = {}
+    for slot in action.slots:
+        channelbag = anim_utils.action_get_channelbag_for_slot(action, slot)
+        for fcurve in channelbag.fcurves if channelbag else ():
+            co = np.empty(2 * len(fcurve.keyframe_points), dtype=np.float32)
+            fcurve.keyframe_points.foreach_get("co", co)
+            keys[slot.identifier, fcurve.data_path, fcurve.array_index] = co.reshape(-1, 2).tolist()
+    return keys
+
+
+def scene_state():
+    """What a failed or cancelled capture must leave as it was."""
+    scene = bpy.context.scene
+    return {
+        "objects": sorted((obj.name, obj.type) for obj in bpy.data.objects),
+        "collections": sorted(collection.name for collection in bpy.data.collections),
+        "armatures": sorted(armature.name for armature in bpy.data.armatures),
+        "actions": {action.name: fcurve_keys(action) for action in bpy.data.actions},
+        "assigned": {obj.name: obj.animation_data.action.name for obj in bpy.data.objects if obj.animation_data},
+        "scene": (scene.frame_start, scene.frame_end, scene.render.fps, scene.render.fps_base),
+    }
+
+
+def user_animation():
+    """An object with keys of the user's own, so that "unchanged" has something to compare."""
+    cube = bpy.data.objects.new("Cube", None)
+    bpy.context.scene.collection.objects.link(cube)
+    for frame, x in ((1, 0.0), (12, 2.5)):
+        cube.location.x = x
+        cube.keyframe_insert("location", index=0, frame=frame)
+    return cube
+
+
+def reports_of(operator_call):
+    """Run an operator call and return ``(result, error text)``; Blender raises on an ERROR report."""
+    try:
+        return operator_call(), ""
+    except RuntimeError as error:
+        return {"CANCELLED"}, str(error)
+
+
+def assert_animated_rig(rig, frames, hand="right", first_frame=1):
+    assert rig.type == "ARMATURE"
+    action = rig.animation_data.action
+    keys = fcurve_keys(action)
+    rotations = {path: values for (_, path, _), values in keys.items() if path.endswith("rotation_quaternion")}
+    assert {path.split('"')[1] for path in rotations} == set(blender_bone_names(hand))
+    for values in rotations.values():
+        assert [frame for frame, _ in values] == list(range(first_frame, first_frame + frames))
+    return action
+
+
+def test_register_and_unregister_twice():
+    assert not registered_classes() and not has_scene_settings()
+    for _ in range(2):
+        addon.register()
+        assert registered_classes() == set(CLASS_NAMES) and has_scene_settings()
+        settings = bpy.context.scene.handmocap
+        defaults = (settings.source_type, settings.hand, settings.target, settings.frame_offset)
+        assert defaults == ("FILE", "RIGHT", "NEW", 1)
+        addon.unregister()
+        assert not registered_classes() and not has_scene_settings()
+
+
+def test_poll_messages_say_why_a_button_is_disabled(registered):
+    settings = registered
+    expectations = [
+        ("FILE", "Choose a video file"),
+        ("FOLDER", "Choose an image folder"),
+        ("CLIP", "Choose a Movie Clip"),
+    ]
+    for source_type, message in expectations:
+        settings.source_type = source_type
+        assert not bpy.ops.handmocap.capture.poll()
+        with pytest.raises(RuntimeError, match=message):
+            bpy.ops.handmocap.capture()
+    settings.source_type, settings.filepath, settings.target = "FILE", "//take.mp4", "EXISTING"
+    with pytest.raises(RuntimeError, match="Choose the armature"):
+        bpy.ops.handmocap.capture()
+    settings.target = "NEW"
+    assert bpy.ops.handmocap.capture.poll()
+
+    mesh = bpy.data.objects.new("mesh", bpy.data.meshes.new("mesh"))
+    bpy.context.scene.collection.objects.link(mesh)
+    bpy.context.view_layer.objects.active = mesh
+    bpy.ops.object.mode_set(mode="EDIT")
+    for operator in (bpy.ops.handmocap.capture, bpy.ops.handmocap.build_rig):
+        with pytest.raises(RuntimeError, match="Switch to Object Mode"):
+            operator()
+
+
+def test_build_rig_makes_an_unanimated_rig_of_the_chosen_hand(registered):
+    assert bpy.ops.handmocap.build_rig(hand="LEFT") == {"FINISHED"}
+    rig = bpy.context.view_layer.objects.active
+    assert rig.name == "HandRig.L" and rig.type == "ARMATURE" and rig.select_get()
+    assert [bone.name for bone in rig.data.bones] == list(blender_bone_names("left"))
+    assert rig.animation_data is None and not bpy.data.actions
+
+
+def test_capture_builds_and_animates_a_new_rig_and_keeps_the_users_keys(registered, clip):
+    settings = registered
+    settings.filepath, settings.hand = str(clip), "LEFT"
+    cube = user_animation()
+    cube_keys = fcurve_keys(cube.animation_data.action)
+
+    # As the panel's button calls it; without a window Blender runs execute(), which does the whole capture.
+    assert bpy.ops.handmocap.capture("INVOKE_DEFAULT") == {"FINISHED"}
+    rig = bpy.context.view_layer.objects.active
+    assert rig.select_get() and rig.name == "wave_rig" and rig.users_collection[0].name == "wave"
+    assert assert_animated_rig(rig, FRAMES, hand="left").name == "wave"
+    assert fcurve_keys(cube.animation_data.action) == cube_keys
+
+
+@pytest.mark.parametrize("source_type", ["FILE", "FOLDER", "CLIP"])
+def test_capture_reads_each_kind_of_source_onto_an_existing_rig(registered, clip, tmp_path, source_type):
+    settings = registered
+    settings.source_type = source_type
+    if source_type == "FILE":
+        settings.filepath = str(clip)
+    elif source_type == "FOLDER":
+        settings.directory = str(write_image_folder(tmp_path / "frames", synthetic_frames(FRAMES)))
+    else:
+        settings.clip = bpy.data.movieclips.load(str(clip))
+    settings.frame_start, settings.frame_end, settings.frame_offset = 1, FRAMES, 10
+    bpy.ops.handmocap.build_rig(hand="RIGHT")
+    rig = bpy.context.view_layer.objects.active
+    rig.animation_data_create().action = old = bpy.data.actions.new("Posed")
+    settings.target, settings.target_rig = "EXISTING", rig
+
+    assert bpy.ops.handmocap.capture() == {"FINISHED"}
+    assert bpy.context.view_layer.objects.active == rig
+    action = assert_animated_rig(rig, FRAMES - 1, first_frame=10)
+    assert action.name == ("frames" if source_type == "FOLDER" else "wave") and old.use_fake_user
+    assert sorted(obj.name for obj in bpy.data.objects if obj.type == "ARMATURE") == ["HandRig.R"]
+    scene = bpy.context.scene
+    assert (scene.frame_start, scene.frame_end) == (10, 10 + FRAMES - 2)
+    # An image folder plays at the scene's rate (24 fps in the factory scene); the video at its own 25.
+    expected_fps = 24.0 if source_type == "FOLDER" else 25.0
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(expected_fps)
+
+
+def test_a_cancelled_capture_leaves_the_scene_as_it_was(registered, clip, monkeypatch):
+    settings = registered
+    settings.filepath = str(clip)
+    user_animation()
+    before = scene_state()
+    checks = []
+
+    def cancel_after_two_frames(job):
+        checks.append(job.done)
+        return job.done >= 2
+
+    monkeypatch.setattr(worker.CaptureJob, "should_cancel", cancel_after_two_frames)
+    assert bpy.ops.handmocap.capture() == {"CANCELLED"}
+    assert max(checks) == 2 and scene_state() == before
+
+
+def test_a_failed_capture_leaves_the_scene_as_it_was(registered, clip, tmp_path):
+    settings = registered
+    user_animation()
+    before = scene_state()
+
+    settings.filepath = str(tmp_path / "missing.mp4")
+    result, error = reports_of(bpy.ops.handmocap.capture)
+    assert result == {"CANCELLED"} and "missing.mp4: no such file or folder" in error
+    assert scene_state() == before
+
+    # A target without the hand's bones fails when the keys are written, after the whole capture ran.
+    armature = bpy.data.objects.new("NotAHand", bpy.data.armatures.new("NotAHand"))
+    bpy.context.scene.collection.objects.link(armature)
+    before = scene_state()
+    settings.filepath, settings.target, settings.target_rig = str(clip), "EXISTING", armature
+    result, error = reports_of(bpy.ops.handmocap.capture)
+    assert result == {"CANCELLED"} and "NotAHand lacks the right-hand bones" in error
+    assert scene_state() == before
+
+
+def test_capture_job_runs_in_a_thread_and_stops_when_cancelled(clip):
+    finished = worker.CaptureJob(CaptureSettings(input=clip, threads=2))
+    finished.start()
+    finished.wait(timeout=120)
+    assert not finished.running and finished.error is None
+    assert finished.result.num_frames == FRAMES and (finished.done, finished.total) == (FRAMES, FRAMES)
+    assert finished.hand_model is not None
+
+    cancelled = worker.CaptureJob(CaptureSettings(input=clip, threads=2))
+    cancelled.cancel()
+    cancelled.start()
+    cancelled.wait(timeout=120)
+    assert isinstance(cancelled.error, CaptureCancelledError) and cancelled.result is None
+
+
+class OperatorProperties:
+    """What ``layout.operator`` returns: setting a property the operator lacks fails."""
+
+    def __init__(self, rna_type):
+        object.__setattr__(self, "rna_type", rna_type)
+
+    def __setattr__(self, name, value):
+        assert name in self.rna_type.properties, name
+        assert value in self.rna_type.properties[name].enum_items, value
+
+
+class RecordingLayout:
+    """A stand-in for ``UILayout`` that checks each drawn property exists and records what was drawn."""
+
+    def __init__(self, drawn):
+        self.drawn = drawn
+
+    def prop(self, data, name, **_options):
+        assert name in data.bl_rna.properties, name
+        self.drawn.append(name)
+
+    def template_ID(self, data, name, **_options):  # noqa: N802  (Blender's name)
+        self.prop(data, name)
+
+    def operator(self, idname, **_options):
+        module, name = idname.split(".")
+        self.drawn.append(idname)
+        return OperatorProperties(getattr(getattr(bpy.ops, module), name).get_rna_type())
+
+    def row(self, **_options):
+        return self
+
+    column = row
+
+
+def test_panels_draw_every_setting_of_each_source_and_target(registered):
+    settings = registered
+    drawn = []
+    for source_type, target in (("FILE", "NEW"), ("FOLDER", "EXISTING"), ("CLIP", "NEW")):
+        settings.source_type, settings.target = source_type, target
+        for panel in (panels.VIEW3D_PT_handmocap_capture, panels.VIEW3D_PT_handmocap_rig):
+            panel.draw(types.SimpleNamespace(layout=RecordingLayout(drawn)), bpy.context)
+    assert set(drawn) == {*settings.bl_rna.properties.keys(), "handmocap.capture", "handmocap.build_rig"} - {
+        "rna_type",
+        "name",
+    }
+
+
+class Recorder:
+    """Records every method call made on it: a stand-in for the window manager and the workspace."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __getattr__(self, name):
+        return lambda *args: self.calls.append((name, *args))
+
+
+def modal_capture(clip):
+    """``HANDMOCAP_OT_capture``'s modal methods bound to a plain object with a new job, as ``invoke()`` leaves them:
+    Blender without a window never calls them, so the test steps them through timer and key events."""
+    operator = types.SimpleNamespace(reports=[], _timer="timer", _workspace=Recorder())
+    for name in ("modal", "cancel", "_show_progress", "_end_modal", "_finish"):
+        setattr(operator, name, types.MethodType(vars(operators.HANDMOCAP_OT_capture)[name], operator))
+    operator.report = lambda level, message: operator.reports.append((*level, message))
+    operator._job = worker.CaptureJob(CaptureSettings(input=clip, threads=2))
+    return operator
+
+
+def event(event_type, value="NOTHING"):
+    return types.SimpleNamespace(type=event_type, value=value)
+
+
+def run_timers(operator, context):
+    while (outcome := operator.modal(context, event("TIMER"))) == {"RUNNING_MODAL"}:
+        operator._job.wait(0.05)
+    return outcome
+
+
+@pytest.fixture
+def window_context():
+    """What the modal capture reads of its context: the real scene, a recording window manager."""
+    context = bpy.context
+    return types.SimpleNamespace(
+        scene=context.scene, view_layer=context.view_layer, selected_objects=[], window_manager=Recorder()
+    )
+
+
+def test_modal_capture_follows_timer_events_to_the_end(registered, clip, window_context):
+    registered.filepath = str(clip)
+    operator = modal_capture(clip)
+    operator._job.start()
+    assert operator.modal(window_context, event("MIDDLEMOUSE", "PRESS")) == {"PASS_THROUGH"}
+    assert operator.modal(window_context, event("A", "PRESS")) == {"RUNNING_MODAL"}
+
+    assert run_timers(operator, window_context) == {"FINISHED"}
+    assert operator.reports[-1][0] == "INFO"
+    calls = window_context.window_manager.calls
+    assert [call[0] for call in calls[-2:]] == ["event_timer_remove", "progress_end"]
+    assert all(0.0 <= call[1] <= 1.0 for call in calls if call[0] == "progress_update")
+    assert operator._workspace.calls[-1] == ("status_text_set", None)
+    assert_animated_rig(bpy.context.view_layer.objects.active, FRAMES)
+
+
+def test_modal_capture_stops_on_esc_or_when_blender_cancels_it(registered, clip, window_context):
+    registered.filepath = str(clip)
+    user_animation()
+    before = scene_state()
+
+    pressed = modal_capture(clip)
+    pressed._job.start()
+    assert pressed.modal(window_context, event("ESC", "PRESS")) == {"RUNNING_MODAL"}
+    assert run_timers(pressed, window_context) == {"CANCELLED"}
+    assert pressed.reports[-1] == ("WARNING", "Capture cancelled; the scene is unchanged")
+
+    closed = modal_capture(clip)  # a file is loaded or the window closes
+    closed._job.start()
+    closed.cancel(window_context)
+    assert not closed._job.running and isinstance(closed._job.error, CaptureCancelledError)
+    assert window_context.window_manager.calls[-2:] == [("event_timer_remove", "timer"), ("progress_end",)]
+    assert scene_state() == before
+
+
+@pytest.fixture(scope="module")
+def extension_zip(tmp_path_factory):
+    """The linux-x64 zip, built once per session by build_addon.py (wheels from its cache)."""
+    folder = tmp_path_factory.mktemp("extension")
+    zips = build_addon.build(platforms=("linux-x64",), output_dir=folder / "dist", build_dir=folder / "build")
+    return zips["linux-x64"]
+
+
+@pytest.fixture
+def clean_user_extensions():
+    """The user folder's extensions without HandMocap or any installed wheel, before and after the test."""
+    root = Path(bpy.utils.user_resource("EXTENSIONS"))
+
+    def clear():
+        for path in (root / "user_default" / "handmocap", root / ".local"):
+            shutil.rmtree(path, ignore_errors=True)
+
+    clear()
+    yield root
+    addon_utils.disable(INSTALLED, default_set=True)
+    clear()
+
+
+def test_built_zip_carries_only_its_platforms_wheels(extension_zip):
+    with zipfile.ZipFile(extension_zip) as archive:
+        names = archive.namelist()
+    wheels = sorted(Path(name).name for name in names if name.startswith("wheels/") and name != "wheels/")
+    assert len(wheels) == 2 and wheels[0].startswith("onnxruntime-") and wheels[1].startswith("opencv_contrib")
+    assert all("manylinux" in wheel for wheel in wheels)
+    assert {"assets/hand_model.npz", "assets/models/detnet.onnx", "assets/models/iknet.onnx"} <= set(names)
+
+
+def test_built_zip_installs_enables_and_captures_headless(extension_zip, clean_user_extensions, clip, tmp_path):
+    result = bpy.ops.extensions.package_install_files(
+        filepath=str(extension_zip), repo="user_default", enable_on_install=True
+    )
+    assert result == {"FINISHED"} and INSTALLED in bpy.context.preferences.addons
+    assert sys.modules[INSTALLED].__file__ == str(clean_user_extensions / "user_default" / "handmocap" / "__init__.py")
+    assert registered_classes(INSTALLED) == set(CLASS_NAMES)
+
+    # The installed wheels work on their own: only they and numpy (Blender's) on the path.
+    site_packages = next((clean_user_extensions / ".local" / "lib").glob("python3.*/site-packages"))
+    model = clean_user_extensions / "user_default" / "handmocap" / "assets" / "models" / "iknet.onnx"
+    script = (
+        f"import sys; sys.path[:0] = [{str(site_packages)!r}, {str(Path(np.__file__).parents[1])!r}]\n"
+        "import cv2, onnxruntime\n"
+        f"assert cv2.__file__.startswith({str(site_packages)!r}), cv2.__file__\n"
+        f"assert onnxruntime.__file__.startswith({str(site_packages)!r}), onnxruntime.__file__\n"
+        f"session = onnxruntime.InferenceSession({str(model)!r}, providers=['CPUExecutionProvider'])\n"
+        "print(cv2.__version__, onnxruntime.__version__, session.get_inputs()[0].shape)"
+    )
+    isolated = subprocess.run([sys.executable, "-I", "-S", "-c", script], capture_output=True, text=True, check=False)
+    assert isolated.returncode == 0, isolated.stderr
+    assert isolated.stdout.startswith("4.11.0 ")
+
+    # A model folder without models fails with a message naming it; the scene stays as it was.
+    preferences = bpy.context.preferences.addons[INSTALLED].preferences
+    settings = bpy.context.scene.handmocap
+    settings.filepath = str(clip)
+    preferences.model_folder = str(tmp_path)
+    before = scene_state()
+    result, error = reports_of(bpy.ops.handmocap.capture)
+    assert result == {"CANCELLED"} and "the model folder holds none of detnet.onnx" in error
+    assert scene_state() == before
+
+    preferences.model_folder, preferences.threads = "", 2
+    assert bpy.ops.handmocap.build_rig() == {"FINISHED"}
+    settings.target, settings.target_rig = "EXISTING", bpy.context.view_layer.objects.active
+    assert bpy.ops.handmocap.capture() == {"FINISHED"}
+    assert_animated_rig(settings.target_rig, FRAMES)
