@@ -24,7 +24,7 @@ import build_addon
 from addon.core.skeleton import blender_bone_names
 from addon.inference.pipeline import CaptureSettings
 from addon.inference.report import CaptureCancelledError
-from addon.ui import operators, panels, worker
+from addon.ui import operators, panels, retarget_ui, worker
 from tests.media import synthetic_frames, write_image_folder, write_video
 
 CLASS_NAMES = (
@@ -34,6 +34,7 @@ CLASS_NAMES = (
     "HANDMOCAP_OT_build_rig",
     "VIEW3D_PT_handmocap_capture",
     "VIEW3D_PT_handmocap_rig",
+    "VIEW3D_PT_handmocap_retarget",
 )
 INSTALLED = "bl_ext.user_default.handmocap"
 FRAMES = 5
@@ -284,6 +285,13 @@ class RecordingLayout:
         self.drawn.append(idname)
         return OperatorProperties(getattr(getattr(bpy.ops, module), name).get_rna_type())
 
+    def template_list(self, _list_type, _list_id, data, name, active_data, active_name, **_options):
+        self.prop(data, name)
+        self.prop(active_data, active_name)
+
+    def label(self, **_options):
+        pass
+
     def row(self, **_options):
         return self
 
@@ -301,6 +309,15 @@ def test_panels_draw_every_setting_of_each_source_and_target(registered):
         "rna_type",
         "name",
     }
+
+
+def test_retarget_panel_draws_every_setting_and_operator(registered):
+    retarget = bpy.context.scene.handmocap_retarget
+    drawn = []
+    panels.VIEW3D_PT_handmocap_retarget.draw(types.SimpleNamespace(layout=RecordingLayout(drawn)), bpy.context)
+    operators = {name for name in drawn if name.startswith("handmocap.")}
+    assert operators == {cls.bl_idname for cls in retarget_ui.classes if issubclass(cls, bpy.types.Operator)}
+    assert set(drawn) - operators == set(retarget.bl_rna.properties.keys()) - {"rna_type", "name", "map_name"}
 
 
 class Recorder:

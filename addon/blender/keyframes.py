@@ -94,7 +94,7 @@ def write_capture_action(
         groups = {bone: channelbag.groups.new(bone) for bone in bone_names}
         for data_path, index, bone, values in channels:
             write_fcurve(channelbag, data_path, index, frames, values).group = groups[bone]
-        _assign(rig, action, slot)
+        assign_action(rig, action, slot)
     except BaseException:
         bpy.data.actions.remove(action)
         raise
@@ -143,7 +143,7 @@ def _check(rig: bpy.types.Object, result: CaptureResult, bone_names: tuple[str, 
             raise KeyframeError(f"{label}: root_cam has non-finite values")
 
 
-def _assign(rig: bpy.types.Object, action: bpy.types.Action, slot: bpy.types.ActionSlot) -> None:
+def assign_action(rig: bpy.types.Object, action: bpy.types.Action, slot: bpy.types.ActionSlot) -> None:
     """Make ``action``/``slot`` the rig's active animation, keeping the one it replaces saved."""
     animation = rig.animation_data or rig.animation_data_create()
     previous = animation.action

@@ -2,14 +2,16 @@
 
 ``register()`` and ``unregister()`` are the extension's (``addon/__init__.py`` delegates to them); classes are
 registered in the order below and unregistered in reverse, and ``Scene.handmocap`` exists exactly while they are.
+The retargeting UI (``retarget_ui``, with ``Scene.handmocap_retarget``) registers before the panels that draw it.
 """
 
 from __future__ import annotations
 
 import bpy
 
+from . import retarget_ui
 from .operators import HANDMOCAP_OT_build_rig, HANDMOCAP_OT_capture
-from .panels import VIEW3D_PT_handmocap_capture, VIEW3D_PT_handmocap_rig
+from .panels import VIEW3D_PT_handmocap_capture, VIEW3D_PT_handmocap_retarget, VIEW3D_PT_handmocap_rig
 from .preferences import HandMocapPreferences
 from .properties import HANDMOCAP_PG_settings
 
@@ -20,18 +22,21 @@ classes = (
     HANDMOCAP_OT_build_rig,
     VIEW3D_PT_handmocap_capture,
     VIEW3D_PT_handmocap_rig,
+    VIEW3D_PT_handmocap_retarget,
 )
 
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
 
 
 def register() -> None:
-    """Register the classes, then add ``Scene.handmocap``."""
+    """Register the retargeting UI and the classes, then add ``Scene.handmocap``."""
+    retarget_ui.register()
     _register_classes()
     bpy.types.Scene.handmocap = bpy.props.PointerProperty(type=HANDMOCAP_PG_settings)
 
 
 def unregister() -> None:
-    """Remove ``Scene.handmocap``, then unregister the classes in reverse order."""
+    """Remove ``Scene.handmocap``, unregister the classes in reverse order, then the retargeting UI."""
     del bpy.types.Scene.handmocap
     _unregister_classes()
+    retarget_ui.unregister()

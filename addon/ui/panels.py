@@ -1,4 +1,4 @@
-"""The 3D viewport's sidebar tab "HandMocap": Capture (source, hand, frames, smoothing, target) and Rig."""
+"""The 3D viewport's sidebar tab "HandMocap": Capture (source, hand, frames, smoothing, target), Rig and Retarget."""
 
 from __future__ import annotations
 
@@ -58,3 +58,34 @@ class VIEW3D_PT_handmocap_rig(_HandMocapPanel, bpy.types.Panel):  # noqa: N801  
         settings = context.scene.handmocap
         operator = self.layout.operator("handmocap.build_rig", icon="OUTLINER_OB_ARMATURE")
         operator.hand = "LEFT" if settings.hand == "LEFT" else "RIGHT"
+
+
+class VIEW3D_PT_handmocap_retarget(_HandMocapPanel, bpy.types.Panel):  # noqa: N801  (Blender's class naming)
+    """The active hand rig's capture onto another armature (Rigify, Mixamo, Unreal, VRM or a custom map)."""
+
+    bl_label = "Retarget"
+    bl_options = {"DEFAULT_CLOSED"}  # noqa: RUF012  (a class attribute Blender reads)
+
+    def draw(self, context: bpy.types.Context) -> None:
+        settings = context.scene.handmocap_retarget
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(settings, "target_rig")
+        layout.prop(settings, "include_wrist")
+        layout.prop(settings, "push_to_nla")
+
+        layout.label(text=f"Bone map: {settings.map_name}" if len(settings.pairs) else "Bone map: detected on retarget")
+        row = layout.row()
+        row.template_list("HANDMOCAP_UL_bone_pairs", "", settings, "pairs", settings, "active_pair", rows=4)
+        buttons = row.column(align=True)
+        buttons.operator("handmocap.retarget_pair_add", icon="ADD", text="")
+        buttons.operator("handmocap.retarget_pair_remove", icon="REMOVE", text="")
+        files = layout.row(align=True)
+        files.operator("handmocap.retarget_detect", icon="VIEWZOOM")
+        files.operator("handmocap.retarget_map_load", icon="FILE_FOLDER", text="Load")
+        files.operator("handmocap.retarget_map_save", icon="FILE_TICK", text="Save")
+
+        row = layout.row()
+        row.scale_y = 1.5
+        row.operator("handmocap.retarget", icon="ARMATURE_DATA")

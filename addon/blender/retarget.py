@@ -1,0 +1,300 @@
+"""A capture on one of our hand rigs, baked onto the user's own rig (Rigify, Mixamo, Unreal, VRM or a custom map).
+
+``retarget_capture`` reads both armatures' rest frames, evaluates our rig's action from its F-curves at every
+frame of its range (``core.retarget.posed_rotations``, no ``frame_set``), solves the target's pose rotations with
+``core.retarget.retarget_rotations`` and writes them as a **new** Action (one slot for the target object, linear
+keys at every frame, written in bulk by ``keyframes.write_fcurve``). Only mapped bones get curves and have their
+rotation mode set to quaternions; the target's existing actions, keys and other bones are never written. The new
+Action becomes the target's active one (its previous one kept with a fake user), or goes into a new NLA track with
+the active action left as it was; either way the FBX exporter bakes it like any other action.
+
+Bones the map leaves out keep their own motion: those above the mapped ones (the arm) are evaluated per frame when
+the target has NLA tracks or drivers, or under the active action when it stays active (``push_to_nla``); those
+below a mapped bone (Rigify's palm bones) keep their pose rotation. Constraints on mapped bones override the keys
+(a generated Rigify rig's ``ORG-``/``DEF-`` bones follow its controls, which the ``rigify`` preset maps).
+
+Bone maps are saved as JSON in the extension's user folder (``bone_map_folder``) or at any given path.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from ..core import retarget, rotations
+from ..core.retarget import BoneMap, RetargetError
+from ..core.skeleton import blender_bone_names
+from .keyframes import assign_action, rest_axes, rotation_path, write_fcurve
+
+log = logging.getLogger(__name__)
+
+ADDON_PACKAGE = __package__.rpartition(".")[0]
+BONE_MAP_FOLDER = "bone_maps"
+
+
+def bone_map_folder() -> Path:
+    """The extension's user folder for bone maps (created); only where the add-on runs as an extension."""
+    if not ADDON_PACKAGE.startswith("bl_ext."):
+        raise RetargetError("bone maps have no user folder outside the installed extension; give a file path")
+    return Path(bpy.utils.extension_path_user(ADDON_PACKAGE, path=BONE_MAP_FOLDER, create=True))
+
+
+def _map_path(name_or_path: str | Path) -> Path:
+    path = Path(name_or_path)
+    return path if path.suffix == ".json" or path.is_absolute() else bone_map_folder() / f"{path.name}.json"
+
+
+def save_bone_map(bone_map: BoneMap, path: str | Path | None = None) -> Path:
+    """Write ``bone_map`` as JSON at ``path``, or as ``<name>.json`` in ``bone_map_folder``; returns the file."""
+    return retarget.write_bone_map(bone_map, _map_path(path or bone_map.name))
+
+
+def load_bone_map(name_or_path: str | Path) -> BoneMap:
+    """A preset by key (``"mixamo"``), a map saved in ``bone_map_folder`` by name, or a JSON file by path."""
+    if str(name_or_path) in retarget.PRESETS:
+        return retarget.PRESETS[str(name_or_path)]
+    return retarget.read_bone_map(_map_path(name_or_path))
+
+
+def saved_bone_maps() -> list[str]:
+    """Names of the maps in ``bone_map_folder`` (empty outside the extension)."""
+    if not ADDON_PACKAGE.startswith("bl_ext."):
+        return []
+    return sorted(path.stem for path in bone_map_folder().glob("*.json"))
+
+
+def source_hand(rig: bpy.types.Object) -> str:
+    """``"right"`` or ``"left"``: the side whose 16 bones ``rig`` has (one of our hand rigs)."""
+    if rig is None or rig.type != "ARMATURE":
+        raise RetargetError(f"{getattr(rig, 'name', 'nothing')} is not an armature")
+    for hand in retarget.SIDES:
+        if all(name in rig.data.bones for name in blender_bone_names(hand)):
+            return hand
+    raise RetargetError(f"{rig.name} is not a handmocap hand rig (it lacks hand.R, index.01.R … or their .L twins)")
+
+
+def detect_bone_map(target: bpy.types.Object, hand: str | None = None) -> BoneMap:
+    """The preset that fits ``target``'s bone names (``core.retarget.detect_bone_map``)."""
+    if target is None or target.type != "ARMATURE":
+        raise RetargetError(f"{getattr(target, 'name', 'nothing')} is not an armature")
+    return retarget.detect_bone_map([bone.name for bone in target.data.bones], target.name, hand)
+
+
+def retarget_capture(
+    source_rig: bpy.types.Object,
+    target_rig: bpy.types.Object,
+    bone_map: BoneMap | str | None = None,
+    include_wrist: bool = True,
+    limits: Mapping[str, float] | None = None,
+    action_name: str | None = None,
+    *,
+    frame_range: tuple[int, int] | None = None,
+    push_to_nla: bool = False,
+) -> bpy.types.Action:
+    """Bake the active action of our hand rig ``source_rig`` onto ``target_rig`` as a new Action (module docstring).
+
+    Args:
+        source_rig: one of our hand rigs (``rig.build_hand_rig``'s) with a capture as its active action.
+        target_rig: the user's armature.
+        bone_map: a ``BoneMap``, a preset key or saved map name (``load_bone_map``), or ``None`` to detect one.
+        include_wrist: key the hand bone too; without it the fingers get the keys of the whole-hand bake, so they
+            move relative to the target's own hand as ours do relative to our hand bone.
+        limits: ``{our bone name: largest angle of the target bone's pose rotation, radians}``.
+        action_name: the new Action's name (default ``<source action>_<target>``).
+        frame_range: first and last frame (default: the source action's range); a key on every frame.
+        push_to_nla: put the Action in a new NLA track named after it instead of making it the active action.
+
+    Returns:
+        The new Action. On failure it is removed and the target's animation assignment and rotation modes are as
+        before.
+    """
+    hand = source_hand(source_rig)
+    if target_rig is None or target_rig.type != "ARMATURE" or target_rig == source_rig:
+        raise RetargetError(
+            f"{getattr(target_rig, 'name', 'nothing')} cannot take the capture: choose another armature"
+        )
+    if bone_map is None:
+        bone_map = detect_bone_map(target_rig, hand)
+    elif isinstance(bone_map, str):
+        bone_map = load_bone_map(bone_map)
+    pairs = _checked_pairs(target_rig, bone_map, hand)
+    keyed = [ours for ours in pairs if include_wrist or ours != blender_bone_names(hand)[0]]
+    source_action = source_rig.animation_data.action if source_rig.animation_data else None
+    if source_action is None:
+        raise RetargetError(f"{source_rig.name} has no active action to retarget")
+    start, end = frame_range or (round(source_action.frame_range[0]), round(source_action.frame_range[1]))
+    frames = np.arange(int(start), int(end) + 1, dtype=np.float64)
+    if len(frames) == 0:
+        raise RetargetError(f"frame range {start}–{end} is empty")
+    angle_limits = _limit_array(limits, pairs)
+    source_posed = _source_posed(source_rig, hand, frames)[:, [blender_bone_names(hand).index(o) for o in pairs]]
+
+    target_names = [bone.name for bone in sorted(target_rig.data.bones, key=lambda bone: len(bone.parent_recursive))]
+    index = {name: position for position, name in enumerate(target_names)}
+    bones = target_rig.data.bones
+    target_parents = [index[bones[name].parent.name] if bones[name].parent else -1 for name in target_names]
+    mapped = [index[pairs[ours]] for ours in pairs]
+
+    animation = target_rig.animation_data
+    previous = None if animation is None else (animation.action, animation.action_slot)
+    fake_user = None if previous is None or previous[0] is None else previous[0].use_fake_user
+    modes = {ours: target_rig.pose.bones[pairs[ours]].rotation_mode for ours in keyed}
+    action = bpy.data.actions.new(action_name or f"{source_action.name}_{target_rig.name}")
+    track = None
+    try:
+        slot = action.slots.new(id_type="OBJECT", name=target_rig.name)
+        channelbag = action.layers.new("Layer").strips.new(type="KEYFRAME").channelbag(slot, ensure=True)
+        if not push_to_nla:
+            assign_action(target_rig, action, slot)  # before evaluating: the user's action stops driving the arm
+        target_posed, target_basis = _target_pose(target_rig, target_names, mapped, frames, action)
+        quats = retarget.retarget_rotations(
+            source_posed,
+            _world_rotation(source_rig),
+            rest_axes(source_rig, tuple(pairs)),
+            rest_axes(target_rig, tuple(target_names)),
+            target_parents,
+            _world_rotation(target_rig),
+            mapped,
+            target_posed,
+            target_basis,
+            angle_limits,
+        )
+        for column, ours in enumerate(pairs):
+            if ours not in keyed:
+                continue
+            group = channelbag.groups.new(pairs[ours])
+            for component in range(4):
+                path = rotation_path(pairs[ours])
+                write_fcurve(channelbag, path, component, frames, quats[:, column, component]).group = group
+            target_rig.pose.bones[pairs[ours]].rotation_mode = "QUATERNION"
+        if push_to_nla:
+            track = (target_rig.animation_data or target_rig.animation_data_create()).nla_tracks.new()
+            track.name = action.name
+            track.strips.new(action.name, int(frames[0]), action).action_slot = slot
+    except BaseException:
+        _undo(target_rig, previous, fake_user, track, modes, pairs)
+        bpy.data.actions.remove(action)
+        raise
+    log.info(
+        "%s → %s: %d bones, frames %d–%d, map %s",
+        source_rig.name,
+        target_rig.name,
+        len(keyed),
+        start,
+        end,
+        bone_map.name,
+    )
+    return action
+
+
+def _checked_pairs(target: bpy.types.Object, bone_map: BoneMap, hand: str) -> dict[str, str]:
+    """``{our bone: target bone}`` of ``hand``'s side, each target bone present."""
+    pairs = bone_map.for_hand(hand)
+    if not pairs:
+        raise RetargetError(f"bone map {bone_map.name} maps no {hand}-hand bones")
+    missing = [theirs for theirs in pairs.values() if theirs not in target.data.bones]
+    if missing:
+        raise RetargetError(f"{target.name} lacks the bones {', '.join(missing)} that bone map {bone_map.name} names")
+    return pairs
+
+
+def _limit_array(limits: Mapping[str, float] | None, pairs: dict[str, str]) -> np.ndarray:
+    limits = dict(limits or {})
+    unknown = [name for name in limits if name not in pairs]
+    if unknown:
+        raise RetargetError(f"limits name bones the map does not carry: {', '.join(unknown)}")
+    return np.array([limits.get(ours, np.inf) for ours in pairs], dtype=np.float64)
+
+
+def _world_rotation(obj: bpy.types.Object) -> np.ndarray:
+    """``(3, 3)`` the rotation of an object's world matrix, its scale taken out."""
+    return np.array(obj.matrix_world.decompose()[1].to_matrix())
+
+
+def _channelbag(action: bpy.types.Action, slot: bpy.types.ActionSlot) -> bpy.types.ActionChannelbag | None:
+    for layer in action.layers:
+        for strip in layer.strips:
+            bag = strip.channelbag(slot)
+            if bag is not None:
+                return bag
+    return None
+
+
+def _source_posed(rig: bpy.types.Object, hand: str, frames: np.ndarray) -> np.ndarray:
+    """``(T, 16, 3, 3)`` our bones' posed frames (armature space) from the active action's F-curves at ``frames``;
+    a channel without a curve keeps the bone's current value."""
+    names = blender_bone_names(hand)
+    animation = rig.animation_data
+    bag = _channelbag(animation.action, animation.action_slot) if animation.action_slot else None
+    local = np.empty((len(frames), len(names), 4))
+    for column, name in enumerate(names):
+        pose_bone = rig.pose.bones[name]
+        if pose_bone.rotation_mode != "QUATERNION":
+            raise RetargetError(f"{rig.name}: bone {name} rotates in {pose_bone.rotation_mode}, not quaternions")
+        for component in range(4):
+            fcurve = None if bag is None else bag.fcurves.find(rotation_path(name), index=component)
+            if fcurve is None:
+                local[:, column, component] = pose_bone.rotation_quaternion[component]
+            else:
+                local[:, column, component] = [fcurve.evaluate(frame) for frame in frames]
+    rest = rest_axes(rig, names)
+    parents = [names.index(rig.data.bones[name].parent.name) if rig.data.bones[name].parent else -1 for name in names]
+    return retarget.posed_rotations(rest, parents, rotations.normalize(local))
+
+
+def _target_pose(
+    target: bpy.types.Object, names: list[str], mapped: list[int], frames: np.ndarray, action: bpy.types.Action
+) -> tuple[np.ndarray, np.ndarray]:
+    """The target's evaluated posed frames ``(T or 1, M, 3, 3)`` and pose rotations ``(T or 1, M, 4)``, read for the
+    unmapped bones above or between mapped ones: per frame when its animation (NLA tracks, drivers, an active action
+    other than the new ``action``) can move them, once otherwise; the other rows hold identities."""
+    index = {name: position for position, name in enumerate(names)}
+    bones = target.data.bones
+    needed = {ancestor.name for position in mapped for ancestor in bones[names[position]].parent_recursive}
+    needed -= {names[position] for position in mapped}
+    animation = target.animation_data
+    moving = animation is not None and (
+        len(animation.nla_tracks) > 0 or len(animation.drivers) > 0 or animation.action not in (None, action)
+    )
+    scene = bpy.context.scene
+    current = (scene.frame_current, scene.frame_subframe)
+    steps = frames if moving else frames[:1]
+    posed = np.tile(np.eye(3), (len(steps), len(names), 1, 1))
+    basis = np.tile(rotations.identity_quat(), (len(steps), len(names), 1))
+    try:
+        for step, frame in enumerate(steps):
+            if moving:
+                scene.frame_set(int(frame))
+            for name in needed:
+                pose_bone = target.pose.bones[name]
+                posed[step, index[name]] = np.array(pose_bone.matrix.to_quaternion().to_matrix())
+                basis[step, index[name]] = pose_bone.matrix_basis.to_quaternion()
+    finally:
+        if moving:
+            scene.frame_set(current[0], subframe=current[1])
+    return posed, basis
+
+
+def _undo(
+    target: bpy.types.Object,
+    previous: tuple[bpy.types.Action | None, bpy.types.ActionSlot | None] | None,
+    fake_user: bool | None,
+    track: bpy.types.NlaTrack | None,
+    modes: dict[str, str],
+    pairs: dict[str, str],
+) -> None:
+    if track is not None:
+        target.animation_data.nla_tracks.remove(track)
+    if previous is None:
+        target.animation_data_clear()
+    else:
+        target.animation_data.action = previous[0]
+        if previous[0] is not None:
+            target.animation_data.action_slot = previous[1]
+            previous[0].use_fake_user = fake_user
+    for ours, mode in modes.items():
+        target.pose.bones[pairs[ours]].rotation_mode = mode
