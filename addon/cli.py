@@ -5,6 +5,9 @@ Commands arrive with the issues that build them; today:
 - ``handmocap capture INPUT -o OUT.npz [...]`` captures the hand in a video or image folder (``--help`` lists
   the options) and writes the ``CaptureResult``, with ``--overlay preview.mp4`` for checking it by eye;
   ``-o OUT.blend|OUT.fbx|OUT.bvh`` writes the rig with the capture's keys instead (needs the ``bpy`` module);
+- ``handmocap batch INPUTS... --out-dir DIR [--format npz|blend|fbx|bvh]`` captures many files on Dask
+  distributed (a local cluster of ``--workers`` processes, or ``--scheduler tcp://HOST:8786``), skipping those
+  whose report shows them done with the same source and settings (``addon/batch``);
 - ``handmocap bench [INPUT]`` times one capture per stage (on a synthesised clip while no sample ships);
 - ``handmocap hand-model [PATH]`` loads the bundled open hand model (or a ``.npz``/MANO ``.pkl`` the
   user names) and prints what it holds;
@@ -64,6 +67,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--root-motion", action="store_true", help="Blender output: key the wrist's camera-space position too"
     )
     capture.set_defaults(handler=_capture)
+    batch = commands.add_parser("batch", help="capture many videos or image folders on a Dask cluster (resumable)")
+    batch.add_argument("inputs", type=Path, nargs="+", help="videos, image folders, or folders of them")
+    batch.add_argument("--out-dir", type=Path, required=True, help="where outputs and their .report.json go")
+    batch.add_argument("--format", choices=("npz", "blend", "fbx", "bvh"), default="npz", help="default: npz")
+    cluster = batch.add_mutually_exclusive_group()
+    cluster.add_argument("--workers", type=int, help="local worker processes (default: one per core, ≤ inputs)")
+    cluster.add_argument("--scheduler", help="an existing Dask scheduler, e.g. tcp://HOST:8786, instead")
+    batch.add_argument("--retries", type=int, default=2, help="extra attempts of a task that errs (default 2)")
+    batch.add_argument("--root-motion", action="store_true", help="Blender formats: key the wrist position too")
+    _add_capture_options(batch)
+    batch.set_defaults(handler=_batch)
     bench = commands.add_parser("bench", help="time one capture per stage (decode, crop, DetNet, shape, IKNet, filter)")
     bench.add_argument("input", type=Path, nargs="?", help="footage to time (default: the sample clip)")
     _add_capture_options(bench)
@@ -151,12 +165,14 @@ def _describe_onnx_model(args: argparse.Namespace) -> int:
     return 0
 
 
-def _capture_settings(args: argparse.Namespace, output: Path | None, overlay: Path | None) -> CaptureSettings:
+def _capture_settings(
+    args: argparse.Namespace, source: Path | None, output: Path | None, overlay: Path | None
+) -> CaptureSettings:
     from .inference.frame_source import FrameRange
     from .inference.pipeline import CaptureSettings
 
     return CaptureSettings(
-        input=args.input,
+        input=source,
         output=output,
         overlay=overlay,
         hand=args.hand,
@@ -219,7 +235,7 @@ class _ProgressLine:
 def _capture(args: argparse.Namespace) -> int:
     from .inference.pipeline import BLENDER_FORMATS, run_capture
 
-    settings = _capture_settings(args, args.output, args.overlay)
+    settings = _capture_settings(args, args.input, args.output, args.overlay)
     # Blender output: import bpy now, so that a missing one is said before the capture rather than after it.
     save_blender = _blender_writer(args.output) if args.output.suffix.lower() in BLENDER_FORMATS else None
     progress = _ProgressLine()
@@ -255,10 +271,35 @@ def _blender_writer(output: Path) -> Callable[..., Path]:
     return save_capture_output
 
 
+def _batch(args: argparse.Namespace) -> int:
+    import importlib.util
+
+    from .batch.jobs import collect_inputs, plan_jobs
+    from .batch.runner import ProgressLine, run_batch
+
+    if (args.workers is not None and args.workers < 1) or args.retries < 0:
+        raise HandMocapError("--workers must be ≥ 1 and --retries ≥ 0")
+    if args.format != "npz" and args.scheduler is None and importlib.util.find_spec("bpy") is None:
+        raise HandMocapError(f"--format {args.format} needs Blender's bpy module (bash scripts/setup.sh blender)")
+    if not args.verbose:  # Dask's own notes (scheduler, nanny and worker start and stop) only with -v
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    # The settings are checked here, once, before the cluster starts; each job sets its own input and output.
+    template = _capture_settings(args, Path(), None, None)
+    jobs = plan_jobs(collect_inputs(args.inputs), args.out_dir, args.format, template, args.root_motion)
+    try:
+        summary = run_batch(jobs, args.workers, args.scheduler, args.retries, on_result=ProgressLine(sys.stderr))
+    except KeyboardInterrupt:
+        log.error("interrupted; finished files are kept and the same command resumes the batch")
+        return 130
+    sys.stdout.write(summary.text() + "\n")
+    return 0 if summary.ok else 1
+
+
 def _bench(args: argparse.Namespace) -> int:
     from .inference.bench import run_bench
 
-    settings = _capture_settings(args, None, None)
+    settings = _capture_settings(args, args.input, None, None)
     result = run_bench(args.input, settings, report=lambda level, message: log.debug("%s: %s", level, message))
     sys.stdout.write(result.table() + "\n")
     return 0

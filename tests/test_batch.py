@@ -1,0 +1,159 @@
+"""``handmocap batch`` on Dask distributed: real clips on a loopback LocalCluster of worker processes, a corrupt
+input, resuming from the reports, a worker killed mid-task; and the jobs and reports without a cluster."""
+
+import importlib.util
+import json
+import os
+
+import numpy as np
+import pytest
+from distributed import Client, LocalCluster
+
+from addon import cli
+from addon.batch import worker
+from addon.batch.jobs import BatchError, JobReport, collect_inputs, plan_jobs, source_hash
+from addon.core.capture_result import CaptureResult
+from addon.inference.pipeline import CaptureSettings
+from tests.media import synthetic_frames, write_image_folder, write_video
+
+SIZE = (128, 96)  # with --crop full DetNet sees each whole frame: no tracker search, the fastest capture
+
+
+def write_clips(folder, count=3, frames=8):
+    """``count`` small valid videos and one corrupt file with a video suffix; returns (valid, corrupt)."""
+    folder.mkdir()
+    valid = [write_video(folder / f"take{i}.mp4", synthetic_frames(frames, SIZE, seed=i)) for i in range(count)]
+    corrupt = folder / "broken.mp4"
+    corrupt.write_bytes(np.random.default_rng(0).integers(0, 256, 20_000, dtype=np.uint8).tobytes())
+    return valid, corrupt
+
+
+def batch(inputs, out_dir, *options):
+    return cli.main(["batch", *map(str, inputs), "--out-dir", str(out_dir), "--crop", "full", *options])
+
+
+def stamps(paths):
+    return {path.name: (path.stat().st_ino, path.stat().st_mtime_ns) for path in paths}
+
+
+def test_batch_of_four_clips_one_corrupt_on_two_workers_then_a_rerun_skips_the_done_ones(tmp_path, capsys):
+    valid, corrupt = write_clips(tmp_path / "in")
+    out = tmp_path / "out"
+    assert batch([tmp_path / "in"], out, "--workers", "2", "--fps", "20") == 1
+    summary = capsys.readouterr().out
+    assert "4 files" in summary and "on 2 Dask workers: 3 converted, 0 skipped, 1 failed" in summary
+    assert f"failed: {corrupt}: not a readable video" in summary
+
+    outputs = sorted(out.glob("*.npz"))
+    assert [path.name for path in outputs] == ["take0.npz", "take1.npz", "take2.npz"]
+    reports = ["broken.report.json", "take0.report.json", "take1.report.json", "take2.report.json"]
+    assert sorted(path.name for path in out.iterdir()) == sorted(reports + [path.name for path in outputs])
+    for clip, output in zip(valid, outputs, strict=True):
+        result = CaptureResult.load(output)
+        report = json.loads(output.with_name(output.stem + ".report.json").read_text())
+        mean = result.confidence.mean(axis=1)
+        assert report["status"] == "ok" and report["error"] == "" and report["input"] == str(clip)
+        assert report["frames"] == result.num_frames == 8 and report["fps"] == result.fps == 20.0
+        assert report["mean_confidence"] == pytest.approx(result.confidence.mean())
+        assert report["lost_track_frames"] == int(np.sum(mean < 0.3))
+        assert report["source_hash"] == source_hash(clip) and report["settings"]["fps"] == 20.0
+        assert report["seconds"] > 0.0 and report["worker"].startswith("tcp://127.0.0.1:")
+    error = json.loads((out / "broken.report.json").read_text())
+    assert error["status"] == "error" and error["frames"] == 0 and "not a readable video" in error["error"]
+    assert not (out / "broken.npz").exists()
+
+    done = [*outputs, *(out.glob("take*.report.json"))]
+    before = stamps(done)
+    assert batch([tmp_path / "in"], out, "--workers", "2", "--fps", "20") == 1
+    assert "3 skipped, 1 failed" in capsys.readouterr().out
+    assert stamps(done) == before  # neither the outputs nor their reports were rewritten
+
+
+def crash_on_first_task(marker):
+    """Runs on each worker: the first task started anywhere in the cluster kills its worker process."""
+
+    original = worker.run_job
+
+    def run_job(job, slots):
+        try:
+            os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))  # atomic: one winner in the cluster
+        except FileExistsError:
+            return original(job, slots)
+        os._exit(1)
+
+    worker.run_job = run_job
+
+
+def test_a_worker_killed_mid_task_has_its_task_retried_elsewhere(tmp_path, capsys):
+    valid, _ = write_clips(tmp_path / "in", count=3, frames=6)
+    marker = tmp_path / "crashed"
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
+        client.run(crash_on_first_task, str(marker))
+        before = set(client.scheduler_info()["workers"])
+        assert batch(valid, tmp_path / "out", "--scheduler", cluster.scheduler_address) == 0
+        assert marker.exists() and len(before - set(client.scheduler_info()["workers"])) == 1  # one worker died
+    assert "3 converted, 0 skipped, 0 failed" in capsys.readouterr().out
+    for clip in valid:
+        assert CaptureResult.load(tmp_path / "out" / f"{clip.stem}.npz").num_frames == 6
+        assert JobReport.load(tmp_path / "out" / f"{clip.stem}.report.json").ok
+
+
+@pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason="needs the bpy module")
+def test_batch_writes_a_bvh_with_one_frame_per_captured_frame(tmp_path, capsys):
+    clip = write_video(tmp_path / "take.mp4", synthetic_frames(6, SIZE, seed=3))
+    assert batch([clip], tmp_path / "out", "--workers", "1", "--format", "bvh") == 0
+    text = (tmp_path / "out" / "take.bvh").read_text()
+    assert text.startswith("HIERARCHY") and "Frames: 6" in text
+    assert JobReport.load(tmp_path / "out" / "take.report.json").settings["format"] == "bvh"
+
+
+def plan(inputs, out_dir, **options):
+    return plan_jobs(inputs, out_dir, "npz", CaptureSettings(input=out_dir, crop="full", **options))
+
+
+def test_a_job_is_redone_only_when_its_source_settings_or_output_change(tmp_path):
+    clip = write_video(tmp_path / "take.mp4", synthetic_frames(6, SIZE, seed=4))
+    (out := tmp_path / "out").mkdir()
+    [job] = plan([clip], out)
+    first = worker.run_job(job, {})
+    assert not first.skipped and first.report.ok and first.report.frames == 6 and first.report.worker == ""
+    assert worker.run_job(job, {}).skipped
+    [faster] = plan([clip], out, threads=1)  # threads change the speed, not the result
+    assert faster.settings_hash == job.settings_hash and worker.run_job(faster, {}).skipped
+
+    [unsmoothed] = plan([clip], out, smooth=0.0)
+    assert unsmoothed.settings_hash != job.settings_hash and not worker.run_job(unsmoothed, {}).skipped
+    assert not worker.run_job(job, {}).skipped  # the report now records the unsmoothed settings
+    write_video(clip, synthetic_frames(6, SIZE, seed=5))
+    assert not worker.run_job(job, {}).skipped
+    job.output.unlink()  # an output lost since its report was written is redone
+    redone = worker.run_job(job, {})
+    assert not redone.skipped and CaptureResult.load(job.output).num_frames == 6
+
+
+def test_an_image_folder_hashes_its_images_only_and_folders_of_footage_expand(tmp_path):
+    frames = synthetic_frames(3, SIZE)
+    folder = write_image_folder(tmp_path / "shots" / "hand", frames)
+    video = write_video(tmp_path / "shots" / "wave.mp4", frames)
+    (tmp_path / "shots" / "notes.txt").write_text("not footage")
+    assert collect_inputs([tmp_path / "shots"]) == [folder, video]
+    assert collect_inputs([folder]) == [folder]
+
+    digest = source_hash(folder)
+    (folder / "notes.txt").write_text("ignored")
+    assert source_hash(folder) == digest
+    write_image_folder(folder, [frames[1]], pattern="frame0.png")
+    assert source_hash(folder) != digest
+
+    with pytest.raises(BatchError, match="would both write"):
+        plan([video, write_video(tmp_path / "wave.mp4", frames)], tmp_path)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(BatchError, match="holds no images"):
+        collect_inputs([tmp_path / "empty"])
+    [job] = plan([video], tmp_path)
+    ok = worker.run_job(job, {}).report
+    assert ok.matches(job, source_hash(video))
+    assert not JobReport.failure(job, "boom", source_hash(video)).matches(job, source_hash(video))
