@@ -8,7 +8,7 @@ Commands arrive with the issues that build them; today:
 - ``handmocap batch INPUTS... --out-dir DIR [--format npz|blend|fbx|bvh]`` captures many files on Dask
   distributed (a local cluster of ``--workers`` processes, or ``--scheduler tcp://HOST:8786``), skipping those
   whose report shows them done with the same source and settings (``addon/batch``);
-- ``handmocap bench [INPUT]`` times one capture per stage (on a synthesised clip while no sample ships);
+- ``handmocap bench [INPUT]`` times one capture per stage (on the bundled sample clip by default);
 - ``handmocap hand-model [PATH]`` loads the bundled open hand model (or a ``.npz``/MANO ``.pkl`` the
   user names) and prints what it holds;
 - ``handmocap info MODEL.onnx`` prints the contract and provenance an exported model carries.

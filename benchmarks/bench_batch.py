@@ -1,18 +1,18 @@
 """Files per minute of ``handmocap batch`` on this machine, for 1 and 2 local Dask workers.
 
-    .venv/bin/python benchmarks/bench_batch.py [--clips 8] [--frames 30] [--size 320 240] [--workers 1 2]
+    .venv/bin/python benchmarks/bench_batch.py [--clips 8] [--workers 1 2]
 
-Synthesises ``--clips`` short videos (``inference.bench.synthesize_clip``: a hand-coloured palm and fingers
-sliding over a textured background, 320 × 240 by default; ``--size`` 640 480 for VGA), then for each worker count
-converts them all to ``.npz`` into a fresh folder on a new loopback LocalCluster (one Dask thread per worker,
-onnxruntime threads = cores ÷ workers) and prints the files per minute end to end (cluster start and model
-loading included) and the mean seconds of one file on its worker.
+Copies the bundled sample clip (``assets/samples/hand.mp4``: 90 frames, 400 × 300) ``--clips`` times, then for
+each worker count converts them all to ``.npz`` into a fresh folder on a new loopback LocalCluster (one Dask
+thread per worker, onnxruntime threads = cores ÷ workers) and prints the files per minute end to end (cluster
+start and model loading included) and the mean seconds of one file on its worker.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -21,16 +21,15 @@ import numpy as np
 from addon.batch.jobs import plan_jobs
 from addon.batch.runner import run_batch
 from addon.batch.worker import usable_cores
-from addon.inference.bench import synthesize_clip
+from addon.core.assets import asset_path
+from addon.inference.bench import SAMPLE_CLIP
 from addon.inference.pipeline import CaptureSettings
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--clips", type=int, default=8)
-    parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--size", type=int, nargs=2, default=[320, 240], metavar=("WIDTH", "HEIGHT"))
     parser.add_argument("--crop", choices=("track", "full"), default="track")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -38,10 +37,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_batch.") as scratch:
         root = Path(scratch)
         (root / "in").mkdir()
-        size = tuple(args.size)
-        clips = [synthesize_clip(root / "in" / f"clip{i}.mp4", args.frames, size) for i in range(args.clips)]
-        shape = f"{size[0]} × {size[1]}, --crop {args.crop}"
-        print(f"{args.clips} clips × {args.frames} frames ({shape}), {usable_cores()} cores")
+        sample = asset_path(SAMPLE_CLIP)
+        clips = [Path(shutil.copy(sample, root / "in" / f"clip{i}.mp4")) for i in range(args.clips)]
+        print(f"{args.clips} copies of {sample.name} (--crop {args.crop}), {usable_cores()} cores")
         for workers in args.workers:
             out = root / f"out{workers}"
             out.mkdir()

@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import logging
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -19,11 +17,9 @@ import torch
 
 from .detnet_data import ToyHandDataset
 from .detnet_losses import DetNetLossWeights, detnet_losses
-from .loop import LoopConfig, train
+from .loop import LoopConfig
+from .loop_cli import add_loop_arguments, train_from_arguments
 from .models.detnet import DetNet, DetNetConfig, readout
-from .run_dirs import outside_repository
-
-log = logging.getLogger(__name__)
 
 
 class DetNetDataset(Protocol):
@@ -85,42 +81,12 @@ class DetNetTask:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--run-dir", type=Path, required=True, help="checkpoint folder, outside the repository")
     parser.add_argument("--variant", choices=("lite", "paper"), default=DetNetConfig.variant)
     parser.add_argument("--data", choices=sorted(DATASETS), default="toy", help="where the batches come from")
     defaults = LoopConfig(steps=20_000, batch_size=32, learning_rate=1e-3, warmup_steps=500, checkpoint_every=500)
-    parser.add_argument("--steps", type=int, default=defaults.steps)
-    parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
-    parser.add_argument("--learning-rate", type=float, default=defaults.learning_rate)
-    parser.add_argument("--warmup-steps", type=int, default=defaults.warmup_steps)
-    parser.add_argument("--log-every", type=int, default=defaults.log_every)
-    parser.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every)
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
-    parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast for forward and loss")
-    parser.add_argument("--no-progress", action="store_true")
+    add_loop_arguments(parser, defaults)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    try:
-        run_dir = outside_repository(args.run_dir)
-    except ValueError as error:
-        parser.error(str(error))
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    config = dataclasses.replace(
-        defaults,
-        steps=args.steps,
-        batch_size=args.batch_size,
-        learning_rate=args.learning_rate,
-        warmup_steps=args.warmup_steps,
-        log_every=args.log_every,
-        checkpoint_every=args.checkpoint_every,
-        seed=args.seed,
-        bf16=args.bf16,
-    )
-    task = DetNetTask(DetNetConfig(variant=args.variant), DATASETS[args.data]())
-    result = train(task, config, run_dir, progress=not args.no_progress)
-    log.info("done: step %d, %.0f s of training, final metrics %s", result.step, result.seconds, result.metrics)
+    train_from_arguments(DetNetTask(DetNetConfig(variant=args.variant), DATASETS[args.data]()), args, parser)
 
 
 if __name__ == "__main__":

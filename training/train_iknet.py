@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import logging
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,12 +18,10 @@ from addon.core.hand_model import HandModel, default_hand_model
 
 from .ik_data import JointNoiseConfig, corrupt_joints, make_ik_samples
 from .iknet_losses import IKLossWeights, iknet_losses
-from .loop import LoopConfig, train
+from .loop import LoopConfig
+from .loop_cli import add_loop_arguments, train_from_arguments
 from .models.iknet import IKNet, IKNetConfig
 from .pose_sampler import PoseSampler, PoseSamplerConfig
-from .run_dirs import outside_repository
-
-log = logging.getLogger(__name__)
 
 
 class IKNetTask:
@@ -79,35 +75,11 @@ class IKNetTask:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--run-dir", type=Path, required=True, help="checkpoint folder, outside the repository")
     defaults = LoopConfig(steps=60_000, batch_size=512, learning_rate=1e-3, warmup_steps=500, checkpoint_every=1000)
-    parser.add_argument("--steps", type=int, default=defaults.steps)
-    parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
-    parser.add_argument("--learning-rate", type=float, default=defaults.learning_rate)
+    add_loop_arguments(parser, defaults)
     parser.add_argument("--width", type=int, default=IKNetConfig.width)
-    parser.add_argument("--warmup-steps", type=int, default=defaults.warmup_steps)
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--init-from", type=Path, help="start a new run from this checkpoint's weights")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
-    parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast for forward and loss")
-    parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    config = dataclasses.replace(
-        defaults,
-        steps=args.steps,
-        batch_size=args.batch_size,
-        learning_rate=args.learning_rate,
-        warmup_steps=args.warmup_steps,
-        seed=args.seed,
-        bf16=args.bf16,
-    )
-    task = IKNetTask(IKNetConfig(width=args.width))
-    run_dir = outside_repository(args.run_dir)
-    result = train(task, config, run_dir, progress=not args.no_progress, init_from=args.init_from)
-    log.info("done: step %d, %.0f s of training, final losses %s", result.step, result.seconds, result.metrics)
+    train_from_arguments(IKNetTask(IKNetConfig(width=args.width)), args, parser)
 
 
 if __name__ == "__main__":

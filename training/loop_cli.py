@@ -1,0 +1,47 @@
+"""The command-line half of every training script: loop options, the run folder, and the run itself."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+from pathlib import Path
+
+import torch
+
+from .loop import LoopConfig, TrainingResult, TrainingTask, train
+from .run_dirs import outside_repository
+
+log = logging.getLogger(__name__)
+
+
+def add_loop_arguments(parser: argparse.ArgumentParser, defaults: LoopConfig) -> None:
+    """``--run-dir``, ``--init-from``, ``--threads``, ``--no-progress`` and one option per ``LoopConfig`` field."""
+    parser.add_argument("--run-dir", type=Path, required=True, help="checkpoint folder, outside the repository")
+    parser.add_argument("--init-from", type=Path, help="start a new run from this checkpoint's weights")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    for field in dataclasses.fields(LoopConfig):
+        flag = "--" + field.name.replace("_", "-")
+        default = getattr(defaults, field.name)
+        if isinstance(default, bool):
+            parser.add_argument(flag, action="store_true", default=default, help=f"LoopConfig.{field.name}")
+        else:
+            parser.add_argument(flag, type=type(default), default=default, help=f"default {default}")
+
+
+def train_from_arguments(
+    task: TrainingTask, args: argparse.Namespace, parser: argparse.ArgumentParser
+) -> TrainingResult:
+    """Train ``task`` with the options ``add_loop_arguments`` added, logging the outcome."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        run_dir = outside_repository(args.run_dir)
+    except ValueError as error:
+        parser.error(str(error))
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    config = LoopConfig(**{field.name: getattr(args, field.name) for field in dataclasses.fields(LoopConfig)})
+    result = train(task, config, run_dir, progress=not args.no_progress, init_from=args.init_from)
+    log.info("done: step %d, %.0f s of training, final metrics %s", result.step, result.seconds, result.metrics)
+    return result
