@@ -250,7 +250,12 @@ def _capture(args: argparse.Namespace) -> int:
         progress.clear()
     if save_blender is not None:
         hand_model = HandModel.load(args.hand_model) if args.hand_model else None
-        save_blender(result, args.output, hand_model, root_motion=args.root_motion, focal=args.focal)
+        try:
+            save_blender(result, args.output, hand_model, root_motion=args.root_motion, focal=args.focal)
+        except BaseException:
+            if args.overlay is not None:  # the preview was written with the capture; it goes with the failure
+                args.overlay.unlink(missing_ok=True)
+            raise
     written = f"{args.output}" + (f" and {args.overlay}" if args.overlay else "")
     summary = f"captured {result.num_frames} frames ({result.hand} hand) at {progress.fps():.1f} fps"
     log.info("%s; wrote %s", summary, written)

@@ -21,8 +21,7 @@ import numpy as np
 from addon.batch.jobs import plan_jobs
 from addon.batch.runner import run_batch
 from addon.batch.worker import usable_cores
-from addon.core.assets import asset_path
-from addon.inference.bench import SAMPLE_CLIP
+from addon.core.assets import SAMPLE_CLIP, asset_path
 from addon.inference.pipeline import CaptureSettings
 
 

@@ -119,3 +119,11 @@ def test_load_errors_name_the_file(tmp_path):
     np.savez(tmp_path / "short.npz", **arrays)
     with pytest.raises(CaptureResultError, match=re.escape("short.npz: joints_xyz has shape")):
         CaptureResult.load(tmp_path / "short.npz")
+
+
+def test_focal_and_source_round_trip_when_present(tmp_path):
+    result = make_result(focal=512.5, source="clips/take 3.mp4")
+    loaded = CaptureResult.load(result.save(tmp_path / "take.npz"))
+    assert loaded.focal == 512.5 and loaded.source == "clips/take 3.mp4"
+    bare = CaptureResult.load(make_result().save(tmp_path / "bare.npz"))
+    assert bare.focal is None and bare.source.endswith("bare.npz")

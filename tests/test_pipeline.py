@@ -27,7 +27,10 @@ DESIGN_SHAPES = {
     "hand": (),
     "root_cam": (8, 3),
     "joint_names": (21,),
+    "focal": (),
+    "source": (),
 }
+"""DESIGN.md's CaptureResult fields, plus the camera's focal length and the footage's name."""
 
 
 def capture(source, **options):
@@ -48,6 +51,8 @@ def test_cli_capture_writes_every_design_array_and_a_matching_overlay(tmp_path, 
         assert data["frame_index"].tolist() == list(range(8)) and float(data["fps"]) == 25.0
         assert data["image_size"].tolist() == [160, 120] and str(data["hand"]) == "right"
         assert tuple(data["joint_names"]) == JOINT_NAMES
+        assert float(data["focal"]) == pytest.approx(0.5 * 160 / np.tan(np.radians(30.0)))
+        assert str(data["source"]) == str(video)
         quat = data["quat_global"]
         assert np.allclose(np.linalg.norm(quat, axis=-1), 1.0, atol=1e-9)
         assert np.all(np.sum(quat[1:] * quat[:-1], axis=-1) >= 0.0)  # continuous in time

@@ -4,14 +4,14 @@ import numpy as np
 
 from addon import cli
 from addon.core import kinematics
-from addon.core.assets import asset_path
+from addon.core.assets import SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
 from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import default_hand_model
 from addon.inference.placement import camera_matrix, focal_from_fov
 
 
 def test_sample_truth_is_the_projection_of_its_own_motion():
-    truth = CaptureResult.load(asset_path("samples/hand_truth.npz"))
+    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
     rest_joints = default_hand_model().rest_joints(truth.beta)
     joints = kinematics.forward_kinematics(truth.quat_global, rest_joints, truth.root_cam)
     projected = joints @ camera_matrix(truth.image_size, focal_from_fov(truth.image_size)).T
@@ -21,9 +21,9 @@ def test_sample_truth_is_the_projection_of_its_own_motion():
 
 def test_main_command_runs_on_the_sample_and_is_compared_with_its_truth(tmp_path, record_property):
     out = tmp_path / "hand.npz"
-    assert cli.main(["capture", str(asset_path("samples/hand.mp4")), "-o", str(out)]) == 0
+    assert cli.main(["capture", str(asset_path(SAMPLE_CLIP)), "-o", str(out)]) == 0
     result = CaptureResult.load(out)
-    truth = CaptureResult.load(asset_path("samples/hand_truth.npz"))
+    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
     assert result.num_frames == truth.num_frames == 90
     assert np.array_equal(result.frame_index, truth.frame_index) and result.image_size == truth.image_size
     # The shipped DetNet is untrained, so the error is reported, not bounded (see the model card).

@@ -21,7 +21,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..core.assets import asset_path
+from ..core.assets import DETNET_MODEL, HAND_MODEL, IKNET_MODEL, asset_path
 from ..core.errors import HandMocapError
 from ..inference.frame_source import IMAGE_SUFFIXES, VIDEO_SUFFIXES
 from ..inference.pipeline import CaptureSettings
@@ -224,9 +224,9 @@ def settings_fingerprint(settings: CaptureSettings, fmt: str, root_motion: bool)
     for name in _NOT_IN_RESULT:
         values.pop(name)
     values["models"] = {
-        "detnet": file_hash(settings.detnet or asset_path("models/detnet.onnx")),
-        "iknet": file_hash(settings.iknet or asset_path("models/iknet.onnx")),
-        "hand_model": file_hash(settings.hand_model or asset_path("hand_model.npz")),
+        "detnet": file_hash(settings.detnet or asset_path(DETNET_MODEL)),
+        "iknet": file_hash(settings.iknet or asset_path(IKNET_MODEL)),
+        "hand_model": file_hash(settings.hand_model or asset_path(HAND_MODEL)),
     }
     values["format"] = fmt
     values["root_motion"] = root_motion

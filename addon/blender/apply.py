@@ -54,7 +54,8 @@ def apply_capture(
         root_motion: key the wrist position from ``root_cam`` and add a camera, parented to the rig, that sees
             the rig as the capture's camera did (scene resolution set to the capture's image size).
         action_name: the new Action's name (the source's stem by default).
-        focal: the capture camera's focal length in pixels for that camera (default: the pipeline's 60° view).
+        focal: the capture camera's focal length in pixels for that camera (default: the capture's own
+            ``focal``, else the pipeline's 60° view).
 
     Returns:
         The animated rig.
@@ -69,7 +70,7 @@ def apply_capture(
             target = build_hand_rig(collection, model, result.beta, result.hand, name=f"{name}_rig")
         write_capture_action(target, result, action_name or name, frame_offset, root_motion)
         if root_motion:
-            _add_camera(scene, target, result, focal)
+            _add_camera(scene, target, result, focal if focal is not None else result.focal)
         frames = capture_frames(result, frame_offset)
         scene.frame_start, scene.frame_end = int(frames[0]), int(frames[-1])
         scene.render.fps = max(1, round(result.fps))

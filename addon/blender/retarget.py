@@ -60,13 +60,6 @@ def load_bone_map(name_or_path: str | Path) -> BoneMap:
     return retarget.read_bone_map(_map_path(name_or_path))
 
 
-def saved_bone_maps() -> list[str]:
-    """Names of the maps in ``bone_map_folder`` (empty outside the extension)."""
-    if not ADDON_PACKAGE.startswith("bl_ext."):
-        return []
-    return sorted(path.stem for path in bone_map_folder().glob("*.json"))
-
-
 def source_hand(rig: bpy.types.Object) -> str:
     """``"right"`` or ``"left"``: the side whose 16 bones ``rig`` has (one of our hand rigs)."""
     if rig is None or rig.type != "ARMATURE":

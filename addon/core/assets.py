@@ -4,6 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+DETNET_MODEL = "models/detnet.onnx"
+IKNET_MODEL = "models/iknet.onnx"
+HAND_MODEL = "hand_model.npz"
+SAMPLE_CLIP = "samples/hand.mp4"
+SAMPLE_TRUTH = "samples/hand_truth.npz"
+"""The bundled assets, relative to ``assets/``."""
+
 _PACKAGE_DIR = Path(__file__).resolve().parents[1]
 # The extension zip stages assets/ inside the add-on folder; a checkout keeps it beside addon/.
 _CANDIDATES = (_PACKAGE_DIR / "assets", _PACKAGE_DIR.parent / "assets")

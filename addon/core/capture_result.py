@@ -13,7 +13,10 @@ Fields (DESIGN.md, CaptureResult), ``T`` frames, joints in DESIGN.md order (``sk
 - ``image_size``: ``(width, height)`` of the source frames, pixels;
 - ``hand``: ``"right"`` or ``"left"`` (a left hand's values are already mirrored back, DESIGN.md Handedness);
 - ``root_cam`` ``(T, 3)`` or absent: the wrist's camera-space position, metres (OpenCV camera axes);
-- ``joint_names`` ``(21,)``: the joint order the arrays use.
+- ``focal`` or absent: the focal length, pixels, of the pinhole ``root_cam`` was placed with (principal point
+  at the image centre), so a camera built later matches it;
+- ``joint_names`` ``(21,)``: the joint order the arrays use;
+- ``source`` or absent: the footage the capture came from (a path or name), for naming and messages.
 
 Every float array is float64 in memory and in the file.
 """
@@ -67,7 +70,7 @@ class CaptureResult:
     root_cam: np.ndarray | None = None
     joint_names: tuple[str, ...] = JOINT_NAMES
     source: str = ""
-    """Where the result came from (a file name), for messages only; not saved."""
+    focal: float | None = None
 
     def __post_init__(self) -> None:
         label = self.source or "capture result"
@@ -126,7 +129,7 @@ class CaptureResult:
         return self.frame_index / self.fps
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The fields as the ``.npz`` stores them (``root_cam`` only when present)."""
+        """The fields as the ``.npz`` stores them (``root_cam``, ``focal`` and ``source`` only when present)."""
         arrays = {
             "joints_uv": self.joints_uv,
             "joints_xyz": self.joints_xyz,
@@ -141,6 +144,10 @@ class CaptureResult:
         }
         if self.root_cam is not None:
             arrays["root_cam"] = self.root_cam
+        if self.focal is not None:
+            arrays["focal"] = np.float64(self.focal)
+        if self.source:
+            arrays["source"] = np.str_(self.source)
         return arrays
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -195,5 +202,6 @@ class CaptureResult:
             hand=str(arrays["hand"]),
             root_cam=arrays.get("root_cam"),
             joint_names=tuple(arrays["joint_names"]),
-            source=str(path),
+            source=str(arrays.get("source", path)),
+            focal=float(arrays["focal"]) if "focal" in arrays else None,
         )

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import kinematics
-from .assets import asset_path
+from .assets import HAND_MODEL, asset_path
 from .errors import HandMocapError
 from .mano_pickle import load_mano_pickle
 from .skeleton import (
@@ -197,4 +197,4 @@ class HandModel:
 @functools.cache
 def default_hand_model() -> HandModel:
     """The bundled open hand model (``assets/hand_model.npz``), loaded once."""
-    return HandModel.from_npz(asset_path("hand_model.npz"))
+    return HandModel.from_npz(asset_path(HAND_MODEL))

@@ -14,15 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.assets import asset_path
+from ..core.assets import SAMPLE_CLIP, asset_path
 from .pipeline import CaptureModels, CaptureSettings, run_capture
 from .report import Report, log_report
 from .timing import StageTimes
 
 log = logging.getLogger(__name__)
-
-SAMPLE_CLIP = "samples/hand.mp4"
-"""The bundled sample footage, relative to ``assets/``."""
 
 
 @dataclass(frozen=True)

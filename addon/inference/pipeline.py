@@ -33,7 +33,7 @@ from ..core.shape_fit import fit_shape_to_sequence
 from .detection import detect_sequence
 from .frame_source import FrameRange, open_frame_source
 from .overlay import CODECS, write_overlay
-from .placement import place_wrist
+from .placement import focal_from_fov, place_wrist
 from .report import CaptureCancelledError, Progress, Report, ShouldCancel, log_report, never_cancel, no_progress
 from .runners import DetNetRunner, IKNetRunner
 from .timing import StageTimes
@@ -203,8 +203,9 @@ def run_capture(
     seconds = frame_index / source.fps
     with times.stage("filter"):
         uv, xyz, quat = _smooth(uv, xyz, quat, seconds, settings.smooth)
+    focal = settings.focal or focal_from_fov(source.image_size)
     with times.stage("placement"):
-        root = _place(uv, xyz, confidence, rest_joints, source.image_size, settings, seconds)
+        root = _place(uv, xyz, confidence, rest_joints, source.image_size, focal, settings.smooth, seconds)
     result = CaptureResult(
         joints_uv=uv,
         joints_xyz=xyz,
@@ -217,16 +218,24 @@ def run_capture(
         hand=found.hand,
         root_cam=root,
         source=str(settings.input),
+        focal=focal,
     )
     if should_cancel():
         raise CaptureCancelledError(f"{settings.input}: capture cancelled")
-    if settings.overlay is not None:
-        with times.stage("overlay"):
-            replay = open_frame_source(settings.input, settings.frame_range, settings.fps, report=_quiet)
-            write_overlay(replay.frames(), result, settings.overlay, should_cancel)
-    if settings.output is not None and Path(settings.output).suffix.lower() == ".npz":
+    saved = settings.output is not None and Path(settings.output).suffix.lower() == ".npz"
+    if saved:
         with times.stage("save"):
             result.save(settings.output)
+    if settings.overlay is not None:
+        # The command's outputs appear together or not at all: a failed preview takes the result with it.
+        try:
+            with times.stage("overlay"):
+                replay = open_frame_source(settings.input, settings.frame_range, settings.fps, report=_quiet)
+                write_overlay(replay.frames(), result, settings.overlay, should_cancel)
+        except BaseException:
+            if saved:
+                Path(settings.output).unlink(missing_ok=True)
+            raise
     return result
 
 
@@ -252,12 +261,13 @@ def _place(
     confidence: np.ndarray,
     rest_joints: np.ndarray,
     image_size: tuple[int, int],
-    settings: CaptureSettings,
+    focal: float,
+    smooth: float,
     seconds: np.ndarray,
 ) -> np.ndarray:
-    """``root_cam`` ``(T, 3)``: the PnP wrist position, smoothed like the rest."""
-    root = place_wrist(uv, xyz, float(kinematics.reference_length(rest_joints)), image_size, settings.focal, confidence)
-    position = filters.for_strength(filters.POSITION_FILTER, settings.smooth)
+    """``root_cam`` ``(T, 3)``: the PnP wrist position through a pinhole of ``focal`` pixels, smoothed like the rest."""
+    root = place_wrist(uv, xyz, float(kinematics.reference_length(rest_joints)), image_size, focal, confidence)
+    position = filters.for_strength(filters.POSITION_FILTER, smooth)
     return root if position is None or len(seconds) < 2 else filters.one_euro(root, seconds, position)
 
 

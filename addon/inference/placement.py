@@ -9,8 +9,8 @@ are *linear* in ``t``::
     v = f (Y + t_y) / (Z + t_z) + c_y   ⇔   f t_y − (v − c_y) t_z = (v − c_y) Z − f Y
 
 Each residual of these equations is the reprojection error times the joint's depth ``Z + t_z``, so solving
-the 42 equations by weighted least squares with weights ``confidence / depth`` (the depth taken from the
-previous solve, a few rounds) minimises the confidence-weighted reprojection error. A full 6-DoF PnP
+the 42 equations by weighted least squares with weights ``confidence / depth²`` (the depth taken from the
+previous solve, a few rounds) minimises the confidence-weighted squared reprojection error. A full 6-DoF PnP
 (``cv2.solvePnP``) would re-estimate the rotation as well, and a hand posed with ``quat_global`` at its
 ``t`` would then no longer reproject onto the image. All frames are solved at once.
 
@@ -80,7 +80,7 @@ def solve_translation(
     depth = np.ones_like(z)
     translation = np.zeros((len(uv), 3))
     for _ in range(REFINE_ROUNDS):
-        w = np.tile(weights / np.maximum(np.abs(depth), 1e-3), 2)
+        w = np.tile(weights / np.maximum(np.abs(depth), 1e-3) ** 2, 2)
         normal = np.einsum("tki,tk,tkj->tij", matrix, w, matrix)
         normal += 1e-12 * np.trace(normal, axis1=1, axis2=2)[:, None, None] * np.eye(3)
         translation = np.linalg.solve(normal, np.einsum("tki,tk,tk->ti", matrix, w, target)[..., None])[..., 0]

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..core import rotations
-from ..core.assets import asset_path
+from ..core.assets import DETNET_MODEL, IKNET_MODEL, asset_path
 from ..core.model_contract import DETNET_CONTRACT, IKNET_CONTRACT, check_contract
 from ..core.skeleton import NUM_JOINTS
 from .model_file import ModelFileError
@@ -107,7 +107,7 @@ class DetNetRunner:
     """``detnet.onnx`` (the bundled one unless ``path`` is given): 128 × 128 RGB crops → ``Detections``."""
 
     def __init__(self, path: Path | None = None, provider: str = "cpu", threads: int = 0) -> None:
-        self.path = path or asset_path("models/detnet.onnx")
+        self.path = path or asset_path(DETNET_MODEL)
         self.session = open_session(
             self.path, DETNET_CONTRACT, ("images",), ("uv", "xyz", "confidence"), provider, threads
         )
@@ -129,7 +129,7 @@ class IKNetRunner:
     """``iknet.onnx`` (the bundled one unless ``path`` is given): IKNet features → global bone rotations."""
 
     def __init__(self, path: Path | None = None, provider: str = "cpu", threads: int = 0) -> None:
-        self.path = path or asset_path("models/iknet.onnx")
+        self.path = path or asset_path(IKNET_MODEL)
         self.session = open_session(self.path, IKNET_CONTRACT, ("features",), ("quat_global",), provider, threads)
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
