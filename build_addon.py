@@ -36,8 +36,8 @@ SOURCE_DIR = ROOT / "addon"
 ASSETS_DIR = ROOT / "assets"
 MANIFEST = "blender_manifest.toml"
 
-ASSET_PATTERNS = ("*.md", "hand_model.npz", "models/*.onnx", "models/*.md")
-"""What of ``assets/`` ships (sample footage and anything else stays out)."""
+ASSET_PATTERNS = ("*.md", "hand_model.npz", "models/*.onnx", "models/*.md", "samples/*")
+"""What of ``assets/`` ships: the hand model, the models and their card, credits, and the sample clip to try."""
 REQUIRED_ASSETS = ("hand_model.npz", "models/detnet.onnx", "models/iknet.onnx")
 
 PYTHON_VERSIONS = ("3.11",)

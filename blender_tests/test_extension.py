@@ -460,8 +460,10 @@ def test_built_zip_installs_enables_and_captures_headless(extension_zip, clean_u
     assert result == {"CANCELLED"} and "the model folder holds none of detnet.onnx" in error
     assert scene_state() == before
 
+    # The installed extension captures the sample clip it ships (90 frames) onto a rig it builds.
     preferences.model_folder, preferences.threads = "", 2
+    settings.filepath = str(clean_user_extensions / "user_default" / "handmocap" / "assets" / "samples" / "hand.mp4")
     assert bpy.ops.handmocap.build_rig() == {"FINISHED"}
     settings.target, settings.target_rig = "EXISTING", bpy.context.view_layer.objects.active
     assert bpy.ops.handmocap.capture() == {"FINISHED"}
-    assert_animated_rig(settings.target_rig, FRAMES)
+    assert_animated_rig(settings.target_rig, 90)
