@@ -233,7 +233,7 @@ class _ProgressLine:
 
 
 def _capture(args: argparse.Namespace) -> int:
-    from .inference.pipeline import BLENDER_FORMATS, run_capture
+    from .inference.pipeline import BLENDER_FORMATS, CaptureModels, run_capture
 
     settings = _capture_settings(args, args.input, args.output, args.overlay)
     # Blender output: import bpy now, so that a missing one is said before the capture rather than after it.
@@ -244,14 +244,14 @@ def _capture(args: argparse.Namespace) -> int:
         progress.clear()
         log.log(logging.WARNING if level == "WARNING" else logging.INFO, "%s", message)
 
+    models = CaptureModels.load(settings)
     try:
-        result = run_capture(settings, report=report, progress=progress)
+        result = run_capture(settings, report=report, progress=progress, models=models)
     finally:
         progress.clear()
     if save_blender is not None:
-        hand_model = HandModel.load(args.hand_model) if args.hand_model else None
         try:
-            save_blender(result, args.output, hand_model, root_motion=args.root_motion, focal=args.focal)
+            save_blender(result, args.output, models.hand_model, root_motion=args.root_motion)
         except BaseException:
             if args.overlay is not None:  # the preview was written with the capture; it goes with the failure
                 args.overlay.unlink(missing_ok=True)

@@ -102,7 +102,8 @@ def build_hand_rig(
         name: the armature object's name (Blender adds ``.001`` … when taken); the mesh is ``<name>_mesh``.
 
     Returns:
-        The armature object, in object mode and active. On failure nothing it created is left in ``bpy.data``.
+        The armature object, in object mode (the active object is left as it was). On failure nothing it
+        created is left in ``bpy.data``.
     """
     beta = np.asarray(beta, dtype=np.float64)
     if np.any(np.abs(beta) > SHAPE_KEY_RANGE):

@@ -134,10 +134,10 @@ def fit_shape_to_sequence(
     return fit_shape(model, ratios, settings)
 
 
-def _ratios_of(template: np.ndarray, directions: np.ndarray, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _bone_vectors_at(template: np.ndarray, directions: np.ndarray, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(21, 3)`` bone vectors of the model at ``beta`` and their ``(21,)`` lengths."""
     vectors = template + directions @ beta
-    lengths = np.linalg.norm(vectors, axis=-1)
-    return vectors, lengths
+    return vectors, np.linalg.norm(vectors, axis=-1)
 
 
 def _residual_and_jacobian(
@@ -147,7 +147,7 @@ def _residual_and_jacobian(
 
     With ``ρ_b = l_b / l_ref`` and ``∂l/∂β = dᵀE / l``: ``∂ρ_b = (∂l_b − ρ_b ∂l_ref) / l_ref``.
     """
-    vectors, lengths = _ratios_of(template, directions, beta)
+    vectors, lengths = _bone_vectors_at(template, directions, beta)
     length_gradient = np.einsum("bc,bcs->bs", vectors, directions) / np.maximum(lengths, 1e-12)[:, None]
     reference = REFERENCE_BONE[1]
     ratios = lengths[_FIT_BONES] / lengths[reference]
@@ -158,6 +158,5 @@ def _residual_and_jacobian(
 def _energy(
     template: np.ndarray, directions: np.ndarray, beta: np.ndarray, target_ratios: np.ndarray, regularization: float
 ) -> float:
-    _, lengths = _ratios_of(template, directions, beta)
-    residual = lengths[_FIT_BONES] / lengths[REFERENCE_BONE[1]] - target_ratios
+    residual, _ = _residual_and_jacobian(template, directions, beta, target_ratios)
     return float(residual @ residual + regularization * beta @ beta)

@@ -56,13 +56,15 @@ class HANDMOCAP_PG_retarget(bpy.types.PropertyGroup):  # noqa: N801
         """The pairs as a checked ``BoneMap`` (unknown bones of ours and repeated targets are errors)."""
         return checked_bone_map(self.map_name or "custom", {pair.source: pair.target for pair in self.pairs})
 
-    def set_bone_map(self, bone_map: BoneMap) -> None:
+    def set_bone_map(self, bone_map: BoneMap) -> str:
+        """Show ``bone_map`` in the list; returns a one-line summary for the operator's report."""
         self.pairs.clear()
         for ours, theirs in bone_map.bones.items():
             pair = self.pairs.add()
             pair.source, pair.target = ours, theirs
         self.map_name = bone_map.name
         self.active_pair = 0
+        return f"{bone_map.label}: {len(bone_map.bones)} bones mapped"
 
 
 def retarget_settings(context: bpy.types.Context) -> HANDMOCAP_PG_retarget:
@@ -122,9 +124,7 @@ class HANDMOCAP_OT_retarget_detect(bpy.types.Operator):  # noqa: N801
         settings = retarget_settings(context)
 
         def detect() -> str:
-            bone_map = retarget.detect_bone_map(settings.target_rig)
-            settings.set_bone_map(bone_map)
-            return f"{bone_map.label}: {len(bone_map.bones)} bones mapped"
+            return settings.set_bone_map(retarget.detect_bone_map(settings.target_rig))
 
         return _run(self, detect)
 
@@ -203,9 +203,7 @@ class HANDMOCAP_OT_retarget_map_load(_BoneMapFile, bpy.types.Operator):  # noqa:
         settings = retarget_settings(context)
 
         def load() -> str:
-            bone_map = retarget.load_bone_map(self.filepath)
-            settings.set_bone_map(bone_map)
-            return f"{bone_map.label}: {len(bone_map.bones)} bones mapped"
+            return settings.set_bone_map(retarget.load_bone_map(self.filepath))
 
         return _run(self, load)
 
