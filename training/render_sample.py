@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import logging
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
@@ -88,35 +89,71 @@ def ground_truth() -> CaptureResult:
     )
 
 
-def stage_scene(result: CaptureResult, samples: int) -> bpy.types.Scene:
-    """An empty scene with the keyed rig, its capture camera, skin, two lights and Cycles at ``samples``."""
+@dataclass(frozen=True)
+class Skin:
+    """The hand's Principled BSDF: ``colour`` linear RGB, ``roughness`` and ``subsurface`` weight, all in [0, 1]."""
+
+    colour: tuple[float, float, float] = (0.56, 0.27, 0.15)
+    roughness: float = 0.5
+    subsurface: float = 0.2
+
+
+@dataclass(frozen=True)
+class Sun:
+    """A sun lamp: ``energy`` W/m², ``rotation`` XYZ Euler radians in Blender's world, ``colour`` linear RGB."""
+
+    name: str
+    energy: float
+    rotation: tuple[float, float, float]
+    colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+
+SAMPLE_SKIN = Skin()
+SAMPLE_LIGHTS: tuple[Sun, ...] = (Sun("key", 4.0, (0.6, 0.3, 0.4)), Sun("fill", 1.5, (-0.5, -0.6, -0.8)))
+
+
+def stage_scene(
+    result: CaptureResult,
+    samples: int,
+    size: tuple[int, int] = SIZE,
+    focal: float | None = None,
+    skin: Skin = SAMPLE_SKIN,
+    lights: tuple[Sun, ...] = SAMPLE_LIGHTS,
+    ambient: float = 0.35,
+) -> bpy.types.Scene:
+    """An empty scene with the keyed rig, its capture camera, skin, lights and Cycles at ``samples``.
+
+    ``size`` is the render's (width, height) in pixels, ``focal`` the camera's focal length in pixels (the
+    pipeline's 60° view of ``size`` by default), ``ambient`` the grey world colour.
+    """
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
-    rig = apply_capture(scene, result, root_motion=True, focal=focal_from_fov(SIZE))
-    skin = bpy.data.materials.new("skin")
-    skin.use_nodes = True
-    shader = skin.node_tree.nodes["Principled BSDF"]
-    shader.inputs["Base Color"].default_value = (0.56, 0.27, 0.15, 1.0)
-    shader.inputs["Roughness"].default_value = 0.5
-    shader.inputs["Subsurface Weight"].default_value = 0.2
+    rig = apply_capture(scene, result, root_motion=True, focal=focal or focal_from_fov(size))
+    material = bpy.data.materials.new("skin")
+    material.use_nodes = True
+    shader = material.node_tree.nodes["Principled BSDF"]
+    shader.inputs["Base Color"].default_value = (*skin.colour, 1.0)
+    shader.inputs["Roughness"].default_value = skin.roughness
+    shader.inputs["Subsurface Weight"].default_value = skin.subsurface
     shader.inputs["Subsurface Scale"].default_value = 0.004  # metres: skin scatters a few millimetres
     for child in rig.children:
         if child.type == "MESH":
-            child.data.materials.append(skin)
-    for name, energy, rotation in (("key", 4.0, (0.6, 0.3, 0.4)), ("fill", 1.5, (-0.5, -0.6, -0.8))):
-        light = bpy.data.objects.new(name, bpy.data.lights.new(name, "SUN"))
-        light.data.energy = energy
-        light.rotation_euler = rotation
+            child.data.materials.append(material)
+    for sun in lights:
+        light = bpy.data.objects.new(sun.name, bpy.data.lights.new(sun.name, "SUN"))
+        light.data.energy = sun.energy
+        light.data.color = sun.colour
+        light.rotation_euler = sun.rotation
         scene.collection.objects.link(light)
     world = bpy.data.worlds.new("world")
-    world.color = (0.35, 0.35, 0.35)
+    world.color = (ambient, ambient, ambient)
     scene.world = world
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
     scene.cycles.samples = samples
     scene.render.film_transparent = True
     scene.view_settings.view_transform = "Standard"  # the photo is sRGB: keep the skin's colour as it is
-    scene.render.resolution_x, scene.render.resolution_y = SIZE
+    scene.render.resolution_x, scene.render.resolution_y = size
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = "PNG"
     scene.render.image_settings.color_mode = "RGBA"
