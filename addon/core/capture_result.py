@@ -32,6 +32,7 @@ import numpy as np
 
 from .errors import HandMocapError
 from .hand_model import NUM_BETAS
+from .npz_file import read_npz
 from .skeleton import JOINT_NAMES, NUM_JOINTS
 
 HANDS: tuple[str, ...] = ("right", "left")
@@ -180,13 +181,7 @@ class CaptureResult:
     def load(cls, path: str | os.PathLike) -> CaptureResult:
         """Read a ``.npz`` written by ``save``; errors name the file and the missing or malformed field."""
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {name: data[name] for name in data.files}
-        except FileNotFoundError:
-            raise CaptureResultError(f"{path}: no such capture file") from None
-        except (OSError, ValueError) as error:
-            raise CaptureResultError(f"{path}: not a readable .npz capture ({error})") from None
+        arrays = read_npz(path, CaptureResultError, "capture")
         missing = [name for name in _REQUIRED_FIELDS if name not in arrays]
         if missing:
             raise CaptureResultError(f"{path}: capture lacks {', '.join(missing)}")

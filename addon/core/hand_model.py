@@ -22,6 +22,7 @@ from . import kinematics
 from .assets import HAND_MODEL, asset_path
 from .errors import HandMocapError
 from .mano_pickle import load_mano_pickle
+from .npz_file import read_npz
 from .skeleton import (
     ARTICULATED_JOINTS,
     FINGERS,
@@ -137,13 +138,7 @@ class HandModel:
     @classmethod
     def from_npz(cls, path: str | os.PathLike) -> HandModel:
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {name: data[name] for name in data.files}
-        except FileNotFoundError:
-            raise HandModelError(f"{path}: no such hand-model file") from None
-        except (OSError, ValueError) as error:
-            raise HandModelError(f"{path}: not a readable .npz hand model ({error})") from None
+        arrays = read_npz(path, HandModelError, "hand model")
         known = {field.name for field in fields(cls)}
         required = known - {"face_uvs", "hand", "source"}
         missing = sorted(required - arrays.keys())
