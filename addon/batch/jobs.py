@@ -15,13 +15,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
-import uuid
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..core.assets import DETNET_MODEL, HAND_MODEL, IKNET_MODEL, asset_path
+from ..core.atomic import replacing
 from ..core.errors import HandMocapError
 from ..inference.frame_source import IMAGE_SUFFIXES, VIDEO_SUFFIXES
 from ..inference.pipeline import CaptureSettings
@@ -120,17 +119,8 @@ class JobReport:
         """Write the report as JSON, atomically: a temporary file in the same folder (created with the umask's
         permissions, as the outputs are), then a rename over ``path``."""
         text = json.dumps(dataclasses.asdict(self), indent=2, ensure_ascii=False) + "\n"
-        temporary = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-        try:
-            with os.fdopen(
-                os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), "w", encoding="utf-8"
-            ) as file:
-                file.write(text)
-                file.flush()
-                os.fsync(file.fileno())
-            os.replace(temporary, path)
-        finally:
-            temporary.unlink(missing_ok=True)
+        with replacing(path) as temporary:
+            temporary.write_text(text, encoding="utf-8")
 
     @classmethod
     def load(cls, path: Path) -> JobReport | None:

@@ -25,12 +25,12 @@ import contextlib
 import logging
 import os
 import sys
-import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import bpy
 
+from ..core.atomic import replacing
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel
@@ -74,7 +74,7 @@ def save_capture_output(
     bpy.ops.wm.read_factory_settings(use_empty=True)
     rig = apply_capture(bpy.context.scene, result, None, hand_model, frame_offset, root_motion, focal=focal)
     writer = {".blend": write_blend, ".fbx": export_fbx, ".bvh": export_bvh}[suffix]
-    with _replacing(path) as temporary:
+    with replacing(path) as temporary:
         writer(rig, temporary)
     log.info("wrote %s (%d frames, %s hand)", path, result.num_frames, result.hand)
     return path
@@ -152,15 +152,6 @@ def _selected(active: bpy.types.Object, others: list[bpy.types.Object]) -> Itera
         for obj in previous:
             obj.select_set(True)
         view_layer.objects.active = previous_active
-
-
-@contextlib.contextmanager
-def _replacing(path: Path) -> Iterator[Path]:
-    """A temporary path beside ``path`` with the same name; renamed over ``path`` when the block succeeds."""
-    with tempfile.TemporaryDirectory(dir=path.parent, prefix=f".{path.stem}.") as folder:
-        temporary = Path(folder) / path.name
-        yield temporary
-        os.replace(temporary, path)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

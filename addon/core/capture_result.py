@@ -24,12 +24,12 @@ Every float array is float64 in memory and in the file.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import replacing
 from .errors import HandMocapError
 from .hand_model import NUM_BETAS
 from .npz_file import read_npz
@@ -164,17 +164,11 @@ class CaptureResult:
             raise CaptureResultError(f"{path}: a capture result is saved as .npz")
         if not path.parent.is_dir():
             raise CaptureResultError(f"{path}: folder {path.parent} does not exist")
-        handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz.tmp")
         try:
-            with os.fdopen(handle, "wb") as file:
+            with replacing(path) as temporary, open(temporary, "wb") as file:
                 np.savez_compressed(file, **self.arrays())
-                file.flush()
-                os.fsync(file.fileno())
-            os.replace(temporary, path)
         except OSError as error:
             raise CaptureResultError(f"{path}: could not write ({error.strerror or error})") from None
-        finally:
-            Path(temporary).unlink(missing_ok=True)
         return path
 
     @classmethod

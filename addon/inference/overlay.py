@@ -8,14 +8,13 @@ coloured by finger; joints below ``LOW_CONFIDENCE`` are drawn grey.
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from ..core.atomic import replacing
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.skeleton import JOINTS
@@ -89,36 +88,40 @@ def write_overlay(
         raise OverlayError(f"{path}: preview videos are {', '.join(CODECS)}")
     if not path.parent.is_dir():
         raise OverlayError(f"{path}: folder {path.parent} does not exist")
-    handle, temporary_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=suffix)
-    os.close(handle)
-    temporary = Path(temporary_name)
     width, height = result.image_size
-    writer = cv2.VideoWriter(str(temporary), cv2.VideoWriter_fourcc(*CODECS[suffix]), result.fps, (width, height))
-    try:
-        if not writer.isOpened():
-            raise OverlayError(f"{path}: OpenCV cannot write {suffix} video here")
-        entry_of = {int(index): entry for entry, index in enumerate(result.frame_index)}
-        written = 0
-        for frame in frames:
-            entry = entry_of.get(frame.index)
-            if entry is None:
-                continue
-            if should_cancel():
-                raise CaptureCancelledError(f"{path}: cancelled")
-            if frame.image is None:
-                canvas = np.zeros((height, width, 3), dtype=np.uint8)
-                _caption(canvas, f"frame {frame.index}: unreadable")
-            else:
-                canvas = draw_skeleton(frame.image, result.joints_uv[entry], result.confidence[entry])
-                _caption(canvas, f"frame {frame.index}  confidence {result.confidence[entry].mean():.2f}")
-            writer.write(cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
-            written += 1
-        writer.release()
+    with replacing(path) as temporary:
+        writer = cv2.VideoWriter(str(temporary), cv2.VideoWriter_fourcc(*CODECS[suffix]), result.fps, (width, height))
+        try:
+            if not writer.isOpened():
+                raise OverlayError(f"{path}: OpenCV cannot write {suffix} video here")
+            written = _write_frames(writer, frames, result, path, should_cancel)
+        finally:
+            writer.release()
         if written != result.num_frames:
             raise OverlayError(f"{path}: the source gave {written} of the capture's {result.num_frames} frames")
-        os.replace(temporary, path)
-    finally:
-        writer.release()
-        temporary.unlink(missing_ok=True)
     log.debug("wrote %s (%d frames)", path, written)
     return path
+
+
+def _write_frames(
+    writer: cv2.VideoWriter, frames: Iterable[Frame], result: CaptureResult, path: Path, should_cancel: ShouldCancel
+) -> int:
+    """Draw and write each frame of the capture; returns how many were written."""
+    width, height = result.image_size
+    entry_of = {int(index): entry for entry, index in enumerate(result.frame_index)}
+    written = 0
+    for frame in frames:
+        entry = entry_of.get(frame.index)
+        if entry is None:
+            continue
+        if should_cancel():
+            raise CaptureCancelledError(f"{path}: cancelled")
+        if frame.image is None:
+            canvas = np.zeros((height, width, 3), dtype=np.uint8)
+            _caption(canvas, f"frame {frame.index}: unreadable")
+        else:
+            canvas = draw_skeleton(frame.image, result.joints_uv[entry], result.confidence[entry])
+            _caption(canvas, f"frame {frame.index}  confidence {result.confidence[entry].mean():.2f}")
+        writer.write(cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
+        written += 1
+    return written
