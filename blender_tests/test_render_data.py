@@ -1,5 +1,6 @@
 """The training renderer, tiny renders (64×64, 2 samples): same seed → same labels and images, labels that
-project consistently and land on the rendered hand, and a resumed run that leaves complete shards alone."""
+project consistently and land on the rendered hand, a resumed run that leaves complete shards alone, held-out
+skin tones and a forearm that never reaches the camera."""
 
 import json
 
@@ -7,7 +8,20 @@ import cv2
 import numpy as np
 import pytest
 
-from training.render_data import main, project
+from addon.core import rotations
+from addon.core.hand_model import default_hand_model
+from training.pose_sampler import PoseSampler
+from training.render_data import (
+    FOREARM_NEAREST_M,
+    HELD_OUT_TONES,
+    forearm_length,
+    forearm_mesh,
+    main,
+    project,
+    sample_image,
+    sample_shard,
+    sample_tone,
+)
 
 ARGS = ["--count", "2", "--seed", "5", "--size", "64", "--samples", "2", "--shard-size", "2"]
 
@@ -55,6 +69,7 @@ def test_labels_project_onto_the_rendered_hand(first_run):
         assert covered[data["visible"][k]].mean() >= 0.9
     manifest = json.loads((first_run / "manifest.json").read_text())
     assert (manifest["seed"], manifest["count"], manifest["size"], manifest["samples"]) == (5, 2, 64, 2)
+    assert manifest["split"] == "train"
     assert manifest["shards"] == [{"name": "shard_00000", "first": 0, "count": 2}]
 
 
@@ -73,3 +88,31 @@ def test_resume_skips_complete_shards_and_redoes_incomplete_ones(tmp_path):
     np.testing.assert_array_equal(labels(tmp_path)["uv"], expected["uv"])
     with pytest.raises(SystemExit):
         main([*args[:-4], "--samples", "4", "--shard-size", "2"])  # other settings into the same folder
+
+
+def test_test_split_renders_only_the_held_out_skin_tones():
+    generator = np.random.default_rng(0)
+    bands = np.array(HELD_OUT_TONES)
+    for split, expected in (("train", False), ("test", True)):
+        tones = np.array([sample_tone(generator, split) for _ in range(2000)])
+        held_out = ((tones[:, None] >= bands[:, 0]) & (tones[:, None] < bands[:, 1])).any(axis=1)
+        assert np.all(held_out == expected), split
+        assert tones.min() >= 0.0 and tones.max() <= 1.0
+    assert np.ptp(tones) > 0.6  # the test split still spans dark to light
+
+
+def test_forearm_stays_in_front_of_the_camera():
+    model = default_hand_model()
+    shard = sample_shard(0, 0, model.num_betas, 8)
+    rest = model.rest_joints(shard.beta)
+    sampler = PoseSampler(model)
+    shortened = 0
+    for index in range(200):
+        params = sample_image(0, index, (128, 128), sampler, rest, "train")
+        length = forearm_length(shard, params, rest)
+        shortened += length < shard.forearm_length
+        vertices, _ = forearm_mesh(shard, rest, length)
+        turn = rotations.to_matrix(rotations.multiply(params.quat_global[0], rotations.conjugate(params.forearm_bend)))
+        far_end = turn @ vertices[-1] + params.root_cam
+        assert far_end[2] >= FOREARM_NEAREST_M - 1e-9 or length == pytest.approx(0.03)
+    assert 0 < shortened < 200  # arms pointing at the camera are cut, the others keep their length

@@ -43,9 +43,10 @@ import bpy
 import mathutils
 import numpy as np
 
-from addon.core import bone_space, kinematics
+from addon.core import bone_space, kinematics, rotations
 from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import default_hand_model
+from addon.core.skeleton import ROOT_JOINT
 from addon.inference.placement import camera_matrix
 
 from .pose_sampler import PoseSampler
@@ -71,10 +72,17 @@ SKIN_TONES_SRGB = np.array(
 )
 """Skin albedo anchors, sRGB, very dark (tone 0) to very light (tone 1), about the span of the Monk skin-tone
 scale; a tone interpolates them in linear RGB, then each channel is jittered by ±6%."""
+HELD_OUT_TONES = ((0.10, 0.15), (0.45, 0.50), (0.80, 0.85))
+"""Bands of skin tone that only the test split (``--split test``) renders, so a held-out set has unseen tones."""
 ROUGHNESS = (0.3, 0.8)
 SUBSURFACE = (0.05, 0.4)
-AMBIENT = (0.05, 0.4)
-"""Grey world colour (linear), the light that reaches every side."""
+HDRI_STRENGTH = (0.2, 1.2)
+"""Strength of the studio-light world, the light that reaches every side."""
+MAX_SUNS = 3
+FOREARM_NEAREST_M = 0.1
+"""The forearm's far end stays at least this far in front of the camera."""
+SHARD_STREAM = 1
+"""Third seed word of the shard-level generator, so it never equals an image's ``(seed, index)`` stream."""
 HIDDEN_TOLERANCE_M = 0.002
 """Surfaces within this distance in front of a joint do not count as occluding it."""
 LICENCES = {
@@ -84,18 +92,38 @@ LICENCES = {
 
 
 @dataclass(frozen=True)
+class ShardParams:
+    """What every image of a shard shares: ``beta`` ``(10,)`` (the rig is built once per shard), the forearm and
+    the studio-light world (changing a Cycles world costs more than rendering the image).
+
+    The forearm is a capped elliptic tube behind the wrist, ``forearm_length`` metres long, ``forearm_radii``
+    (lateral, dorsal) metres at the wrist and ``forearm_flare`` times that at the far end. The world is
+    ``studio_lights()[hdri]`` at ``hdri_strength``, turned by ``hdri_rotation`` radians about each world axis.
+    """
+
+    beta: np.ndarray
+    forearm_length: float
+    forearm_radii: tuple[float, float]
+    forearm_flare: float
+    hdri: int
+    hdri_strength: float
+    hdri_rotation: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
 class ImageParams:
-    """Everything one image is rendered from: ``quat_global`` ``(21, 4)``, ``beta`` ``(10,)``, ``root_cam``
-    ``(3,)`` wrist position (metres, OpenCV camera axes), ``focal`` in pixels, the skin and its ``tone``."""
+    """Everything else one image is rendered from: ``quat_global`` ``(21, 4)``, ``root_cam`` ``(3,)`` wrist
+    position (metres, OpenCV camera axes), ``focal`` in pixels, the skin and its ``tone``, the suns and the
+    forearm's ``forearm_bend`` ``(4,)``, its rotation at the wrist in the hand-model rest frame (wrist flexion
+    and deviation)."""
 
     quat_global: np.ndarray
-    beta: np.ndarray
     root_cam: np.ndarray
     focal: float
     skin: Skin
     tone: float
     lights: tuple[Sun, ...]
-    ambient: float
+    forearm_bend: np.ndarray
 
 
 def skin_colour(tone: float, jitter: np.ndarray) -> tuple[float, float, float]:
@@ -163,18 +191,57 @@ def place_hand(joints: np.ndarray, focal: float, size: tuple[int, int], rng: np.
     raise RuntimeError("could not fit the hand in the frame")  # unreachable for a hand-sized skeleton
 
 
-def sample_image(seed: int, index: int, size: tuple[int, int], sampler: PoseSampler) -> ImageParams:
-    """Image ``index``'s parameters, from ``np.random.default_rng((seed, index))`` alone."""
+def studio_lights() -> list[Path]:
+    """Blender's bundled studio-light HDRIs (``datafiles/studiolights/world/*.exr``, CC0 from Poly Haven), sorted."""
+    folder = Path(bpy.utils.system_resource("DATAFILES", path="studiolights/world"))
+    lights = sorted(folder.glob("*.exr"))
+    if not lights:
+        raise SystemExit(f"{folder}: no studio-light .exr files in this Blender")
+    return lights
+
+
+def sample_shard(seed: int, shard: int, num_betas: int, num_hdris: int) -> ShardParams:
+    """Shard ``shard``'s shared parameters, from ``np.random.default_rng((seed, shard, SHARD_STREAM))`` alone."""
+    rng = np.random.default_rng((seed, shard, SHARD_STREAM))
+    beta, length = rng.normal(size=num_betas), rng.uniform(0.2, 0.3)
+    radii, flare = (rng.uniform(0.024, 0.032), rng.uniform(0.016, 0.022)), rng.uniform(1.1, 1.4)
+    hdri, strength = int(rng.integers(num_hdris)), float(rng.uniform(*HDRI_STRENGTH))
+    rotation = tuple(float(a) for a in rng.uniform(-np.pi, np.pi, 3))
+    return ShardParams(beta, length, radii, flare, hdri, strength, rotation)
+
+
+def sample_tone(rng: np.random.Generator, split: str) -> float:
+    """A skin tone in [0, 1]: outside ``HELD_OUT_TONES`` for the ``"train"`` split, inside them for ``"test"``."""
+    bands = np.array(HELD_OUT_TONES)
+    widths = bands[:, 1] - bands[:, 0]
+    if split == "test":
+        band = rng.choice(len(bands), p=widths / widths.sum())
+        return float(rng.uniform(*bands[band]))
+    tone = rng.uniform(0.0, 1.0 - widths.sum())
+    for low, width in zip(bands[:, 0], widths, strict=True):
+        tone += width if tone >= low else 0.0
+    return float(tone)
+
+
+def sample_image(
+    seed: int, index: int, size: tuple[int, int], sampler: PoseSampler, rest_joints: np.ndarray, split: str
+) -> ImageParams:
+    """Image ``index``'s parameters, from ``np.random.default_rng((seed, index))`` alone, for a hand whose rest
+    joints are ``rest_joints`` ``(21, 3)`` (its shard's β); ``split`` picks the skin tones (``sample_tone``)."""
     rng = np.random.default_rng((seed, index))
-    pose = sampler.sample(rng, 1)
+    quat_global = sampler.sample(rng, 1).quat_global[0]
+    joints = kinematics.forward_kinematics(quat_global, rest_joints)
     focal = 0.5 * max(size) / np.tan(np.radians(rng.uniform(*FOV_RANGE_DEG)) / 2.0)
-    root = place_hand(pose.joints[0], float(focal), size, rng)
-    tone = float(rng.uniform())
+    root = place_hand(joints, float(focal), size, rng)
+    tone = sample_tone(rng, split)
     skin = Skin(skin_colour(tone, rng.uniform(-0.06, 0.06, 3)), rng.uniform(*ROUGHNESS), rng.uniform(*SUBSURFACE))
     lights = random_suns(rng)
-    return ImageParams(
-        pose.quat_global[0], pose.beta[0], root, float(focal), skin, tone, lights, float(rng.uniform(*AMBIENT))
+    flexion, deviation = np.radians(rng.uniform(-60.0, 60.0)), np.radians(rng.uniform(-25.0, 25.0))
+    bend = rotations.multiply(
+        rotations.from_axis_angle(np.array([0.0, deviation, 0.0])),
+        rotations.from_axis_angle(np.array([0.0, 0.0, flexion])),
     )
+    return ImageParams(quat_global, root, float(focal), skin, tone, lights, bend)
 
 
 def joint_visibility(scene: bpy.types.Scene, xyz: np.ndarray) -> np.ndarray:
@@ -204,40 +271,149 @@ def joint_visibility(scene: bpy.types.Scene, xyz: np.ndarray) -> np.ndarray:
     return visible
 
 
-def render_image(params: ImageParams, size: tuple[int, int], samples: int, path: Path) -> dict[str, np.ndarray]:
-    """Stage and render one image to ``path`` (RGBA PNG); its labels as single-image arrays (module docstring)."""
-    model = default_hand_model()
-    xyz = kinematics.forward_kinematics(params.quat_global, model.rest_joints(params.beta), params.root_cam)
-    intrinsics = camera_matrix(size, params.focal)
-    uv = project(xyz, intrinsics)
-    result = CaptureResult(
-        joints_uv=uv[None],
-        joints_xyz=kinematics.normalize_joints(xyz)[None],
-        quat_global=params.quat_global[None],
-        beta=params.beta,
-        confidence=np.ones((1, len(xyz))),
-        frame_index=np.zeros(1),
-        fps=30.0,
-        image_size=size,
-        hand="right",
-        root_cam=params.root_cam[None],
-        source="render",
-        focal=params.focal,
-    )
-    scene = stage_scene(result, samples, size, params.focal, params.skin, params.lights, params.ambient)
-    scene.frame_set(scene.frame_start)
-    visible = joint_visibility(scene, xyz)
-    scene.render.filepath = str(path)
-    bpy.ops.render.render(write_still=True)
-    return {
-        "uv": uv,
-        "xyz": xyz,
-        "visible": visible,
-        "beta": params.beta,
-        "quat_global": params.quat_global,
-        "intrinsics": intrinsics,
-        "tone": np.float64(params.tone),
-    }
+def forearm_mesh(
+    shard: ShardParams, rest_joints: np.ndarray, length: float, sides: int = 16
+) -> tuple[np.ndarray, list[tuple[int, ...]]]:
+    """Vertices ``(2 · sides + 2, 3)`` (hand-model rest frame, metres, relative to the wrist) and faces of a
+    ``length`` metres forearm: an elliptic tube from 1 cm in front of the wrist (inside the palm) back along the
+    wrist → middle-MCP line, ``shard``'s lateral radius across the palm and dorsal radius through it, flaring
+    towards the elbow, capped at both ends."""
+    forward = rest_joints[ROOT_JOINT] - rest_joints[0]
+    forward /= np.linalg.norm(forward)
+    dorsal = np.array([0.0, 1.0, 0.0]) - forward[1] * forward
+    dorsal /= np.linalg.norm(dorsal)
+    lateral = np.cross(forward, dorsal)
+    angle = np.linspace(0.0, 2.0 * np.pi, sides, endpoint=False)[:, None]
+    ring = shard.forearm_radii[0] * np.cos(angle) * lateral + shard.forearm_radii[1] * np.sin(angle) * dorsal
+    flare = 1.0 + (shard.forearm_flare - 1.0) * length / shard.forearm_length
+    near, far = 0.01 * forward, -length * forward
+    vertices = np.concatenate((near + ring, far + flare * ring, [near, far]))
+    tube = [(k, (k + 1) % sides, sides + (k + 1) % sides, sides + k) for k in range(sides)]
+    caps = [(2 * sides, (k + 1) % sides, k) for k in range(sides)]
+    caps += [(2 * sides + 1, sides + k, sides + (k + 1) % sides) for k in range(sides)]
+    return vertices, tube + caps
+
+
+def forearm_length(shard: ShardParams, params: ImageParams, rest_joints: np.ndarray) -> float:
+    """The shard's forearm length, shortened where the arm points at the camera so that its far end stays
+    ``FOREARM_NEAREST_M`` in front of it (at least 3 cm of arm remain)."""
+    forward = rest_joints[ROOT_JOINT] - rest_joints[0]
+    turn = rotations.multiply(params.quat_global[0], rotations.conjugate(params.forearm_bend))
+    towards_elbow = rotations.to_matrix(turn) @ (-forward / np.linalg.norm(forward))
+    if towards_elbow[2] >= 0.0:
+        return shard.forearm_length
+    room = (params.root_cam[2] - FOREARM_NEAREST_M) / -towards_elbow[2]
+    return float(np.clip(room, 0.03, shard.forearm_length))
+
+
+class ShardScene:
+    """One Blender scene for a whole shard: the rig at the shard's β keyed with every image's pose and wrist
+    position (one frame per image), its camera, the forearm, skin, suns and a studio-light world; ``render``
+    sets the rest of an image's parameters and renders its frame."""
+
+    def __init__(
+        self, shard: ShardParams, images: list[ImageParams], size: tuple[int, int], samples: int, threads: int
+    ) -> None:
+        model = default_hand_model()
+        self.size, self.images, self.beta = size, images, shard.beta
+        self.rest_joints = model.rest_joints(shard.beta)
+        self.xyz = [kinematics.forward_kinematics(p.quat_global, self.rest_joints, p.root_cam) for p in images]
+        self.intrinsics = [camera_matrix(size, p.focal) for p in images]
+        result = CaptureResult(
+            joints_uv=np.stack([project(x, k) for x, k in zip(self.xyz, self.intrinsics, strict=True)]),
+            joints_xyz=kinematics.normalize_joints(np.stack(self.xyz)),
+            quat_global=np.stack([p.quat_global for p in images]),
+            beta=shard.beta,
+            confidence=np.ones((len(images), len(self.rest_joints))),
+            frame_index=np.arange(len(images)),
+            fps=30.0,
+            image_size=size,
+            hand="right",
+            root_cam=np.stack([p.root_cam for p in images]),
+            source="render",
+            focal=images[0].focal,
+        )
+        suns = tuple(Sun(f"sun{k}", 0.0, (0.0, 0.0, 0.0)) for k in range(MAX_SUNS))
+        self.scene = stage_scene(result, samples, size, images[0].focal, images[0].skin, suns)
+        self.scene.render.threads_mode = "FIXED" if threads else "AUTO"
+        self.scene.render.threads = max(threads, 1)
+        self.scene.cycles.use_denoising = True
+        self.scene.cycles.denoising_prefilter = "FAST"
+        self.scene.cycles.max_bounces = 4
+        self.scene.render.use_persistent_data = True
+        self.camera = self.scene.camera.data
+        rig = self.scene.camera.parent
+        self.shader = (
+            next(c for c in rig.children if c.type == "MESH").data.materials[0].node_tree.nodes["Principled BSDF"]
+        )
+        self.suns = [self.scene.objects[sun.name] for sun in suns]
+        self.shard = shard
+        self.forearm = self._add_forearm(rig, shard)
+        self._studio_world(shard)
+
+    def _add_forearm(self, rig: bpy.types.Object, shard: ShardParams) -> bpy.types.Object:
+        vertices, faces = forearm_mesh(shard, self.rest_joints, shard.forearm_length)
+        mesh = bpy.data.meshes.new("forearm")
+        mesh.from_pydata(vertices.tolist(), [], faces)
+        mesh.shade_smooth()
+        mesh.materials.append(bpy.data.materials["skin"])
+        forearm = bpy.data.objects.new("forearm", mesh)
+        self.scene.collection.objects.link(forearm)
+        forearm.parent = rig
+        return forearm
+
+    def _studio_world(self, shard: ShardParams) -> None:
+        world = self.scene.world
+        world.use_nodes = True
+        nodes, links = world.node_tree.nodes, world.node_tree.links
+        environment = nodes.new("ShaderNodeTexEnvironment")
+        mapping = nodes.new("ShaderNodeMapping")
+        coordinates = nodes.new("ShaderNodeTexCoord")
+        links.new(coordinates.outputs["Generated"], mapping.inputs["Vector"])
+        links.new(mapping.outputs["Vector"], environment.inputs["Vector"])
+        background = nodes["Background"]
+        links.new(environment.outputs["Color"], background.inputs["Color"])
+        environment.image = bpy.data.images.load(str(studio_lights()[shard.hdri]))
+        mapping.inputs["Rotation"].default_value = shard.hdri_rotation
+        background.inputs["Strength"].default_value = shard.hdri_strength
+
+    def render(self, k: int, path: Path) -> dict[str, np.ndarray]:
+        """Render image ``k`` of the shard to ``path`` (RGBA PNG); its labels (module docstring)."""
+        params, scene = self.images[k], self.scene
+        scene.frame_set(scene.frame_start + k)
+        self.camera.angle = 2.0 * np.arctan(0.5 * max(self.size) / params.focal)
+        self.shader.inputs["Base Color"].default_value = (*params.skin.colour, 1.0)
+        self.shader.inputs["Roughness"].default_value = params.skin.roughness
+        self.shader.inputs["Subsurface Weight"].default_value = params.skin.subsurface
+        for light, sun in zip(self.suns, (*params.lights, *[None] * MAX_SUNS), strict=False):
+            light.data.energy = 0.0 if sun is None else sun.energy
+            if sun is not None:
+                light.data.color, light.rotation_euler = sun.colour, sun.rotation
+        self._pose_forearm(params)
+        xyz = self.xyz[k]
+        visible = joint_visibility(scene, xyz)
+        scene.render.filepath = str(path)
+        bpy.ops.render.render(write_still=True)
+        return {
+            "uv": project(xyz, self.intrinsics[k]),
+            "xyz": xyz,
+            "visible": visible,
+            "beta": self.beta,
+            "quat_global": params.quat_global,
+            "intrinsics": self.intrinsics[k],
+            "tone": np.float64(params.tone),
+        }
+
+    def _pose_forearm(self, params: ImageParams) -> None:
+        """Move the forearm's vertices to the wrist, turned by the hand's global rotation and then the wrist bend,
+        in the rig's (armature) space: the camera frame in OpenGL axes."""
+        length = forearm_length(self.shard, params, self.rest_joints)
+        vertices, _ = forearm_mesh(self.shard, self.rest_joints, length)
+        turn = rotations.to_matrix(rotations.multiply(params.quat_global[0], rotations.conjugate(params.forearm_bend)))
+        camera = vertices @ turn.T + params.root_cam
+        mesh = self.forearm.data
+        mesh.vertices.foreach_set("co", (camera @ bone_space.ARMATURE_FROM_CAMERA.T).astype(np.float32).ravel())
+        mesh.update()
 
 
 def shard_indices(shard: int, shard_size: int, count: int) -> np.ndarray:
@@ -256,14 +432,24 @@ def shard_complete(folder: Path, indices: np.ndarray) -> bool:
     return pngs and np.array_equal(listed, indices)
 
 
-def render_shard(folder: Path, indices: np.ndarray, seed: int, size: tuple[int, int], samples: int) -> None:
+def render_shard(
+    folder: Path,
+    shard: int,
+    indices: np.ndarray,
+    seed: int,
+    size: tuple[int, int],
+    split: str,
+    samples: int,
+    threads: int,
+) -> None:
     """Render ``indices`` into ``folder`` as ``<k>.png`` and then ``labels.npz`` (atomically, last)."""
     folder.mkdir(parents=True, exist_ok=True)
-    sampler = PoseSampler(default_hand_model())
-    per_image = [
-        render_image(sample_image(seed, int(i), size, sampler), size, samples, folder / f"{k:05d}.png")
-        for k, i in enumerate(indices)
-    ]
+    model = default_hand_model()
+    shard_params = sample_shard(seed, shard, model.num_betas, len(studio_lights()))
+    rest_joints, sampler = model.rest_joints(shard_params.beta), PoseSampler(model)
+    images = [sample_image(seed, int(i), size, sampler, rest_joints, split) for i in indices]
+    scene = ShardScene(shard_params, images, size, samples, threads)
+    per_image = [scene.render(k, folder / f"{k:05d}.png") for k in range(len(indices))]
     arrays = {name: np.stack([labels[name] for labels in per_image]) for name in per_image[0]}
     handle, temporary = tempfile.mkstemp(dir=folder, prefix=".labels.", suffix=".npz.tmp")
     try:
@@ -285,7 +471,7 @@ def code_version() -> str | None:
     return run.stdout.strip()
 
 
-def write_manifest(out: Path, settings: dict[str, int], shards: list[dict[str, object]]) -> None:
+def write_manifest(out: Path, settings: dict[str, int | str], shards: list[dict[str, object]]) -> None:
     """Write ``manifest.json``; a resumed run must have the same settings, and adds its code version to the list."""
     path = out / "manifest.json"
     versions: list[str | None] = []
@@ -307,12 +493,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--count", type=int, required=True, help="number of images")
     parser.add_argument("--seed", type=int, required=True)
     parser.add_argument("--size", type=int, default=128, help="square image side, pixels")
-    parser.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
-    parser.add_argument("--shard-size", type=int, default=256, help="images per shard folder")
+    parser.add_argument("--samples", type=int, default=8, help="Cycles samples per pixel (denoised)")
+    parser.add_argument("--split", choices=("train", "test"), default="train", help="skin tones (HELD_OUT_TONES)")
+    parser.add_argument("--shard-size", type=int, default=64, help="images per shard folder (one β and forearm each)")
+    parser.add_argument("--threads", type=int, default=0, help="Cycles threads (0: all cores)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     size = (args.size, args.size)
-    settings = {"seed": args.seed, "count": args.count, "size": args.size, "samples": args.samples}
+    settings = {"seed": args.seed, "count": args.count, "size": args.size, "samples": args.samples, "split": args.split}
     settings["shard_size"] = args.shard_size
     shards = [
         {"name": f"shard_{s:05d}", "first": int(i[0]), "count": len(i)}
@@ -327,9 +515,10 @@ def main(argv: list[str] | None = None) -> None:
         if shard_complete(folder, indices):
             log.info("%s: complete, skipped", folder)
             continue
-        render_shard(folder, indices, args.seed, size, args.samples)
+        render_shard(folder, number, indices, args.seed, size, args.split, args.samples, args.threads)
         rendered += len(indices)
-        log.info("%s: %d images", folder, len(indices))
+        hours = (time.perf_counter() - start) / 3600.0
+        log.info("%s: %d images (%.0f images per hour so far)", folder, len(indices), rendered / max(hours, 1e-9))
     hours = (time.perf_counter() - start) / 3600.0
     log.info("rendered %d images in %.1f s: %.0f images per hour", rendered, hours * 3600, rendered / max(hours, 1e-9))
 
