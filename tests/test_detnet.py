@@ -15,7 +15,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from addon.core.kinematics import bone_directions
 from addon.core.skeleton import NUM_JOINTS, REFERENCE_BONE, ROOT_JOINT
 from training.detnet_data import ToyHandConfig, ToyHandDataset
-from training.detnet_losses import delta_targets, detnet_losses, heatmap_targets
+from training.detnet_losses import DetNetLossWeights, delta_targets, detnet_losses, heatmap_loss, heatmap_targets
 from training.loop import LoopConfig, load_checkpoint, train
 from training.models.detnet import (
     MAP_SIZE,
@@ -159,6 +159,25 @@ def test_losses_vanish_at_the_targets(toy_batch):
     assert set(losses) == {"heatmap", "location", "delta", "total"}
     for value in losses.values():
         assert value.shape == () and float(value) < 1e-9
+
+
+def test_cross_entropy_heatmap_term_is_least_at_the_targets_and_steeper_on_flat_maps(toy_batch):
+    targets = heatmap_targets(toy_batch["uv"], toy_batch["visible"])
+    at_targets = heatmap_loss(targets, targets, cross_entropy=True)
+    for offset in (0.02, -0.02):
+        assert heatmap_loss(targets, (targets + offset).clamp(0.0, 1.0), cross_entropy=True) > at_targets
+    # On the flat maps of a fresh net (h = 0.01 everywhere) the cross-entropy's gradient with respect to the
+    # logit is h − t, the squared error's 2 (h − t) h (1 − h): about 50 times smaller.
+    logits = torch.full_like(targets, math.log(0.01 / 0.99), requires_grad=True)
+    gradients = []
+    for cross_entropy in (True, False):
+        (gradient,) = torch.autograd.grad(heatmap_loss(targets, torch.sigmoid(logits), cross_entropy), logits)
+        gradients.append(gradient.abs().max())
+    assert gradients[0] > 40.0 * gradients[1]
+    weights = DetNetLossWeights(heatmap_bce=True)
+    assert float(detnet_losses(perfect_maps(toy_batch), toy_batch, weights)["heatmap"]) == pytest.approx(
+        float(at_targets)
+    )
 
 
 def test_2d_only_samples_and_missing_joints_get_no_3d_loss(toy_batch):

@@ -2,7 +2,7 @@
 
 For the heatmaps H, location maps L and delta maps D of a crop, with ground-truth heatmaps H^GT::
 
-    heatmap  = ‖H^GT − H‖²_F
+    heatmap  = ‖H^GT − H‖²_F        (or its cross-entropy form: ``DetNetLossWeights.heatmap_bce``)
     location = ‖H^GT ⊙ (L^GT − L)‖²_F
     delta    = ‖H^GT ⊙ (D^GT − D)‖²_F
 
@@ -33,11 +33,34 @@ HEATMAP_SIGMA_CELLS = 1.0
 
 @dataclass(frozen=True)
 class DetNetLossWeights:
-    """Weights of the terms in ``total`` (the paper sums them unweighted)."""
+    """Weights of the terms in ``total`` (the paper sums them unweighted), and the heatmap term's form.
+
+    ``heatmap_bce`` replaces the paper's squared error by the binary cross-entropy of each cell against its
+    Gaussian target, summed like it (minimal at the same maps). Through the sigmoid, the squared error's
+    gradient carries the sigmoid's slope h(1 − h), about 0.01 on the flat maps of a fresh net, so heatmaps
+    start learning slowly; the cross-entropy's gradient with respect to the logit is h − t.
+    """
 
     heatmap: float = 1.0
     location: float = 1.0
     delta: float = 1.0
+    heatmap_bce: bool = False
+
+
+HEATMAP_EPSILON = 1e-6
+"""Heatmap values are clamped to [ε, 1 − ε] inside the cross-entropy's logarithms."""
+
+
+def heatmap_loss(target_heatmaps: torch.Tensor, heatmaps: torch.Tensor, cross_entropy: bool) -> torch.Tensor:
+    """``(N, 21, 32, 32)`` targets and predictions → the heatmap term, summed over joints and cells, averaged over
+    ``N``: the squared error, or the binary cross-entropy when ``cross_entropy`` (``DetNetLossWeights``)."""
+    heatmaps = heatmaps.float()
+    if cross_entropy:
+        clamped = heatmaps.clamp(HEATMAP_EPSILON, 1.0 - HEATMAP_EPSILON)
+        per_cell = -(target_heatmaps * clamped.log() + (1.0 - target_heatmaps) * (1.0 - clamped).log())
+    else:
+        per_cell = (target_heatmaps - heatmaps).square()
+    return per_cell.flatten(1).sum(dim=1).mean()
 
 
 def heatmap_targets(uv: torch.Tensor, visible: torch.Tensor, sigma: float = HEATMAP_SIGMA_CELLS) -> torch.Tensor:
@@ -98,7 +121,7 @@ def detnet_losses(
     """
     weights = weights or DetNetLossWeights()
     target_heatmaps = heatmap_targets(batch["uv"], batch["visible"])
-    heatmap = (target_heatmaps - maps.heatmaps.float()).square().flatten(1).sum(dim=1).mean()
+    heatmap = heatmap_loss(target_heatmaps, maps.heatmaps, weights.heatmap_bce)
     known_3d = batch["has_3d"][:, None].expand_as(batch["visible"])
     location = weighted_map_loss(target_heatmaps, batch["xyz"].float(), maps.location_maps, known_3d)
     delta = weighted_map_loss(target_heatmaps, delta_targets(batch["xyz"]), maps.delta_maps, known_3d)

@@ -1,25 +1,33 @@
 """Train DetNet: ``python -m training.train_detnet --run-dir DIR [--variant lite|paper] [--steps N] [--bf16]``.
 
-Batches come from the dataset named by ``--data``; for now that is only ``toy`` (painted stick hands,
-``training.detnet_data``), until rendered shards exist. The run folder (outside the repository) holds the
-checkpoint, the loss CSV and its plot, and a stopped run resumes where it stopped.
+Batches come from the dataset named by ``--data``: ``toy`` (painted stick hands, ``training.detnet_data``;
+the default) or ``rendered``, Blender renders (``training.render_data``) composited over background photos
+with augmentation (``training.render_dataset``)::
+
+    python -m training.train_detnet --run-dir DIR --data rendered --data-dir RENDERS [RENDERS ...] --backgrounds BG
+
+``BG`` holds the background files (``training.backgrounds`` says how to fetch them); only ``TRAIN_BACKGROUNDS``
+are used. The run folder (outside the repository) holds the checkpoint, the loss CSV and its plot, and a
+stopped run resumes where it stopped.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-from collections.abc import Callable
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 import torch
 
+from .backgrounds import training_backgrounds
 from .detnet_data import ToyHandDataset
 from .detnet_losses import DetNetLossWeights, detnet_losses
 from .loop import LoopConfig
 from .loop_cli import add_loop_arguments, train_from_arguments
 from .models.detnet import DetNet, DetNetConfig, readout
+from .render_dataset import RenderedHandDataset
 
 
 class DetNetDataset(Protocol):
@@ -30,7 +38,7 @@ class DetNetDataset(Protocol):
     def batch(self, generator: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]: ...
 
 
-DATASETS: dict[str, Callable[[], DetNetDataset]] = {"toy": ToyHandDataset}
+DATASETS = ("toy", "rendered")
 """``--data`` choices."""
 
 
@@ -79,14 +87,41 @@ class DetNetTask:
         return terms
 
 
+def build_dataset(args: argparse.Namespace, parser: argparse.ArgumentParser) -> DetNetDataset:
+    """The dataset ``--data`` names; a missing or empty folder ends the command with a message naming it."""
+    if args.data == "toy":
+        return ToyHandDataset()
+    if not args.data_dir or args.backgrounds is None:
+        parser.error("--data rendered needs --data-dir and --backgrounds")
+    try:
+        backgrounds = training_backgrounds(args.backgrounds)
+        return RenderedHandDataset(args.data_dir, backgrounds, fraction_2d_only=args.fraction_2d_only)
+    except (OSError, ValueError) as error:
+        parser.error(str(error))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", choices=("lite", "paper"), default=DetNetConfig.variant)
-    parser.add_argument("--data", choices=sorted(DATASETS), default="toy", help="where the batches come from")
+    parser.add_argument("--data", choices=DATASETS, default="toy", help="where the batches come from")
+    parser.add_argument("--data-dir", type=Path, nargs="+", help="render folders, for --data rendered")
+    parser.add_argument("--backgrounds", type=Path, help="background folder (training.backgrounds), --data rendered")
+    parser.add_argument(
+        "--fraction-2d-only", type=float, default=0.0, help="rendered samples trained as if without 3D labels"
+    )
+    parser.add_argument(
+        "--heatmap-weight",
+        type=float,
+        default=DetNetLossWeights.heatmap,
+        help="weight of the heatmap term; above 1 makes up for the sigmoid's small slope while the maps are flat",
+    )
+    parser.add_argument("--heatmap-bce", action="store_true", help="cross-entropy heatmap term (DetNetLossWeights)")
     defaults = LoopConfig(steps=20_000, batch_size=32, learning_rate=1e-3, warmup_steps=500, checkpoint_every=500)
     add_loop_arguments(parser, defaults)
     args = parser.parse_args(argv)
-    train_from_arguments(DetNetTask(DetNetConfig(variant=args.variant), DATASETS[args.data]()), args, parser)
+    weights = DetNetLossWeights(heatmap=args.heatmap_weight, heatmap_bce=args.heatmap_bce)
+    task = DetNetTask(DetNetConfig(variant=args.variant), build_dataset(args, parser), weights)
+    train_from_arguments(task, args, parser)
 
 
 if __name__ == "__main__":

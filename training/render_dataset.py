@@ -1,0 +1,409 @@
+"""DetNet batches from rendered shards (``training.render_data``) composited over backgrounds, with augmentation.
+
+A sample is one rendered image: its 1.3× joint box (the square the tracker crops: 1.3 × the larger side of the
+2D joint box, about the box's centre) is resampled to the 128×128 crop with ``cv2.warpAffine`` (bilinear,
+transparent outside the render) and composited over a crop of a ``BackgroundPool``; the joints follow the same
+affine map. With an ``AugmentConfig`` the crop is also turned in the image plane and its centre and side jittered,
+then occluders, colour changes, blur, noise and JPEG re-encoding are applied, each with its own probability.
+
+Turning the crop by θ (crop = s · R(θ) · image + t, ``R`` the 2×2 rotation in pixel axes, u right, v down) is the
+image of the scene turned about the camera's optical axis by the same ``R`` acting on camera (x, y): for a pinhole,
+u − c = f · (x, y) / z, so projecting ``R_z · xyz`` gives ``R · (u − c)``. The 3D label is therefore
+``normalize_joints(xyz) · R_zᵀ`` with ``R_z = diag(R, 1)``; away from the principal point this holds up to the
+small perspective change that any off-centre crop has. Crops are never mirrored: that would make the right hand
+a left one.
+
+Only complete shards (those with ``labels.npz``) are used. A render may still be adding shards: ``batch``
+re-scans the folders every ``RESCAN_EVERY`` calls (a directory listing; images already found keep their
+numbers, new shards are appended), and ``refresh`` does so on demand. Images are decoded on the first sample
+of their shard and kept in memory as premultiplied RGBA uint8 (about 65 kB per 128×128 image).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from addon.core import kinematics
+from addon.core.skeleton import NUM_JOINTS
+
+from .backgrounds import BackgroundPool
+from .models.detnet import CROP_SIZE
+
+log = logging.getLogger(__name__)
+
+RESCAN_EVERY = 200
+"""``batch`` calls between scans of the data folders for newly completed shards."""
+BOX_MARGIN = 1.3
+"""Crop side over the larger side of the 2D joint box, as the tracker crops."""
+LABEL_FIELDS = ("uv", "xyz", "visible")
+_LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Training-time changes to a sample, each applied with its probability (saved in the data description).
+
+    Attributes:
+        rotation_probability: turn the crop in the image plane, uniformly within ±``rotation_deg``.
+        jitter_probability: shift the crop centre by up to ±``centre_jitter`` of the side on each axis and scale
+            the side by a log-uniform factor within [1 / (1 + ``scale_jitter``), 1 + ``scale_jitter``]
+            (joints may leave the crop; they are then not ``visible``).
+        occluder_probability: draw 1 to ``max_occluders`` shapes (filled polygons or ellipses, solid or textured
+            with another background crop) over joints of the hand, each ``occluder_size`` of the crop side across.
+        colour_probability: jitter brightness (gain within ±``brightness``), contrast and saturation (blend with
+            the mean grey or the pixel's grey, ±``contrast``, ±``saturation``) and hue (a turn about the grey axis
+            within ±``hue`` of a full turn).
+        blur_probability: Gaussian blur of σ within ``blur_sigma`` crop pixels.
+        noise_probability: pixel noise (uniform) of standard deviation within ``noise_std`` (8-bit units).
+        jpeg_probability: JPEG re-encoding at a quality within ``jpeg_quality``.
+    """
+
+    rotation_probability: float = 0.5
+    rotation_deg: float = 180.0
+    jitter_probability: float = 0.9
+    centre_jitter: float = 0.1
+    scale_jitter: float = 0.15
+    occluder_probability: float = 0.3
+    max_occluders: int = 2
+    occluder_size: tuple[float, float] = (0.15, 0.45)
+    colour_probability: float = 0.8
+    brightness: float = 0.3
+    contrast: float = 0.3
+    saturation: float = 0.3
+    hue: float = 0.05
+    blur_probability: float = 0.2
+    blur_sigma: tuple[float, float] = (0.3, 1.5)
+    noise_probability: float = 0.3
+    noise_std: tuple[float, float] = (2.0, 10.0)
+    jpeg_probability: float = 0.3
+    jpeg_quality: tuple[int, int] = (30, 90)
+
+
+class _Shard:
+    """One complete shard: its labels, and its images once decoded."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        labels_path = folder / "labels.npz"
+        with np.load(labels_path) as labels:
+            missing = [name for name in LABEL_FIELDS if name not in labels]
+            if missing:
+                raise ValueError(f"{labels_path}: missing fields {', '.join(missing)}")
+            self.uv = labels["uv"].astype(np.float64)
+            self.xyz = labels["xyz"].astype(np.float64)
+            self.visible = labels["visible"].astype(bool)
+        count = len(self.uv)
+        if self.uv.shape != (count, NUM_JOINTS, 2) or self.xyz.shape != (count, NUM_JOINTS, 3):
+            raise ValueError(f"{labels_path}: uv {self.uv.shape} / xyz {self.xyz.shape}, expected (n, 21, 2/3)")
+        self._images: np.ndarray | None = None
+        self._labels: dict[str, np.ndarray] | None = None
+
+    def __len__(self) -> int:
+        return len(self.uv)
+
+    def labels(self) -> dict[str, np.ndarray]:
+        """Every array of ``labels.npz`` as stored (``(n, ...)`` per image), read on the first call."""
+        if self._labels is None:
+            with np.load(self.folder / "labels.npz", allow_pickle=False) as labels:
+                self._labels = {name: labels[name] for name in labels.files}
+        return self._labels
+
+    def images(self) -> np.ndarray:
+        """``(n, H, W, 4)`` uint8 premultiplied RGBA, decoded on the first call."""
+        if self._images is None:
+            self._images = np.stack([_read_render(self.folder / f"{k:05d}.png") for k in range(len(self))])
+        return self._images
+
+
+def _read_render(path: Path) -> np.ndarray:
+    """``(H, W, 4)`` uint8 RGBA with colour premultiplied by alpha (so bilinear resampling keeps edges clean)."""
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ValueError(f"{path}: not a readable image")
+    if image.dtype == np.uint16:
+        image = (image >> 8).astype(np.uint8)
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGRA)
+    elif image.shape[2] == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2BGRA)
+    rgba = cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA).astype(np.uint16)
+    rgba[..., :3] = (rgba[..., :3] * rgba[..., 3:] + 127) // 255
+    return rgba.astype(np.uint8)
+
+
+class RenderedHandDataset:
+    """Samples and batches in DetNet's batch format (``training.detnet_data``) from rendered shards.
+
+    Args:
+        data_dirs: render folders (``DIR/shard_XXXXX/labels.npz``, ``…/<k:05d>.png``); each needs a complete shard.
+        backgrounds: where the backgrounds come from.
+        augment: training augmentation; ``None`` gives the evaluation crop (exact 1.3× joint box, no changes).
+        fraction_2d_only: fraction of samples whose 3D labels are withheld (``has_3d`` false, ``xyz`` zeros).
+
+    Raises:
+        FileNotFoundError: a folder does not exist; ValueError: a folder has no complete shard.
+    """
+
+    def __init__(
+        self,
+        data_dirs: Sequence[Path],
+        backgrounds: BackgroundPool,
+        augment: AugmentConfig | None = AugmentConfig(),  # noqa: B008 (frozen, so a shared default is safe)
+        fraction_2d_only: float = 0.0,
+    ) -> None:
+        self.data_dirs = [Path(folder) for folder in data_dirs]
+        if not self.data_dirs:
+            raise ValueError("no rendered-data folder given")
+        for folder in self.data_dirs:
+            if not folder.is_dir():
+                raise FileNotFoundError(f"{folder}: no such rendered-data folder")
+        self.backgrounds = backgrounds
+        self.augment = augment
+        self.fraction_2d_only = fraction_2d_only
+        self._shards: list[_Shard] = []
+        self._starts = np.zeros(1, dtype=np.int64)
+        self._batches = 0
+        self.refresh()
+        for folder in self.data_dirs:
+            if not any(shard.folder.parent == folder for shard in self._shards):
+                raise ValueError(f"{folder}: no complete shard (shard_*/labels.npz) yet")
+        self._images_at_start = len(self)
+
+    def refresh(self) -> int:
+        """Pick up shards completed since the last scan; returns the number of images added."""
+        known = {shard.folder for shard in self._shards}
+        added = 0
+        for folder in self.data_dirs:
+            for labels in sorted(folder.glob("shard_*/labels.npz")):
+                if labels.parent not in known:
+                    shard = _Shard(labels.parent)
+                    self._shards.append(shard)
+                    added += len(shard)
+        if added:
+            self._starts = np.cumsum([0] + [len(shard) for shard in self._shards])
+            log.info("rendered data: %d images in %d shards (+%d)", len(self), len(self._shards), added)
+        return added
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def description(self) -> dict[str, Any]:
+        """What the run trains on, for the checkpoint. ``images`` is the count when the dataset was built (it grows
+        while a render continues; a resumed run keeps its first description and does not compare it)."""
+        return {
+            "dataset": "rendered",
+            "dirs": [{"path": str(folder), **_manifest_settings(folder)} for folder in self.data_dirs],
+            "images": self._images_at_start,
+            "backgrounds": self.backgrounds.licences(),
+            "procedural_backgrounds": self.backgrounds.procedural_fraction,
+            "augment": None if self.augment is None else dataclasses.asdict(self.augment),
+            "fraction_2d_only": self.fraction_2d_only,
+        }
+
+    def batch(self, generator: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
+        """``batch_size`` samples at random indices drawn from ``generator``, stacked as tensors."""
+        self._batches += 1
+        if self._batches % RESCAN_EVERY == 0:
+            self.refresh()
+        indices = generator.integers(len(self), size=batch_size)
+        samples = [self.sample(int(index), generator) for index in indices]
+        return {key: torch.from_numpy(np.stack([sample[key] for sample in samples])) for key in samples[0]}
+
+    def sample(self, index: int, generator: np.random.Generator) -> dict[str, np.ndarray]:
+        """Image ``index`` as one sample of DetNet's batch format, without the batch axis.
+
+        Returns:
+            ``images`` (128, 128, 3) uint8 RGB; ``uv`` (21, 2) float32 crop pixels; ``xyz`` (21, 3) float32
+            DetNet frame (turned with the crop; zeros unless ``has_3d``); ``visible`` (21,) bool, inside the crop;
+            ``has_3d`` () bool; ``bone_m`` () float32, the wrist → middle-MCP length in metres; ``occluded``
+            (21,) bool, hidden in the render's self-occlusion label (or under a drawn occluder).
+        """
+        shard, k = self._locate(index)
+        uv, xyz = shard.uv[k], shard.xyz[k]
+        rotation, matrix = crop_transform(uv, generator, self.augment)
+        crop_uv = uv @ matrix[:, :2].T + matrix[:, 2]
+        render = cv2.warpAffine(
+            shard.images()[k],
+            matrix,
+            (CROP_SIZE, CROP_SIZE),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=(0, 0, 0, 0),
+        )
+        image = composite_premultiplied(render, self.backgrounds.crop(generator, CROP_SIZE))
+        occluded = ~shard.visible[k]
+        if self.augment is not None:
+            image, covered = self._occlude(image, crop_uv, generator, self.augment)
+            occluded = occluded | covered
+            image = photometric(image, generator, self.augment)
+        else:
+            image = np.clip(image + 0.5, 0.0, 255.0).astype(np.uint8)
+        has_3d = generator.random() >= self.fraction_2d_only
+        about_optical_axis = np.eye(3)
+        about_optical_axis[:2, :2] = rotation
+        turned = kinematics.normalize_joints(xyz) @ about_optical_axis.T
+        return {
+            "images": image,
+            "uv": crop_uv.astype(np.float32),
+            "xyz": (turned if has_3d else np.zeros_like(turned)).astype(np.float32),
+            "visible": ((crop_uv >= -0.5) & (crop_uv <= CROP_SIZE - 0.5)).all(axis=-1),
+            "has_3d": np.array(has_3d),
+            "bone_m": np.array(kinematics.reference_length(xyz), dtype=np.float32),
+            "occluded": occluded,
+        }
+
+    def labels(self, index: int) -> dict[str, np.ndarray]:
+        """The raw labels of image ``index``: row ``k`` of every array in its shard's ``labels.npz``, unchanged
+        (``training.render_data``'s fields as far as the shard has them: ``uv`` ``(21, 2)``, ``xyz`` ``(21, 3)``
+        camera metres, ``visible``, ``beta`` ``(10,)``, ``quat_global`` ``(21, 4)``, ``intrinsics``, ``tone``, …),
+        before any crop, turn or normalisation."""
+        shard, k = self._locate(index)
+        return {name: values[k] for name, values in shard.labels().items()}
+
+    def _locate(self, index: int) -> tuple[_Shard, int]:
+        """The shard of image ``index`` and the image's row in it."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"image {index} of {len(self)}")
+        shard_number = int(np.searchsorted(self._starts, index, side="right")) - 1
+        return self._shards[shard_number], index - int(self._starts[shard_number])
+
+    def _occlude(
+        self, image: np.ndarray, uv: np.ndarray, generator: np.random.Generator, config: AugmentConfig
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Maybe draw occluders over the hand (``AugmentConfig.occluder_probability``).
+
+        Args:
+            image: ``(128, 128, 3)`` float32 RGB; uv: ``(21, 2)`` crop pixels.
+
+        Returns:
+            The image and ``(21,)`` bool: the joint lies under an occluder.
+        """
+        covered = np.zeros(NUM_JOINTS, dtype=bool)
+        if generator.random() >= config.occluder_probability:
+            return image, covered
+        for _ in range(int(generator.integers(1, config.max_occluders + 1))):
+            mask = occluder_mask(uv[int(generator.integers(NUM_JOINTS))], generator, config.occluder_size)
+            if generator.random() < 0.5:
+                fill = self.backgrounds.crop(generator, CROP_SIZE).astype(np.float32)
+            else:
+                fill = np.broadcast_to(generator.uniform(0.0, 255.0, 3).astype(np.float32), image.shape)
+            alpha = mask[..., None]
+            image = image * (1.0 - alpha) + fill * alpha
+            pixel = np.clip(np.round(uv).astype(int), 0, CROP_SIZE - 1)
+            inside = ((uv >= -0.5) & (uv <= CROP_SIZE - 0.5)).all(axis=-1)
+            covered |= inside & (mask[pixel[:, 1], pixel[:, 0]] > 0.5)
+        return image, covered
+
+
+def crop_transform(
+    uv: np.ndarray, generator: np.random.Generator, augment: AugmentConfig | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The in-plane rotation ``R`` ``(2, 2)`` and the ``(2, 3)`` affine map image pixels → crop pixels.
+
+    The crop is the ``BOX_MARGIN`` × box of the joints ``uv`` ``(21, 2)`` turned by ``R`` about their box centre
+    ``c₀``, then jittered (``augment``): with q = R (p − c₀), box centre ``c`` and side ``a`` of the q's,
+    crop = (128 / a)(q − c) + 63.5, so the box's edges land on the crop's outer pixel edges, −0.5 and 127.5.
+    """
+    low, high = uv.min(axis=0), uv.max(axis=0)
+    pivot = 0.5 * (low + high)
+    angle = 0.0
+    if augment is not None and generator.random() < augment.rotation_probability:
+        angle = np.radians(generator.uniform(-augment.rotation_deg, augment.rotation_deg))
+    rotation = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    turned = (uv - pivot) @ rotation.T
+    low, high = turned.min(axis=0), turned.max(axis=0)
+    centre, side = 0.5 * (low + high), max(BOX_MARGIN * float((high - low).max()), 1.0)
+    if augment is not None and generator.random() < augment.jitter_probability:
+        side *= float(np.exp(generator.uniform(-1.0, 1.0) * np.log1p(augment.scale_jitter)))
+        centre = centre + generator.uniform(-1.0, 1.0, 2) * augment.centre_jitter * side
+    scale = CROP_SIZE / side
+    linear = scale * rotation
+    offset = -linear @ pivot - scale * centre + (CROP_SIZE - 1) / 2.0
+    return rotation, np.concatenate((linear, offset[:, None]), axis=1)
+
+
+def composite_premultiplied(render: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """``(H, W, 4)`` uint8 premultiplied RGBA over ``(H, W, 3)`` uint8 RGB → ``(H, W, 3)`` float32 in [0, 255]."""
+    transparency = cv2.cvtColor(255 - render[..., 3], cv2.COLOR_GRAY2RGB)
+    behind = cv2.multiply(background, transparency, scale=1.0 / 255.0, dtype=cv2.CV_32F)
+    return cv2.add(behind, render[..., :3], dtype=cv2.CV_32F)
+
+
+def occluder_mask(centre: np.ndarray, generator: np.random.Generator, size: tuple[float, float]) -> np.ndarray:
+    """``(128, 128)`` float32 coverage in [0, 1] (anti-aliased edge) of an ellipse or a 3–7 sided polygon about
+    ``centre`` ``(2,)`` (crop pixels, jittered by a quarter of its size), ``size`` of the crop side across."""
+    radius = 0.5 * CROP_SIZE * generator.uniform(*size)
+    centre = centre + generator.uniform(-0.25, 0.25, 2) * radius
+    mask = np.zeros((CROP_SIZE, CROP_SIZE), dtype=np.uint8)
+    shift = 4  # cv2 drawing takes fixed-point coordinates with this many fractional bits
+    if generator.random() < 0.5:
+        axes = (radius * generator.uniform(0.4, 1.0, 2) * 2**shift).round().astype(int)
+        point = (centre * 2**shift).round().astype(int)
+        angle = float(generator.uniform(0.0, 180.0))
+        cv2.ellipse(mask, tuple(point), tuple(axes), angle, 0.0, 360.0, 255, -1, cv2.LINE_AA, shift)
+    else:
+        corners = int(generator.integers(3, 8))
+        angles = np.sort(generator.uniform(0.0, 2.0 * np.pi, corners))
+        radii = radius * generator.uniform(0.5, 1.0, corners)
+        points = centre + radii[:, None] * np.stack((np.cos(angles), np.sin(angles)), axis=1)
+        cv2.fillPoly(mask, [(points * 2**shift).round().astype(np.int32)], 255, cv2.LINE_AA, shift)
+    return mask.astype(np.float32) * (1.0 / 255.0)
+
+
+def photometric(image: np.ndarray, generator: np.random.Generator, config: AugmentConfig) -> np.ndarray:
+    """Colour jitter, blur, noise and JPEG re-encoding (each by its probability) of a ``(H, W, 3)`` float32 RGB
+    image in [0, 255] → uint8 RGB."""
+    if generator.random() < config.colour_probability:
+        matrix, offset = colour_transform(image, generator, config)
+        image = cv2.transform(image, np.concatenate((matrix, offset[:, None]), axis=1))
+    if generator.random() < config.blur_probability:
+        image = cv2.GaussianBlur(image, (0, 0), float(generator.uniform(*config.blur_sigma)))
+    if generator.random() < config.noise_probability:
+        # Uniform noise of the drawn standard deviation: a quarter of the cost of Gaussian noise, and as good here.
+        std = float(generator.uniform(*config.noise_std))
+        image = image + (std * np.sqrt(12.0)) * (generator.random(image.shape, dtype=np.float32) - 0.5)
+    image = np.clip(image + 0.5, 0.0, 255.0).astype(np.uint8)
+    if generator.random() < config.jpeg_probability:
+        quality = int(generator.integers(config.jpeg_quality[0], config.jpeg_quality[1] + 1))
+        _, encoded = cv2.imencode(".jpg", image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+        image = np.ascontiguousarray(cv2.imdecode(encoded, cv2.IMREAD_COLOR)[..., ::-1])
+    return image
+
+
+def colour_transform(
+    image: np.ndarray, generator: np.random.Generator, config: AugmentConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """One linear colour map ``x ↦ M x + o`` (``(3, 3)``, ``(3,)`` float32) for RGB pixels x: hue turn H about the
+    grey axis, saturation S = s·I + (1 − s)·1·lumaᵀ, contrast about the image's mean grey m, then brightness b:
+    ``M x + o = b (c S H x + (1 − c) m)``."""
+    hue = 2.0 * np.pi * generator.uniform(-config.hue, config.hue)
+    grey_axis = np.full(3, 1.0 / np.sqrt(3.0))
+    cross = np.cross(np.eye(3), grey_axis)  # cross @ x = grey_axis × x
+    turn = np.cos(hue) * np.eye(3) + (1.0 - np.cos(hue)) * np.outer(grey_axis, grey_axis) + np.sin(hue) * cross
+    saturation = 1.0 + generator.uniform(-config.saturation, config.saturation)
+    desaturate = saturation * np.eye(3) + (1.0 - saturation) * np.outer(np.ones(3), _LUMA)
+    contrast = 1.0 + generator.uniform(-config.contrast, config.contrast)
+    brightness = 1.0 + generator.uniform(-config.brightness, config.brightness)
+    mean_grey = float(np.dot(cv2.mean(image)[:3], _LUMA))
+    matrix = brightness * contrast * desaturate @ turn
+    offset = np.full(3, brightness * (1.0 - contrast) * mean_grey)
+    return matrix.astype(np.float32), offset.astype(np.float32)
+
+
+def _manifest_settings(folder: Path) -> dict[str, Any]:
+    """The render settings of ``folder/manifest.json`` that do not change as shards are added (empty if absent)."""
+    path = folder / "manifest.json"
+    if not path.is_file():
+        return {}
+    manifest = json.loads(path.read_text())
+    return {key: value for key, value in manifest.items() if key not in ("shards", "count")}
