@@ -85,9 +85,10 @@ def _latin1_encode(text: str, encoding: str) -> bytes:
     return text.encode("latin1")
 
 
-def _numpy_globals() -> dict[tuple[str, str], object]:
-    # The functions numpy reduces arrays and scalars to, found through numpy's own reductions so that
-    # neither the numpy 1 (numpy.core) nor the numpy 2 (numpy._core) module path has to be imported.
+def numpy_globals() -> dict[tuple[str, str], object]:
+    """(module, name) → callable for the functions numpy reduces arrays and scalars to: what a restricted
+    unpickler may resolve to read plain numpy data. Found through numpy's own reductions so that neither the
+    numpy 1 (``numpy.core``) nor the numpy 2 (``numpy._core``) module path has to be imported."""
     reconstruct = np.zeros(0).__reduce__()[0]
     scalar = np.float64(0).__reduce__()[0]
     frombuffer = np.zeros(1).__reduce_ex__(5)[0]
@@ -109,7 +110,7 @@ def _scipy_globals() -> dict[tuple[str, str], object]:
 
 
 _ALLOWED: dict[tuple[str, str], object] = {
-    **_numpy_globals(),
+    **numpy_globals(),
     **_scipy_globals(),
     ("chumpy.ch", "Ch"): _ChumpyCh,
     ("chumpy.reordering", "Select"): _ChumpySelect,

@@ -1,0 +1,373 @@
+"""Evaluate a DetNet ONNX model on held-out hand crops: 2D PCK, 3D PCK curve, AUC and mean errors.
+
+    .venv/bin/python -m training.evaluate_detnet --onnx assets/models/detnet.onnx \\
+        --data-dir renders/test --backgrounds backgrounds [--samples 2000] [--seed 0] [--out evaluation/detnet]
+
+Instead of ``--data-dir`` (rendered shards, composited over the held-out ``TEST_BACKGROUNDS`` of
+``--backgrounds``), ``--freihand ROOT`` or ``--rhd ROOT`` evaluates on a research dataset the user has
+(``training.hand_datasets``; ``--split evaluation`` by default). The model runs through the product's
+``DetNetRunner``, so the shipped graph and its contract checks are what is measured.
+
+Each sample is the evaluation crop: the square 1.3 × the box of its ground-truth 2D joints, 128 × 128. With
+``--samples N`` a seeded choice of ``N`` samples is evaluated (all of them by default); sample ``i`` draws its
+randomness (the rendered set's background) from ``np.random.default_rng((seed, i))``, so a run is
+deterministic given ``--seed``. Metrics:
+
+- 2D, over the joints inside the crop (``visible``): PCK at 0.05, 0.1 and 0.2 of the box side (the crop's
+  128 px: 6.4, 12.8 and 25.6 crop px) and the mean error in crop px;
+- 3D, over all 21 joints of the samples with 3D labels: predicted and true xyz in DetNet's normalised frame, made
+  relative to the root, the middle MCP (DESIGN.md's root and the origin of DetNet's frame; the prediction is
+  re-centred on its own middle MCP, whose error is then zero and, as in the standard protocol, counted), and
+  scaled to millimetres by the *true* wrist → middle-MCP length (``bone_m`` × 1000): wrong proportions count, the
+  absolute scale a monocular crop cannot know does not. PCK is the fraction of joints with error ≤ t, for
+  t = 0 … 50 mm; the AUC is that of the Zimmermann & Brox protocol (``hand3d``'s ``EvalUtil.get_measures``): the
+  trapezoid area under PCK over evenly spaced thresholds from 20 to 50 mm (1 mm apart) divided by the 30 mm
+  range, in [0, 1]; and the mean 3D error (EPE) in mm;
+- per joint (``skeleton.JOINT_NAMES``) the mean 2D and 3D errors; and every metric again over the joints the
+  data marks ``occluded`` (self-occluded in the image) and over the rest, when any joint is so marked
+  (FreiHAND has no such labels).
+
+``--out FOLDER`` writes ``metrics.json`` (all figures and the settings: model sha256, data, sample count, seed),
+``pck_3d.png`` (the 3D PCK curves, AUC in the legend) and ``metrics.md`` (tables for the model card); the
+headline table is printed either way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from addon.core.errors import HandMocapError
+from addon.core.skeleton import JOINT_NAMES, ROOT_JOINT
+from addon.inference.runners import Detections, DetNetRunner
+
+from .backgrounds import TEST_BACKGROUNDS, BackgroundPool
+from .hand_datasets import FreiHandDataset, RhdDataset
+from .models.detnet import CROP_SIZE
+from .render_dataset import BOX_MARGIN, RenderedHandDataset
+
+log = logging.getLogger(__name__)
+
+PCK_2D_FRACTIONS = (0.05, 0.1, 0.2)
+"""2D PCK thresholds as fractions of the box side (= the crop side, 128 px)."""
+PCK_3D_THRESHOLDS_MM = np.linspace(0.0, 50.0, 51)
+"""Thresholds of the reported 3D PCK curve, mm."""
+AUC_THRESHOLDS_MM = np.linspace(20.0, 50.0, 31)
+"""Thresholds the AUC integrates PCK over, mm."""
+CHUNK = 256
+"""Crops loaded and run per step (bounds memory; the runner batches further)."""
+LABEL_KEYS = ("uv", "xyz", "visible", "has_3d", "bone_m", "occluded")
+
+
+class HandSamples(Protocol):
+    """A dataset of evaluation crops (``RenderedHandDataset``, ``FreiHandDataset``, ``RhdDataset``)."""
+
+    def __len__(self) -> int: ...
+
+    def sample(self, index: int, generator: np.random.Generator) -> dict[str, np.ndarray]: ...
+
+
+# --- metrics -----------------------------------------------------------------------------------------------------
+
+
+def pck(errors: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """``(M,)`` errors and ``(T,)`` thresholds (same unit) → ``(T,)`` fraction of errors ≤ each threshold."""
+    errors = np.asarray(errors, dtype=np.float64).reshape(-1)
+    return (errors[:, None] <= np.asarray(thresholds)[None, :]).mean(axis=0)
+
+
+def auc(errors_mm: np.ndarray, thresholds_mm: np.ndarray = AUC_THRESHOLDS_MM) -> float:
+    """Area under the PCK curve over evenly spaced ``thresholds_mm`` (trapezoids), divided by their range: [0, 1]."""
+    curve = pck(errors_mm, thresholds_mm)
+    return float(np.trapz(curve, thresholds_mm) / (thresholds_mm[-1] - thresholds_mm[0]))
+
+
+def errors_2d(uv_predicted: np.ndarray, uv_true: np.ndarray) -> np.ndarray:
+    """``(N, 21, 2)`` predicted and true crop pixels → ``(N, 21)`` distances, crop px."""
+    return np.linalg.norm(np.asarray(uv_predicted, np.float64) - uv_true, axis=-1)
+
+
+def errors_3d_mm(xyz_predicted: np.ndarray, xyz_true: np.ndarray, bone_m: np.ndarray) -> np.ndarray:
+    """``(N, 21)`` distances in mm between ``(N, 21, 3)`` DetNet-frame joints, each made relative to its own root.
+
+    Both are in units of the reference bone; ``(N,)`` ``bone_m``, the true reference length in metres, scales them.
+    """
+    predicted = np.asarray(xyz_predicted, np.float64)
+    true = np.asarray(xyz_true, np.float64)
+    predicted = predicted - predicted[:, ROOT_JOINT : ROOT_JOINT + 1]
+    true = true - true[:, ROOT_JOINT : ROOT_JOINT + 1]
+    return np.linalg.norm(predicted - true, axis=-1) * (1000.0 * np.asarray(bone_m, np.float64))[:, None]
+
+
+def summary_2d(errors_px: np.ndarray, mask: np.ndarray) -> dict[str, Any] | None:
+    """2D figures of the ``(N, 21)`` errors where ``mask``; None when it selects nothing."""
+    selected = errors_px[mask]
+    if selected.size == 0:
+        return None
+    thresholds = np.array(PCK_2D_FRACTIONS) * CROP_SIZE
+    return {
+        "joints": int(selected.size),
+        "mean_error_px": float(selected.mean()),
+        "pck": {
+            f"{fraction:g}": float(value)
+            for fraction, value in zip(PCK_2D_FRACTIONS, pck(selected, thresholds), strict=True)
+        },
+    }
+
+
+def summary_3d(errors_mm: np.ndarray, mask: np.ndarray) -> dict[str, Any] | None:
+    """3D figures of the ``(N, 21)`` errors where ``mask``; None when it selects nothing."""
+    selected = errors_mm[mask]
+    if selected.size == 0:
+        return None
+    return {
+        "joints": int(selected.size),
+        "mean_error_mm": float(selected.mean()),
+        "auc_20_50": auc(selected),
+        "pck_curve": [float(value) for value in pck(selected, PCK_3D_THRESHOLDS_MM)],
+    }
+
+
+def per_joint(errors: np.ndarray, mask: np.ndarray) -> dict[str, float | None]:
+    """Mean of the ``(N, 21)`` errors of each joint where ``mask``, by joint name (None where none is selected)."""
+    counts = mask.sum(axis=0)
+    sums = np.where(mask, errors, 0.0).sum(axis=0)
+    return {name: float(s / n) if n else None for name, s, n in zip(JOINT_NAMES, sums, counts, strict=True)}
+
+
+def compute_metrics(labels: dict[str, np.ndarray]) -> dict[str, Any]:
+    """All figures (see the module docstring) of stacked labels and predictions.
+
+    Args:
+        labels: the sample keys of ``LABEL_KEYS`` stacked over ``N`` samples, plus ``uv_predicted`` (N, 21, 2) crop
+            pixels and ``xyz_predicted`` (N, 21, 3) DetNet frame.
+    """
+    error_px = errors_2d(labels["uv_predicted"], labels["uv"])
+    error_mm = errors_3d_mm(labels["xyz_predicted"], labels["xyz"], labels["bone_m"])
+    in_crop = labels["visible"].astype(bool)
+    with_3d = np.broadcast_to(labels["has_3d"].astype(bool)[:, None], in_crop.shape)
+    occluded = labels["occluded"].astype(bool)
+    groups = {"all": np.ones_like(occluded)}
+    if occluded.any():
+        groups |= {"unoccluded": ~occluded, "occluded": occluded}
+    return {
+        "2d": {name: summary_2d(error_px, in_crop & group) for name, group in groups.items()},
+        "3d": {name: summary_3d(error_mm, with_3d & group) for name, group in groups.items()},
+        "per_joint_2d_px": per_joint(error_px, in_crop),
+        "per_joint_3d_mm": per_joint(error_mm, with_3d),
+    }
+
+
+# --- running the model -------------------------------------------------------------------------------------------
+
+
+def sample_indices(size: int, samples: int | None, seed: int) -> np.ndarray:
+    """Sorted indices of the evaluated samples: all ``size``, or a seeded choice of ``samples`` of them."""
+    if samples is None or samples >= size:
+        return np.arange(size)
+    return np.sort(np.random.default_rng(seed).choice(size, samples, replace=False))
+
+
+def predict(
+    detect: Callable[[np.ndarray], Detections], dataset: HandSamples, indices: np.ndarray, seed: int
+) -> dict[str, np.ndarray]:
+    """Labels (``LABEL_KEYS``) and DetNet's ``uv_predicted`` / ``xyz_predicted`` of the samples at ``indices``.
+
+    Crops are loaded ``CHUNK`` at a time; sample ``i`` gets the generator ``default_rng((seed, i))``. A sample
+    without ``occluded`` counts as having no occluded joint.
+    """
+    parts: list[dict[str, np.ndarray]] = []
+    for start in range(0, len(indices), CHUNK):
+        samples = [
+            dataset.sample(int(i), np.random.default_rng((seed, int(i)))) for i in indices[start : start + CHUNK]
+        ]
+        for sample in samples:
+            sample.setdefault("occluded", np.zeros(len(JOINT_NAMES), dtype=bool))
+        detections = detect(np.stack([sample["images"] for sample in samples]))
+        part = {key: np.stack([sample[key] for sample in samples]) for key in LABEL_KEYS}
+        parts.append({**part, "uv_predicted": detections.uv, "xyz_predicted": detections.xyz})
+    return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+
+
+def sha256(path: Path) -> str:
+    """Hex SHA-256 of the file at ``path`` (read in 1 MiB blocks)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as file:
+        for block in iter(lambda: file.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+# --- reporting ---------------------------------------------------------------------------------------------------
+
+
+def _cell(value: float | None, scale: float = 1.0, digits: int = 2) -> str:
+    return "–" if value is None else f"{value * scale:.{digits}f}"
+
+
+def headline_table(metrics: dict[str, Any]) -> str:
+    """Markdown table: one row per joint group (all, unoccluded, occluded), the 2D and 3D headline figures."""
+    pck_columns = " | ".join(f"2D PCK@{fraction:g}" for fraction in PCK_2D_FRACTIONS)
+    lines = [
+        f"| joints | {pck_columns} | 2D error (px) | 3D EPE (mm) | 3D AUC 20–50 mm |",
+        "|---" * (4 + len(PCK_2D_FRACTIONS)) + "|",
+    ]
+    for group, figures_2d in metrics["2d"].items():
+        figures_3d = metrics["3d"][group] or {}
+        pcks = [None if figures_2d is None else figures_2d["pck"][f"{f:g}"] for f in PCK_2D_FRACTIONS]
+        cells = [_cell(value, 100.0, 1) + ("" if value is None else " %") for value in pcks]
+        error_2d = None if figures_2d is None else figures_2d["mean_error_px"]
+        cells += [_cell(error_2d), _cell(figures_3d.get("mean_error_mm")), _cell(figures_3d.get("auc_20_50"), digits=3)]
+        lines.append(f"| {group} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def per_joint_table(metrics: dict[str, Any]) -> str:
+    """Markdown table of each joint's mean 2D (crop px) and 3D (mm) error."""
+    lines = ["| joint | 2D error (px) | 3D error (mm) |", "|---|---|---|"]
+    for name in JOINT_NAMES:
+        lines.append(
+            f"| {name} | {_cell(metrics['per_joint_2d_px'][name])} | {_cell(metrics['per_joint_3d_mm'][name])} |"
+        )
+    return "\n".join(lines)
+
+
+def markdown_report(report: dict[str, Any]) -> str:
+    """``metrics.md``: what was evaluated, the headline table and the per-joint table."""
+    settings = report["settings"]
+    source = settings["data"]
+    summary = (
+        f"DetNet `{Path(settings['onnx']).name}` (sha256 `{settings['onnx_sha256'][:12]}…`) on {source['dataset']} "
+        f"({', '.join(source['paths'])}): {settings['samples']} of {settings['dataset_size']} samples, seed "
+        f"{settings['seed']}. 2D on 128 px crops of {settings['box_margin']:g}× the joint box; 3D root-relative "
+        "(middle MCP), in mm by the true wrist → middle-MCP length."
+    )
+    tables = (headline_table(report["metrics"]), per_joint_table(report["metrics"]))
+    return "\n\n".join((summary, *tables)) + "\n"
+
+
+def plot_pck(metrics: dict[str, Any], path: Path) -> None:
+    """``pck_3d.png``: 3D PCK against the threshold (0 … 50 mm) for each joint group, AUC 20–50 in the legend."""
+    figure = Figure(figsize=(6.0, 4.0), dpi=120)
+    axes = figure.add_subplot()
+    for group, figures in metrics["3d"].items():
+        if figures is not None:
+            axes.plot(
+                PCK_3D_THRESHOLDS_MM, figures["pck_curve"], label=f"{group} (AUC 20–50 mm {figures['auc_20_50']:.3f})"
+            )
+    axes.axvspan(AUC_THRESHOLDS_MM[0], AUC_THRESHOLDS_MM[-1], color="0.92", zorder=0)
+    axes.set(xlim=(0.0, PCK_3D_THRESHOLDS_MM[-1]), ylim=(0.0, 1.0), xlabel="threshold (mm)", ylabel="3D PCK")
+    axes.grid(alpha=0.3)
+    axes.legend(loc="lower right")
+    figure.tight_layout()
+    figure.savefig(path)
+
+
+def write_report(report: dict[str, Any], out: Path) -> None:
+    """``metrics.json``, ``pck_3d.png`` and ``metrics.md`` in ``out`` (created if needed)."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(report, indent=2) + "\n")
+    plot_pck(report["metrics"], out / "pck_3d.png")
+    (out / "metrics.md").write_text(markdown_report(report))
+
+
+# --- command line ------------------------------------------------------------------------------------------------
+
+
+def _research_set(name: str, root: Path, split: str) -> dict[str, Any]:
+    return {"dataset": name, "paths": [str(root)], "split": split}
+
+
+def open_dataset(args: argparse.Namespace) -> tuple[HandSamples, dict[str, Any]]:
+    """The dataset the arguments name, and its description for the settings."""
+    if args.freihand is not None:
+        return FreiHandDataset(args.freihand, args.split), _research_set("freihand", args.freihand, args.split)
+    if args.rhd is not None:
+        return RhdDataset(args.rhd, args.split), _research_set("rhd", args.rhd, args.split)
+    backgrounds = BackgroundPool.from_folder(args.backgrounds, TEST_BACKGROUNDS)
+    backgrounds.procedural_fraction = 0.0  # held-out photos only: training also draws procedural fills
+    description = {
+        "dataset": "rendered",
+        "paths": [str(path) for path in args.data_dir],
+        "backgrounds": str(args.backgrounds),
+        "background_names": list(TEST_BACKGROUNDS),
+    }
+    return RenderedHandDataset(args.data_dir, backgrounds, augment=None), description
+
+
+def evaluate(
+    onnx: Path, dataset: HandSamples, description: dict[str, Any], samples: int | None, seed: int, provider: str = "cpu"
+) -> dict[str, Any]:
+    """``{"settings": …, "metrics": …}`` of the model at ``onnx`` on ``dataset`` (see the module docstring)."""
+    runner = DetNetRunner(onnx, provider=provider)
+    indices = sample_indices(len(dataset), samples, seed)
+    log.info("evaluating %s on %d of %d samples", onnx, len(indices), len(dataset))
+    labels = predict(runner, dataset, indices, seed)
+    metadata = runner.session.get_modelmeta().custom_metadata_map
+    settings = {
+        "onnx": str(onnx),
+        "onnx_sha256": sha256(onnx),
+        "training_commit": metadata.get("training_commit"),
+        "data": description,
+        "samples": len(indices),
+        "dataset_size": len(dataset),
+        "seed": seed,
+        "crop_px": CROP_SIZE,
+        "box_margin": BOX_MARGIN,
+        "pck_2d_fractions": list(PCK_2D_FRACTIONS),
+        "pck_3d_thresholds_mm": PCK_3D_THRESHOLDS_MM.tolist(),
+        "auc_thresholds_mm": AUC_THRESHOLDS_MM.tolist(),
+        "root_joint": JOINT_NAMES[ROOT_JOINT],
+        "scale": "true wrist-middle MCP length (bone_m) x 1000",
+    }
+    return {"settings": settings, "metrics": compute_metrics(labels)}
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--onnx", type=Path, required=True, help="an exported detnet.onnx")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--data-dir", type=Path, action="append", help="a folder of rendered shards (repeatable)")
+    source.add_argument("--freihand", type=Path, help="a FreiHAND root (training/, evaluation/, *_xyz.json, *_K.json)")
+    source.add_argument("--rhd", type=Path, help="an RHD root (training/, evaluation/)")
+    parser.add_argument("--backgrounds", type=Path, help="with --data-dir: the background folder (its test images)")
+    parser.add_argument("--split", choices=("training", "evaluation"), default="evaluation", help="FreiHAND/RHD split")
+    parser.add_argument("--samples", type=int, help="evaluate a seeded choice of this many samples (default: all)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--provider", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--out", type=Path, help="write metrics.json, pck_3d.png and metrics.md here")
+    args = parser.parse_args(argv)
+    if args.data_dir is not None and args.backgrounds is None:
+        parser.error("--data-dir needs --backgrounds")
+    if args.samples is not None and args.samples < 1:
+        parser.error("--samples must be at least 1")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
+    try:
+        # The rendered set and the backgrounds report missing or unreadable files as OSError / ValueError.
+        dataset, description = open_dataset(args)
+        report = evaluate(args.onnx, dataset, description, args.samples, args.seed, args.provider)
+    except (HandMocapError, OSError, ValueError) as error:
+        raise SystemExit(f"error: {error}") from None
+    if args.out is not None:
+        write_report(report, args.out)
+        log.info("wrote %s", args.out)
+    settings = report["settings"]
+    print(f"{settings['data']['dataset']}: {settings['samples']} samples (seed {settings['seed']})")
+    print(headline_table(report["metrics"]))
+
+
+if __name__ == "__main__":
+    main()
