@@ -26,7 +26,23 @@ def test_main_command_runs_on_the_sample_and_is_compared_with_its_truth(tmp_path
     truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
     assert result.num_frames == truth.num_frames == 90
     assert np.array_equal(result.frame_index, truth.frame_index) and result.image_size == truth.image_size
-    # The shipped DetNet is untrained, so the error is reported, not bounded (see the model card).
+    # Started by a search, the early DetNet loses the hand to the spoon (~73 px here; see the model card), so the
+    # error is reported, not bounded; started from the first frame's box (below) it is.
     error_px = np.linalg.norm(result.joints_uv - truth.joints_uv, axis=-1)
     record_property("mean_2d_error_px", float(error_px.mean()))
     assert np.isfinite(error_px).all()
+
+
+def test_capture_from_the_first_frames_box_tracks_the_hand_through_the_sample(tmp_path, record_property):
+    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
+    low, high = truth.joints_uv[0].min(axis=0), truth.joints_uv[0].max(axis=0)
+    side = 1.3 * float((high - low).max())
+    x, y = (low + high) / 2.0 - side / 2.0
+    box = f"{x:.0f},{y:.0f},{side:.0f},{side:.0f}"
+    out = tmp_path / "hand.npz"
+    assert cli.main(["capture", str(asset_path(SAMPLE_CLIP)), "-o", str(out), "--box", box]) == 0
+    error_px = np.linalg.norm(CaptureResult.load(out).joints_uv - truth.joints_uv, axis=-1)
+    record_property("mean_2d_error_px_from_box", float(error_px.mean()))
+    # Measured 16.2 px mean (10.6 px median) with the shipped models; the hand's box is ~150 px across.
+    assert error_px.mean() < 30.0
+    assert error_px[-10:].mean() < 30.0  # still on the hand at the end of the clip
