@@ -10,6 +10,7 @@ import pytest
 
 from addon.core import rotations
 from addon.core.hand_model import default_hand_model
+from addon.inference.placement import project
 from training.pose_sampler import PoseSampler
 from training.render_data import (
     FOREARM_NEAREST_M,
@@ -17,7 +18,6 @@ from training.render_data import (
     forearm_length,
     forearm_mesh,
     main,
-    project,
     sample_image,
     sample_shard,
     sample_tone,

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from addon.core.skeleton import JOINT_INDEX, JOINT_NAMES, ROOT_JOINT
+from addon.inference.placement import project
 from addon.inference.runners import Detections
 from tests.test_hand_datasets import hand_in_camera, paint, write_freihand
 from training import evaluate_detnet
@@ -20,7 +21,6 @@ from training.evaluate_detnet import (
     summary_2d,
 )
 from training.export_model import export_detnet
-from training.hand_datasets import project
 
 RENDER_SIZE = 256
 

@@ -10,6 +10,7 @@ import pytest
 from addon.core import kinematics, rotations
 from addon.core.hand_model import default_hand_model
 from addon.core.skeleton import FINGER_JOINT_KINDS, FINGERS, JOINT_INDEX, JOINT_NAMES
+from addon.inference.placement import project
 from training.hand_datasets import (
     RHD_TO_JOINT,
     FreiHandDataset,
@@ -17,7 +18,6 @@ from training.hand_datasets import (
     RhdDataset,
     crop_to_joints,
     load_rhd_annotations,
-    project,
 )
 
 FREIHAND_SIZE = 224

@@ -39,6 +39,7 @@ from addon.core import kinematics
 from addon.core.errors import HandMocapError
 from addon.core.mano_pickle import numpy_globals
 from addon.core.skeleton import JOINTS, NUM_JOINTS
+from addon.inference.placement import project
 
 from .models.detnet import CROP_SIZE
 from .render_dataset import crop_transform
@@ -109,12 +110,6 @@ def mirror_hand(image: np.ndarray, uv: np.ndarray, xyz: np.ndarray) -> tuple[np.
     uv = np.asarray(uv, dtype=np.float64) * [-1.0, 1.0] + [width - 1.0, 0.0]
     xyz = np.asarray(xyz, dtype=np.float64) * [-1.0, 1.0, 1.0]
     return np.ascontiguousarray(image[:, ::-1]), uv, xyz
-
-
-def project(xyz: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
-    """``(..., 21, 3)`` camera-frame points → ``(..., 21, 2)`` pixels through ``(..., 3, 3)`` intrinsics K."""
-    homogeneous = np.einsum("...ij,...nj->...ni", intrinsics, xyz)
-    return homogeneous[..., :2] / homogeneous[..., 2:]
 
 
 # --- files ------------------------------------------------------------------------------------------------------

@@ -56,7 +56,7 @@ from addon.core import bone_space, kinematics, rotations
 from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import default_hand_model
 from addon.core.skeleton import ROOT_JOINT
-from addon.inference.placement import camera_matrix
+from addon.inference.placement import camera_matrix, project
 
 from .pose_sampler import PoseSampler
 from .render_sample import Skin, Sun, stage_scene
@@ -172,12 +172,6 @@ def joint_box(uv: np.ndarray) -> tuple[np.ndarray, float]:
     """Centre ``(2,)`` and side (pixels) of the square 1.3× box of ``(21, 2)`` joint pixels."""
     low, high = uv.min(axis=0), uv.max(axis=0)
     return (low + high) / 2.0, 1.3 * float((high - low).max())
-
-
-def project(xyz: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
-    """``(..., 21, 3)`` camera-space metres → ``(..., 21, 2)`` pixels through ``(..., 3, 3)`` ``K``."""
-    image = np.einsum("...ij,...kj->...ki", intrinsics, xyz)
-    return image[..., :2] / image[..., 2:]
 
 
 def place_hand(joints: np.ndarray, focal: float, size: tuple[int, int], rng: np.random.Generator) -> np.ndarray:

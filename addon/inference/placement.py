@@ -50,6 +50,12 @@ def camera_matrix(image_size: tuple[int, int], focal: float) -> np.ndarray:
     return np.array([[focal, 0.0, (width - 1) / 2.0], [0.0, focal, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
+def project(xyz: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
+    """``(..., J, 3)`` camera-space points (OpenCV axes) → ``(..., J, 2)`` pixels through ``(..., 3, 3)`` ``K``."""
+    image = np.einsum("...ij,...kj->...ki", intrinsics, xyz)
+    return image[..., :2] / image[..., 2:]
+
+
 def solve_translation(
     uv: np.ndarray, joints: np.ndarray, camera: np.ndarray, confidence: np.ndarray | None = None
 ) -> np.ndarray:
