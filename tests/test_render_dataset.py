@@ -21,7 +21,9 @@ from training.backgrounds import (
     BackgroundPool,
     procedural_background,
 )
+from training.detnet_losses import detnet_losses
 from training.loop import load_checkpoint
+from training.models.detnet import DetNet, DetNetConfig
 from training.render_dataset import AugmentConfig, RenderedHandDataset, colour_transform
 from training.train_detnet import main
 
@@ -217,6 +219,23 @@ def test_batches_follow_the_detnet_format_and_the_generator(renders, pool):
     assert torch.equal(batch["visible"], ((batch["uv"] >= -0.5) & (batch["uv"] <= 127.5)).all(-1))
 
 
+def test_negative_samples_are_bare_backgrounds_that_train_only_the_heatmaps(renders, pool):
+    plain = RenderedHandDataset([renders], pool, augment=None, negative_fraction=1.0)
+    generator = np.random.default_rng(3)
+    bare = plain.background_sample(generator)["images"]
+    np.testing.assert_array_equal(bare, pool.crop(np.random.default_rng(3), 128))  # nothing drawn over it
+    dataset = RenderedHandDataset([renders], pool, negative_fraction=1.0)
+    batch = dataset.batch(np.random.default_rng(4), 3)
+    assert not batch["visible"].any() and not batch["has_3d"].any() and not batch["occluded"].any()
+    assert torch.equal(batch["visible"], ((batch["uv"] >= -0.5) & (batch["uv"] <= 127.5)).all(-1))
+    torch.manual_seed(0)
+    terms = detnet_losses(DetNet(DetNetConfig("lite"))(batch["images"]), batch)
+    assert terms["heatmap"] > 0.0 and terms["location"] == 0.0 and terms["delta"] == 0.0
+    mixed = RenderedHandDataset([renders], pool, negative_fraction=0.5).batch(np.random.default_rng(5), 64)
+    without_hand = int((~mixed["visible"].any(dim=1)).sum())
+    assert 16 <= without_hand <= 48  # with a hand, the jittered crop always keeps some joints inside
+
+
 def test_occluders_cover_joints_and_are_reported(renders, pool):
     config = AugmentConfig(**{**GEOMETRY_ONLY.__dict__, "occluder_probability": 1.0})
     dataset = RenderedHandDataset([renders], pool, augment=config)
@@ -337,9 +356,9 @@ def test_cli_trains_on_rendered_data(tmp_path, renders, backgrounds):
     run = tmp_path / "run"
     data_arguments = ["--data", "rendered", "--data-dir", str(renders), "--backgrounds", str(backgrounds)]
     loop_arguments = ["--steps", "2", "--batch-size", "2", "--warmup-steps", "1", "--log-every", "1"]
-    main(["--run-dir", str(run), *data_arguments, *loop_arguments, "--no-progress"])
+    main(["--run-dir", str(run), *data_arguments, *loop_arguments, "--negative-fraction", "0.25", "--no-progress"])
     data = load_checkpoint(run / "checkpoint.pt")["data"]
-    assert data["dataset"] == "rendered" and data["images"] == 4
+    assert data["dataset"] == "rendered" and data["images"] == 4 and data["negative_fraction"] == 0.25
     assert list(data["backgrounds"]) == ["astronaut.png", "camera.png"]  # the training ones; unlicensed.png is not
     assert data["dirs"][0]["path"] == str(renders)
 

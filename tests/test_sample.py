@@ -26,11 +26,11 @@ def test_main_command_runs_on_the_sample_and_is_compared_with_its_truth(tmp_path
     truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
     assert result.num_frames == truth.num_frames == 90
     assert np.array_equal(result.frame_index, truth.frame_index) and result.image_size == truth.image_size
-    # Started by a search, the early DetNet loses the hand to the spoon (~73 px here; see the model card), so the
-    # error is reported, not bounded; started from the first frame's box (below) it is.
     error_px = np.linalg.norm(result.joints_uv - truth.joints_uv, axis=-1)
     record_property("mean_2d_error_px", float(error_px.mean()))
-    assert np.isfinite(error_px).all()
+    # The first-frame search finds the hand (19.1 px mean measured with the shipped models; ~150 px hand box).
+    assert error_px.mean() < 30.0
+    assert error_px[-10:].mean() < 30.0
 
 
 def test_capture_from_the_first_frames_box_tracks_the_hand_through_the_sample(tmp_path, record_property):

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from addon.core.hand_model import default_hand_model
+from addon.core.skeleton import NUM_JOINTS
 from addon.inference.tracker import CROP_SIZE, CropBox, HandTracker, TrackerSettings, joint_box, search_boxes
 
 
@@ -55,18 +56,29 @@ def test_full_frame_box_is_the_centred_square():
     assert CropBox.around(79.5, 59.5, 160) == box
 
 
-def test_search_candidates_cover_the_frame_symmetrically():
+def test_search_candidates_hold_anything_half_their_side_across_and_are_symmetric():
     size = (640, 360)
     boxes = search_boxes(size, (1.0, 0.55))
     assert boxes[0] == CropBox.full_frame(size)
     small = boxes[1:]
-    assert len(small) == 4 * 2 and {b.size for b in small} == {198}
-    covered = np.zeros((360, 640), dtype=bool)
-    for box in small:
-        covered[max(box.top, 0) : box.top + box.size, max(box.left, 0) : box.left + box.size] = True
-    assert covered.all()
+    assert len(small) == 6 * 3 and {b.size for b in small} == {198}
+    # Every 99 px square of the frame lies wholly inside some box.
+    for left in range(0, 640 - 99 + 1, 7):
+        for top in range(0, 360 - 99 + 1, 7):
+            assert any(
+                b.left <= left and b.top <= top and left + 99 <= b.left + 198 and top + 99 <= b.top + 198
+                for b in small
+            ), (left, top)
     lefts = sorted({b.left for b in small})
     assert all(abs(a + b + 198 - 640) <= 1 for a, b in zip(lefts, reversed(lefts), strict=True))  # mirror symmetric
+
+
+def test_joint_crop_is_the_unsmoothed_tracker_box():
+    tracker = HandTracker((640, 480))
+    uv = np.array([[100.0, 200.0], [180.0, 260.0]] + [[140.0, 230.0]] * (NUM_JOINTS - 2))
+    box = tracker.joint_crop(uv)
+    assert box.size == 104 and box.centre == pytest.approx((140.0, 230.0), abs=0.5)  # 1.3 × 80 px
+    assert tracker.joint_crop(np.full((NUM_JOINTS, 2), 50.0)).size == TrackerSettings().min_size
 
 
 def test_tracker_follows_a_moving_growing_target():

@@ -13,6 +13,11 @@ u − c = f · (x, y) / z, so projecting ``R_z · xyz`` gives ``R · (u − c)``
 small perspective change that any off-centre crop has. Crops are never mirrored: that would make the right hand
 a left one.
 
+With ``negative_fraction`` > 0, that share of a batch's samples are background crops with no hand (occluder
+shapes and the same colour changes drawn on them, every joint not ``visible``): their heatmap targets are zero
+everywhere and the 3D terms drop out, so DetNet learns low confidence where there is no hand, which the tracker's
+first-frame search compares across candidate boxes (a deviation from the paper, whose crops always hold a hand).
+
 Only complete shards (those with ``labels.npz``) are used. A render may still be adding shards: ``batch``
 re-scans the folders every ``RESCAN_EVERY`` calls (a directory listing; images already found keep their
 numbers, new shards are appended), and ``refresh`` does so on demand. Images are decoded on the first sample
@@ -149,6 +154,8 @@ class RenderedHandDataset:
         backgrounds: where the backgrounds come from.
         augment: training augmentation; ``None`` gives the evaluation crop (exact 1.3× joint box, no changes).
         fraction_2d_only: fraction of samples whose 3D labels are withheld (``has_3d`` false, ``xyz`` zeros).
+        negative_fraction: fraction of a batch's samples that are background crops without a hand
+            (``background_sample``).
 
     Raises:
         FileNotFoundError: a folder does not exist; ValueError: a folder has no complete shard.
@@ -160,6 +167,7 @@ class RenderedHandDataset:
         backgrounds: BackgroundPool,
         augment: AugmentConfig | None = AugmentConfig(),  # noqa: B008 (frozen, so a shared default is safe)
         fraction_2d_only: float = 0.0,
+        negative_fraction: float = 0.0,
     ) -> None:
         self.data_dirs = [Path(folder) for folder in data_dirs]
         if not self.data_dirs:
@@ -170,6 +178,7 @@ class RenderedHandDataset:
         self.backgrounds = backgrounds
         self.augment = augment
         self.fraction_2d_only = fraction_2d_only
+        self.negative_fraction = negative_fraction
         self._shards: list[_Shard] = []
         self._starts = np.zeros(1, dtype=np.int64)
         self._batches = 0
@@ -208,6 +217,7 @@ class RenderedHandDataset:
             "procedural_backgrounds": self.backgrounds.procedural_fraction,
             "augment": None if self.augment is None else dataclasses.asdict(self.augment),
             "fraction_2d_only": self.fraction_2d_only,
+            "negative_fraction": self.negative_fraction,
         }
 
     def batch(self, generator: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
@@ -216,7 +226,11 @@ class RenderedHandDataset:
         if self._batches % RESCAN_EVERY == 0:
             self.refresh()
         indices = generator.integers(len(self), size=batch_size)
-        samples = [self.sample(int(index), generator) for index in indices]
+        negative = generator.random(batch_size) < self.negative_fraction
+        samples = [
+            self.background_sample(generator) if without_hand else self.sample(int(index), generator)
+            for index, without_hand in zip(indices, negative, strict=True)
+        ]
         return {key: torch.from_numpy(np.stack([sample[key] for sample in samples])) for key in samples[0]}
 
     def sample(self, index: int, generator: np.random.Generator) -> dict[str, np.ndarray]:
@@ -260,6 +274,27 @@ class RenderedHandDataset:
             "has_3d": np.array(has_3d),
             "bone_m": np.array(kinematics.reference_length(xyz), dtype=np.float32),
             "occluded": occluded,
+        }
+
+    def background_sample(self, generator: np.random.Generator) -> dict[str, np.ndarray]:
+        """A sample without a hand, in ``sample``'s format: a background crop with (under ``augment``) occluder
+        shapes and the photometric changes; ``visible`` and ``has_3d`` false, ``uv`` a crop side outside the crop,
+        ``xyz`` zeros, ``bone_m`` NaN (there is no hand to measure), ``occluded`` false."""
+        image = self.backgrounds.crop(generator, CROP_SIZE).astype(np.float32)
+        if self.augment is not None:
+            clutter_at = generator.uniform(0.0, CROP_SIZE, (NUM_JOINTS, 2))
+            image, _ = self._occlude(image, clutter_at, generator, self.augment)
+            image = photometric(image, generator, self.augment)
+        else:
+            image = np.clip(image + 0.5, 0.0, 255.0).astype(np.uint8)
+        return {
+            "images": image,
+            "uv": np.full((NUM_JOINTS, 2), -CROP_SIZE, dtype=np.float32),
+            "xyz": np.zeros((NUM_JOINTS, 3), dtype=np.float32),
+            "visible": np.zeros(NUM_JOINTS, dtype=bool),
+            "has_3d": np.array(False),
+            "bone_m": np.array(np.nan, dtype=np.float32),
+            "occluded": np.zeros(NUM_JOINTS, dtype=bool),
         }
 
     def labels(self, index: int) -> dict[str, np.ndarray]:

@@ -95,7 +95,12 @@ def build_dataset(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         parser.error("--data rendered needs --data-dir and --backgrounds")
     try:
         backgrounds = training_backgrounds(args.backgrounds)
-        return RenderedHandDataset(args.data_dir, backgrounds, fraction_2d_only=args.fraction_2d_only)
+        return RenderedHandDataset(
+            args.data_dir,
+            backgrounds,
+            fraction_2d_only=args.fraction_2d_only,
+            negative_fraction=args.negative_fraction,
+        )
     except (OSError, ValueError) as error:
         parser.error(str(error))
 
@@ -108,6 +113,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--backgrounds", type=Path, help="background folder (training.backgrounds), --data rendered")
     parser.add_argument(
         "--fraction-2d-only", type=float, default=0.0, help="rendered samples trained as if without 3D labels"
+    )
+    parser.add_argument(
+        "--negative-fraction",
+        type=float,
+        default=0.0,
+        help="rendered-data batches' share of background crops without a hand (trains a low confidence there)",
     )
     parser.add_argument(
         "--heatmap-weight",

@@ -70,8 +70,10 @@ def _detect(view: _View, images: list[np.ndarray], indices: list[int], detnet: D
     """Run DetNet for a batch of frames in one view and record the joints in the true image and camera frame.
 
     With a tracker, the batch is one frame (the next box depends on it) and a search tries every candidate
-    box, keeping the most confident; without one, each frame is cropped whole.
+    box, crops the most confident few again around their joints (``_refine_search``) and keeps the most
+    confident crop; without one, each frame is cropped whole.
     """
+    searched = False
     with times.stage("crop"):
         if view.tracker is None:
             boxes = [CropBox.full_frame((images[0].shape[1], images[0].shape[0]))] * len(images)
@@ -81,28 +83,69 @@ def _detect(view: _View, images: list[np.ndarray], indices: list[int], detnet: D
             boxes = view.tracker.candidates() if searched else [view.tracker.box]
             crops = np.stack([box.extract(images[0]) for box in boxes])
             times.searches += searched
-        if view.mirror:
-            crops = crops[:, :, ::-1]
-    with times.stage("detnet"):
-        found = detnet(crops)
-    times.detnet_crops += len(crops)
-    uv, xyz = found.uv.astype(np.float64), found.xyz.astype(np.float64)
-    if view.mirror:
-        uv[..., 0] = (CROP_SIZE - 1) - uv[..., 0]
-        xyz[..., 0] = -xyz[..., 0]
+    uv, xyz, confidence = _run_detnet(detnet, crops, view.mirror, times)
     if view.tracker is not None:
-        best = int(np.argmax(found.confidence.mean(axis=1)))
+        if searched and view.tracker.settings.search_refinements > 0:
+            boxes, uv, xyz, confidence = _refine_search(
+                view.tracker, images[0], boxes, uv, xyz, confidence, view.mirror, detnet, times
+            )
+        best = int(np.argmax(confidence.mean(axis=1)))
         uv_frame = boxes[best].to_frame(uv[best])
-        view.tracker.update(boxes[best], uv_frame, found.confidence[best], searched=searched)
-        rows = [(indices[0], uv_frame, xyz[best], found.confidence[best])]
+        view.tracker.update(boxes[best], uv_frame, confidence[best], searched=searched)
+        rows = [(indices[0], uv_frame, xyz[best], confidence[best])]
     else:
-        per_frame = zip(indices, boxes, uv, xyz, found.confidence, strict=True)
+        per_frame = zip(indices, boxes, uv, xyz, confidence, strict=True)
         rows = [(index, box.to_frame(u), x, c) for index, box, u, x, c in per_frame]
     for index, frame_uv, frame_xyz, frame_confidence in rows:
         view.index.append(index)
         view.uv.append(frame_uv)
         view.xyz.append(frame_xyz)
         view.confidence.append(frame_confidence.astype(np.float64))
+
+
+def _run_detnet(
+    detnet: DetNetRunner, crops: np.ndarray, mirror: bool, times: StageTimes
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """DetNet on ``(n, 128, 128, 3)`` uint8 RGB crops of the true image → uv ``(n, 21, 2)`` crop pixels, xyz
+    ``(n, 21, 3)`` normalised camera axes, confidence ``(n, 21)``; a left hand's crops (``mirror``) go in mirrored
+    and the answers are mirrored back."""
+    if mirror:
+        crops = crops[:, :, ::-1]
+    with times.stage("detnet"):
+        found = detnet(crops)
+    times.detnet_crops += len(crops)
+    uv, xyz = found.uv.astype(np.float64), found.xyz.astype(np.float64)
+    if mirror:
+        uv[..., 0] = (CROP_SIZE - 1) - uv[..., 0]
+        xyz[..., 0] = -xyz[..., 0]
+    return uv, xyz, found.confidence
+
+
+def _refine_search(
+    tracker: HandTracker,
+    image: np.ndarray,
+    boxes: list[CropBox],
+    uv: np.ndarray,
+    xyz: np.ndarray,
+    confidence: np.ndarray,
+    mirror: bool,
+    detnet: DetNetRunner,
+    times: StageTimes,
+) -> tuple[list[CropBox], np.ndarray, np.ndarray, np.ndarray]:
+    """A search's candidates plus its ``search_refinements`` most confident ones cropped again around the joints
+    found in them (``HandTracker.joint_crop``): a hand a grid box holds off-centre or small is then framed as the
+    tracker frames it, where DetNet is most sure of it. Returns the boxes and their ``_run_detnet`` answers."""
+    order = np.argsort(-confidence.mean(axis=1), kind="stable")[: tracker.settings.search_refinements]
+    refined = list(dict.fromkeys(tracker.joint_crop(boxes[k].to_frame(uv[k])) for k in order))
+    with times.stage("crop"):
+        crops = np.stack([box.extract(image) for box in refined])
+    more_uv, more_xyz, more_confidence = _run_detnet(detnet, crops, mirror, times)
+    return (
+        boxes + refined,
+        np.concatenate((uv, more_uv)),
+        np.concatenate((xyz, more_xyz)),
+        np.concatenate((confidence, more_confidence)),
+    )
 
 
 def detect_sequence(

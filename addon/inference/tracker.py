@@ -10,9 +10,10 @@ pixels ``left … left + size − 1`` and ``top … top + size − 1``, so crop 
 with black.
 
 The tracker (``HandTracker``) crops each frame around the previous frame's joints: the square 1.3 × the 2D
-joint box, smoothed over time. It starts from the user's box or a search of the first frame (a few scales and
-positions, the best by DetNet's confidence) and searches again after a few low-confidence frames, backing off
-while the hand stays lost (out of view) so that a lost hand does not multiply the work.
+joint box, smoothed over time. It starts from the user's box or a search of the first frame (overlapping boxes
+at a few scales; the most confident few are cropped again around the joints DetNet found in them, and the most
+confident crop of all wins) and searches again after a few low-confidence frames, backing off while the hand
+stays lost (out of view) so that a lost hand does not multiply the work.
 """
 
 from __future__ import annotations
@@ -110,8 +111,9 @@ def joint_box(uv: np.ndarray, scale: float, min_size: float) -> tuple[float, flo
 def search_boxes(image_size: tuple[int, int], scales: tuple[float, ...]) -> list[CropBox]:
     """Candidate boxes of a search over a whole ``(width, height)`` frame.
 
-    For each scale ``s``: squares of side ``s`` × the shorter side (``s ≥ 1``: the full-frame square), on the
-    smallest grid that covers the frame, spread evenly (left-right symmetric).
+    For each scale ``s``: squares of side ``s`` × the shorter side (``s ≥ 1``: the full-frame square), spread
+    evenly from edge to edge (left-right symmetric) on the smallest grid whose neighbours are at most half a side
+    apart, so that anything up to half a side across lies wholly inside one of them.
     """
     width, height = image_size
     boxes: list[CropBox] = []
@@ -120,7 +122,7 @@ def search_boxes(image_size: tuple[int, int], scales: tuple[float, ...]) -> list
             boxes.append(CropBox.full_frame(image_size))
             continue
         side = max(1.0, scale * min(width, height))
-        columns, rows = math.ceil(width / side), math.ceil(height / side)
+        columns, rows = (math.ceil(max(extent - side, 0.0) / (side / 2)) + 1 for extent in (width, height))
         for y in np.linspace(side / 2, height - side / 2, rows) if rows > 1 else [height / 2]:
             for x in np.linspace(side / 2, width - side / 2, columns) if columns > 1 else [width / 2]:
                 boxes.append(CropBox.around(x - 0.5, y - 0.5, side))
@@ -141,6 +143,8 @@ class TrackerSettings:
         max_backoff: while searches keep failing, the wait between them doubles up to this many frames.
         search_scales: crop sides of a search as fractions of the shorter image side (≥ 1: the full frame).
         local_scales: extra candidates around the last good box, as multiples of its side.
+        search_refinements: a search's most confident candidates that are cropped again around the joints found
+            in them (``joint_crop``) before the most confident crop is chosen.
     """
 
     box_scale: float = 1.3
@@ -149,8 +153,9 @@ class TrackerSettings:
     min_confidence: float = 0.3
     lost_after: int = 3
     max_backoff: int = 32
-    search_scales: tuple[float, ...] = (1.0, 0.55)
+    search_scales: tuple[float, ...] = (1.0, 0.75, 0.5)
     local_scales: tuple[float, ...] = (1.0, 1.6)
+    search_refinements: int = 3
 
 
 class HandTracker:
@@ -184,6 +189,12 @@ class HandTracker:
             x, y = self._last_good.centre
             boxes += [CropBox.around(x, y, self._last_good.size * k) for k in self.settings.local_scales]
         return list(dict.fromkeys(boxes))
+
+    def joint_crop(self, uv: np.ndarray) -> CropBox:
+        """The unsmoothed box around ``(21, 2)`` joints in original-frame pixels: ``box_scale`` × their 2D box
+        (side at least ``min_size``, at most twice the longer image side)."""
+        centre_x, centre_y, side = joint_box(uv, self.settings.box_scale, self.settings.min_size)
+        return CropBox.around(centre_x, centre_y, min(side, 2 * max(self.image_size)))
 
     def update(self, used: CropBox, uv: np.ndarray, confidence: np.ndarray, searched: bool = False) -> None:
         """Move the box for the next frame.
