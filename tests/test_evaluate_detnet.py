@@ -14,6 +14,7 @@ from training.backgrounds import TEST_BACKGROUNDS
 from training.evaluate_detnet import (
     auc,
     compute_metrics,
+    confidence_metrics,
     errors_3d_mm,
     pck,
     predict,
@@ -121,12 +122,14 @@ def test_predict_batches_in_order_with_a_generator_per_sample(monkeypatch):
 
     def detect(crops: np.ndarray) -> Detections:
         value = crops[:, 0, 0, 0].astype(np.float32)
-        return Detections(np.repeat(value[:, None, None], 21, 1).repeat(2, 2), np.zeros((len(crops), 21, 3)), None)
+        uv = np.repeat(value[:, None, None], 21, 1).repeat(2, 2)
+        return Detections(uv, np.zeros((len(crops), 21, 3)), np.repeat(value[:, None] / 10.0, 21, 1))
 
     indices = np.array([1, 4, 5, 8, 9])
     labels = predict(detect, _IndexedSamples(), indices, seed=7)
     np.testing.assert_array_equal(labels["uv_predicted"][:, 0, 0], indices)
     np.testing.assert_array_equal(labels["uv"][:, 0, 0], indices)
+    np.testing.assert_allclose(labels["confidence_predicted"][:, 0], indices / 10.0, rtol=1e-6)
     first_draws = [np.random.default_rng((7, i)).random() for i in indices]
     np.testing.assert_allclose(labels["xyz"][:, 0, 0], first_draws, rtol=1e-6)
     assert labels["occluded"].shape == (5, 21) and not labels["occluded"].any()
@@ -217,3 +220,18 @@ def test_evaluation_on_rendered_data_uses_the_test_backgrounds_and_is_determinis
     assert metrics["2d"]["unoccluded"]["joints"] == 100 and metrics["2d"]["all"]["joints"] == 105
     for group in ("all", "unoccluded", "occluded"):
         assert 0.0 <= metrics["3d"][group]["auc_20_50"] <= 1.0
+    confidence = metrics["confidence"]
+    assert confidence["hand"]["crops"] == confidence["background"]["crops"] == 5
+    for group in ("hand", "background"):
+        assert 0.0 < confidence[group]["p5"] <= confidence[group]["p50"] <= confidence[group]["p95"] < 1.0
+    assert "crops without a hand" in (tmp_path / "first" / "metrics.md").read_text()
+
+
+def test_confidence_separation_is_the_chance_a_hand_crop_is_the_more_confident():
+    hand = np.array([0.9, 0.6, 0.2])[:, None].repeat(21, axis=1)
+    background = np.array([0.1, 0.6, 0.7, 0.05])[:, None].repeat(21, axis=1)
+    figures = confidence_metrics(hand, background)
+    # Pairs won: 0.9 beats all 4; 0.6 beats 2 and ties 1; 0.2 beats 2 → (4 + 2.5 + 2) / 12.
+    assert figures["separation"] == pytest.approx(8.5 / 12)
+    assert figures["hand"]["p50"] == pytest.approx(0.6) and figures["background"]["mean"] == pytest.approx(0.3625)
+    assert confidence_metrics(background, background)["separation"] == pytest.approx(0.5)

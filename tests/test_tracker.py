@@ -66,8 +66,7 @@ def test_search_candidates_hold_anything_half_their_side_across_and_are_symmetri
     for left in range(0, 640 - 99 + 1, 7):
         for top in range(0, 360 - 99 + 1, 7):
             assert any(
-                b.left <= left and b.top <= top and left + 99 <= b.left + 198 and top + 99 <= b.top + 198
-                for b in small
+                b.left <= left and b.top <= top and left + 99 <= b.left + 198 and top + 99 <= b.top + 198 for b in small
             ), (left, top)
     lefts = sorted({b.left for b in small})
     assert all(abs(a + b + 198 - 640) <= 1 for a, b in zip(lefts, reversed(lefts), strict=True))  # mirror symmetric

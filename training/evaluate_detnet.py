@@ -25,7 +25,11 @@ deterministic given ``--seed``. Metrics:
   range, in [0, 1]; and the mean 3D error (EPE) in mm;
 - per joint (``skeleton.JOINT_NAMES``) the mean 2D and 3D errors; and every metric again over the joints the
   data marks ``occluded`` (self-occluded in the image) and over the rest, when any joint is so marked
-  (FreiHAND has no such labels).
+  (FreiHAND has no such labels);
+- on rendered data, how well DetNet's confidence (the mean over joints of a crop, which the tracker's search
+  compares and thresholds) tells hands from no hand: its percentiles on the hand crops and on as many crops of
+  the same held-out backgrounds without a hand (``RenderedHandDataset.background_sample``; crop ``i`` draws from
+  ``default_rng((seed, 1, i))``), and the probability that a random hand crop is the more confident of a pair.
 
 ``--out FOLDER`` writes ``metrics.json`` (all figures and the settings: model sha256, data, sample count, seed),
 ``pck_3d.png`` (the 3D PCK curves, AUC in the legend) and ``metrics.md`` (tables for the model card); the
@@ -62,6 +66,8 @@ PCK_3D_THRESHOLDS_MM = np.linspace(0.0, 50.0, 51)
 """Thresholds of the reported 3D PCK curve, mm."""
 AUC_THRESHOLDS_MM = np.linspace(20.0, 50.0, 31)
 """Thresholds the AUC integrates PCK over, mm."""
+CONFIDENCE_PERCENTILES = (5, 50, 95)
+"""Percentiles of the per-crop confidence that are reported."""
 CHUNK = 256
 """Crops loaded and run per step (bounds memory; the runner batches further)."""
 LABEL_KEYS = ("uv", "xyz", "visible", "has_3d", "bone_m", "occluded")
@@ -166,6 +172,31 @@ def compute_metrics(labels: dict[str, np.ndarray]) -> dict[str, Any]:
     }
 
 
+def confidence_metrics(hand: np.ndarray, background: np.ndarray) -> dict[str, Any]:
+    """How the per-crop mean confidence separates ``(N, 21)`` hand crops from ``(M, 21)`` crops without a hand:
+    ``CONFIDENCE_PERCENTILES`` of each and ``separation``, P(hand crop > background crop) over all pairs (ties
+    count half; 1 is perfect, 0.5 is chance)."""
+    hand_scores, background_scores = hand.mean(axis=1), background.mean(axis=1)
+    above = (hand_scores[:, None] > background_scores[None, :]).mean()
+    ties = (hand_scores[:, None] == background_scores[None, :]).mean()
+
+    def percentiles(scores: np.ndarray) -> dict[str, float]:
+        return {
+            f"p{q}": float(value)
+            for q, value in zip(CONFIDENCE_PERCENTILES, np.percentile(scores, CONFIDENCE_PERCENTILES), strict=True)
+        }
+
+    return {
+        "hand": {"crops": len(hand_scores), "mean": float(hand_scores.mean()), **percentiles(hand_scores)},
+        "background": {
+            "crops": len(background_scores),
+            "mean": float(background_scores.mean()),
+            **percentiles(background_scores),
+        },
+        "separation": float(above + 0.5 * ties),
+    }
+
+
 # --- running the model -------------------------------------------------------------------------------------------
 
 
@@ -179,7 +210,8 @@ def sample_indices(size: int, samples: int | None, seed: int) -> np.ndarray:
 def predict(
     detect: Callable[[np.ndarray], Detections], dataset: HandSamples, indices: np.ndarray, seed: int
 ) -> dict[str, np.ndarray]:
-    """Labels (``LABEL_KEYS``) and DetNet's ``uv_predicted`` / ``xyz_predicted`` of the samples at ``indices``.
+    """Labels (``LABEL_KEYS``) and DetNet's ``uv_predicted`` / ``xyz_predicted`` / ``confidence_predicted`` of the
+    samples at ``indices``.
 
     Crops are loaded ``CHUNK`` at a time; sample ``i`` gets the generator ``default_rng((seed, i))``. A sample
     without ``occluded`` counts as having no occluded joint.
@@ -193,8 +225,30 @@ def predict(
             sample.setdefault("occluded", np.zeros(len(JOINT_NAMES), dtype=bool))
         detections = detect(np.stack([sample["images"] for sample in samples]))
         part = {key: np.stack([sample[key] for sample in samples]) for key in LABEL_KEYS}
-        parts.append({**part, "uv_predicted": detections.uv, "xyz_predicted": detections.xyz})
+        parts.append(
+            {
+                **part,
+                "uv_predicted": detections.uv,
+                "xyz_predicted": detections.xyz,
+                "confidence_predicted": detections.confidence,
+            }
+        )
     return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+
+
+def background_confidence(
+    detect: Callable[[np.ndarray], Detections], dataset: RenderedHandDataset, count: int, seed: int
+) -> np.ndarray:
+    """DetNet's ``(count, 21)`` confidence on crops without a hand; crop ``i`` draws from
+    ``default_rng((seed, 1, i))``."""
+    parts = []
+    for start in range(0, count, CHUNK):
+        crops = [
+            dataset.background_sample(np.random.default_rng((seed, 1, i)))["images"]
+            for i in range(start, min(start + CHUNK, count))
+        ]
+        parts.append(detect(np.stack(crops)).confidence)
+    return np.concatenate(parts)
 
 
 def sha256(path: Path) -> str:
@@ -251,7 +305,22 @@ def markdown_report(report: dict[str, Any]) -> str:
         "(middle MCP), in mm by the true wrist → middle-MCP length."
     )
     tables = (headline_table(report["metrics"]), per_joint_table(report["metrics"]))
-    return "\n\n".join((summary, *tables)) + "\n"
+    confidence = report["metrics"].get("confidence")
+    lines = () if confidence is None else (confidence_line(confidence),)
+    return "\n\n".join((summary, *tables, *lines)) + "\n"
+
+
+def confidence_line(confidence: dict[str, Any]) -> str:
+    """One sentence of ``confidence_metrics``' figures."""
+
+    def spread(group: dict[str, Any]) -> str:
+        low, middle, high = (group[f"p{q}"] for q in CONFIDENCE_PERCENTILES)
+        return f"median {middle:.3f} (5–95 %: {low:.3f}–{high:.3f}) over {group['crops']} crops"
+
+    return (
+        f"Mean joint confidence: hand crops {spread(confidence['hand'])}; crops without a hand "
+        f"{spread(confidence['background'])}; P(hand crop more confident) = {confidence['separation']:.3f}."
+    )
 
 
 def plot_pck(metrics: dict[str, Any], path: Path) -> None:
@@ -311,6 +380,10 @@ def evaluate(
     indices = sample_indices(len(dataset), samples, seed)
     log.info("evaluating %s on %d of %d samples", onnx, len(indices), len(dataset))
     labels = predict(runner, dataset, indices, seed)
+    metrics = compute_metrics(labels)
+    if isinstance(dataset, RenderedHandDataset):
+        without_hand = background_confidence(runner, dataset, len(indices), seed)
+        metrics["confidence"] = confidence_metrics(labels["confidence_predicted"], without_hand)
     metadata = runner.session.get_modelmeta().custom_metadata_map
     settings = {
         "onnx": str(onnx),
@@ -328,7 +401,7 @@ def evaluate(
         "root_joint": JOINT_NAMES[ROOT_JOINT],
         "scale": "true wrist-middle MCP length (bone_m) x 1000",
     }
-    return {"settings": settings, "metrics": compute_metrics(labels)}
+    return {"settings": settings, "metrics": metrics}
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -367,6 +440,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     settings = report["settings"]
     print(f"{settings['data']['dataset']}: {settings['samples']} samples (seed {settings['seed']})")
     print(headline_table(report["metrics"]))
+    if "confidence" in report["metrics"]:
+        print(confidence_line(report["metrics"]["confidence"]))
 
 
 if __name__ == "__main__":
