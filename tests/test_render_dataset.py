@@ -21,7 +21,7 @@ from training.backgrounds import (
     BackgroundPool,
     procedural_background,
 )
-from training.detnet_losses import detnet_losses
+from training.detnet_losses import detnet_losses, heatmap_loss, heatmap_targets
 from training.loop import load_checkpoint
 from training.models.detnet import DetNet, DetNetConfig
 from training.render_dataset import AugmentConfig, RenderedHandDataset, colour_transform
@@ -228,9 +228,12 @@ def test_negative_samples_are_bare_backgrounds_that_train_only_the_heatmaps(rend
     batch = dataset.batch(np.random.default_rng(4), 3)
     assert not batch["visible"].any() and not batch["has_3d"].any() and not batch["occluded"].any()
     assert torch.equal(batch["visible"], ((batch["uv"] >= -0.5) & (batch["uv"] <= 127.5)).all(-1))
+    assert not heatmap_targets(batch["uv"], batch["visible"]).any()
     torch.manual_seed(0)
-    terms = detnet_losses(DetNet(DetNetConfig("lite"))(batch["images"]), batch)
-    assert terms["heatmap"] > 0.0 and terms["location"] == 0.0 and terms["delta"] == 0.0
+    maps = DetNet(DetNetConfig("lite"))(batch["images"])
+    terms = detnet_losses(maps, batch)
+    expected_heatmap = heatmap_loss(torch.zeros_like(maps.heatmaps, dtype=torch.float32), maps.heatmaps, False)
+    assert torch.allclose(terms["heatmap"], expected_heatmap) and terms["location"] == terms["delta"] == 0.0
     mixed = RenderedHandDataset([renders], pool, negative_fraction=0.5).batch(np.random.default_rng(5), 64)
     without_hand = int((~mixed["visible"].any(dim=1)).sum())
     assert 16 <= without_hand <= 48  # with a hand, the jittered crop always keeps some joints inside

@@ -78,6 +78,8 @@ def test_joint_crop_is_the_unsmoothed_tracker_box():
     box = tracker.joint_crop(uv)
     assert box.size == 104 and box.centre == pytest.approx((140.0, 230.0), abs=0.5)  # 1.3 × 80 px
     assert tracker.joint_crop(np.full((NUM_JOINTS, 2), 50.0)).size == TrackerSettings().min_size
+    tracker.update(CropBox.full_frame((640, 480)), uv, np.ones(NUM_JOINTS), searched=True)
+    assert tracker.box == box  # a confident search moves the box to exactly this crop
 
 
 def test_tracker_follows_a_moving_growing_target():

@@ -1,4 +1,4 @@
-"""Evaluate a DetNet ONNX model on held-out hand crops: 2D PCK, 3D PCK curve, AUC and mean errors.
+"""Evaluate a DetNet ONNX model on held-out hand crops: 2D PCK, 3D PCK curve, AUC, mean errors, confidence.
 
     .venv/bin/python -m training.evaluate_detnet --onnx assets/models/detnet.onnx \\
         --data-dir renders/test --backgrounds backgrounds [--samples 2000] [--seed 0] [--out evaluation/detnet]
@@ -33,7 +33,7 @@ deterministic given ``--seed``. Metrics:
 
 ``--out FOLDER`` writes ``metrics.json`` (all figures and the settings: model sha256, data, sample count, seed),
 ``pck_3d.png`` (the 3D PCK curves, AUC in the legend) and ``metrics.md`` (tables for the model card); the
-headline table is printed either way.
+headline table (and on rendered data the confidence line) is printed either way.
 """
 
 from __future__ import annotations
@@ -176,9 +176,11 @@ def confidence_metrics(hand: np.ndarray, background: np.ndarray) -> dict[str, An
     """How the per-crop mean confidence separates ``(N, 21)`` hand crops from ``(M, 21)`` crops without a hand:
     ``CONFIDENCE_PERCENTILES`` of each and ``separation``, P(hand crop > background crop) over all pairs (ties
     count half; 1 is perfect, 0.5 is chance)."""
-    hand_scores, background_scores = hand.mean(axis=1), background.mean(axis=1)
-    above = (hand_scores[:, None] > background_scores[None, :]).mean()
-    ties = (hand_scores[:, None] == background_scores[None, :]).mean()
+    hand_scores, background_scores = hand.mean(axis=1), np.sort(background.mean(axis=1))
+    below = np.searchsorted(background_scores, hand_scores, side="left")  # background crops less confident
+    not_above = np.searchsorted(background_scores, hand_scores, side="right")
+    pairs = len(hand_scores) * len(background_scores)
+    separation = (below.sum() + 0.5 * (not_above - below).sum()) / pairs
 
     def percentiles(scores: np.ndarray) -> dict[str, float]:
         return {
@@ -193,7 +195,7 @@ def confidence_metrics(hand: np.ndarray, background: np.ndarray) -> dict[str, An
             "mean": float(background_scores.mean()),
             **percentiles(background_scores),
         },
-        "separation": float(above + 0.5 * ties),
+        "separation": float(separation),
     }
 
 
@@ -295,7 +297,8 @@ def per_joint_table(metrics: dict[str, Any]) -> str:
 
 
 def markdown_report(report: dict[str, Any]) -> str:
-    """``metrics.md``: what was evaluated, the headline table and the per-joint table."""
+    """``metrics.md``: what was evaluated, the headline table, the per-joint table and (rendered data) the
+    confidence line."""
     settings = report["settings"]
     source = settings["data"]
     summary = (

@@ -13,10 +13,11 @@ u − c = f · (x, y) / z, so projecting ``R_z · xyz`` gives ``R · (u − c)``
 small perspective change that any off-centre crop has. Crops are never mirrored: that would make the right hand
 a left one.
 
-With ``negative_fraction`` > 0, that share of a batch's samples are background crops with no hand (occluder
-shapes and the same colour changes drawn on them, every joint not ``visible``): their heatmap targets are zero
-everywhere and the 3D terms drop out, so DetNet learns low confidence where there is no hand, which the tracker's
-first-frame search compares across candidate boxes (a deviation from the paper, whose crops always hold a hand).
+With ``negative_fraction`` > 0, that share of a batch's samples are background crops with no hand (under
+augmentation, occluder shapes and colour changes with their usual probabilities; every joint not ``visible``):
+their heatmap targets are zero everywhere and the 3D terms drop out, so DetNet learns low confidence where there
+is no hand, which the tracker's first-frame search compares across candidate boxes (a deviation from the paper,
+whose crops always hold a hand).
 
 Only complete shards (those with ``labels.npz``) are used. A render may still be adding shards: ``batch``
 re-scans the folders every ``RESCAN_EVERY`` calls (a directory listing; images already found keep their
@@ -226,7 +227,12 @@ class RenderedHandDataset:
         if self._batches % RESCAN_EVERY == 0:
             self.refresh()
         indices = generator.integers(len(self), size=batch_size)
-        negative = generator.random(batch_size) < self.negative_fraction
+        # Drawn only when used, so that batches without negatives are those of earlier runs (resumes replay them).
+        negative = (
+            generator.random(batch_size) < self.negative_fraction
+            if self.negative_fraction > 0.0
+            else np.zeros(batch_size, dtype=bool)
+        )
         samples = [
             self.background_sample(generator) if without_hand else self.sample(int(index), generator)
             for index, without_hand in zip(indices, negative, strict=True)
@@ -277,9 +283,9 @@ class RenderedHandDataset:
         }
 
     def background_sample(self, generator: np.random.Generator) -> dict[str, np.ndarray]:
-        """A sample without a hand, in ``sample``'s format: a background crop with (under ``augment``) occluder
-        shapes and the photometric changes; ``visible`` and ``has_3d`` false, ``uv`` a crop side outside the crop,
-        ``xyz`` zeros, ``bone_m`` NaN (there is no hand to measure), ``occluded`` false."""
+        """A sample without a hand, in ``sample``'s format: a background crop with (under ``augment``, each by its
+        probability) occluder shapes and the photometric changes; ``visible`` and ``has_3d`` false, ``uv`` a crop
+        side outside the crop, ``xyz`` zeros, ``bone_m`` NaN (there is no hand to measure), ``occluded`` false."""
         image = self.backgrounds.crop(generator, CROP_SIZE).astype(np.float32)
         if self.augment is not None:
             clutter_at = generator.uniform(0.0, CROP_SIZE, (NUM_JOINTS, 2))

@@ -143,8 +143,8 @@ class TrackerSettings:
         max_backoff: while searches keep failing, the wait between them doubles up to this many frames.
         search_scales: crop sides of a search as fractions of the shorter image side (≥ 1: the full frame).
         local_scales: extra candidates around the last good box, as multiples of its side.
-        search_refinements: a search's most confident candidates that are cropped again around the joints found
-            in them (``joint_crop``) before the most confident crop is chosen.
+        search_refinements: how many of a search's most confident candidates are cropped again around the joints
+            found in them (``joint_crop``) before the most confident crop is chosen.
     """
 
     box_scale: float = 1.3
@@ -161,8 +161,9 @@ class TrackerSettings:
 class HandTracker:
     """The crop box of each frame, from the joints DetNet found in the previous one.
 
-    Use per frame: if ``needs_search``, run DetNet on every ``candidates()`` box and pass the best (box,
-    joints, confidence) to ``update``; else run it on ``box`` and pass the result to ``update``.
+    Use per frame: if ``needs_search``, run DetNet on every ``candidates()`` box and on the ``joint_crop`` of the
+    ``search_refinements`` most confident answers, and pass the most confident of all (box, joints, confidence)
+    to ``update``; else run it on ``box`` and pass the result to ``update``.
     """
 
     def __init__(
@@ -193,7 +194,10 @@ class HandTracker:
     def joint_crop(self, uv: np.ndarray) -> CropBox:
         """The unsmoothed box around ``(21, 2)`` joints in original-frame pixels: ``box_scale`` × their 2D box
         (side at least ``min_size``, at most twice the longer image side)."""
-        centre_x, centre_y, side = joint_box(uv, self.settings.box_scale, self.settings.min_size)
+        return self._capped_box(*joint_box(uv, self.settings.box_scale, self.settings.min_size))
+
+    def _capped_box(self, centre_x: float, centre_y: float, side: float) -> CropBox:
+        """``CropBox.around`` with the side capped at twice the longer image side."""
         return CropBox.around(centre_x, centre_y, min(side, 2 * max(self.image_size)))
 
     def update(self, used: CropBox, uv: np.ndarray, confidence: np.ndarray, searched: bool = False) -> None:
@@ -224,6 +228,5 @@ class HandTracker:
             centre_x = previous_x + weight * (centre_x - previous_x)
             centre_y = previous_y + weight * (centre_y - previous_y)
             side = math.exp(math.log(used.size) + weight * (math.log(side) - math.log(used.size)))
-        longest = 2 * max(self.image_size)
-        self.box = CropBox.around(centre_x, centre_y, min(side, longest))
+        self.box = self._capped_box(centre_x, centre_y, side)
         self._last_good = self.box
