@@ -28,3 +28,5 @@ def test_readout_parity_tolerates_a_few_argmax_ties_only():
     shifted = uv + 4.0
     assert readout_parity((uv, xyz, confidence), (shifted, xyz, confidence)) == float("inf")
     assert readout_parity((uv, xyz, confidence), (uv, xyz, confidence + 0.01)) == pytest.approx(0.01)
+    assert readout_parity((uv, xyz, confidence), (uv + 0.05, xyz, confidence)) == pytest.approx(0.05 / 500.0)
+    assert readout_parity((uv, xyz, confidence), (uv, xyz + 0.01, confidence)) == pytest.approx(0.01)

@@ -1,5 +1,6 @@
 """The README's main command on the bundled sample, compared with the sample's ground truth."""
 
+import cv2
 import numpy as np
 
 from addon import cli
@@ -8,6 +9,10 @@ from addon.core.assets import SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
 from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import default_hand_model
 from addon.inference.placement import camera_matrix, focal_from_fov
+from tests.media import write_image_folder
+
+MIRRORED_FRAMES = 15
+"""Frames of the sample mirrored into a left-hand clip: the search and the first tracked frames."""
 
 
 def test_sample_truth_is_the_projection_of_its_own_motion():
@@ -28,7 +33,7 @@ def test_main_command_runs_on_the_sample_and_is_compared_with_its_truth(tmp_path
     assert np.array_equal(result.frame_index, truth.frame_index) and result.image_size == truth.image_size
     error_px = np.linalg.norm(result.joints_uv - truth.joints_uv, axis=-1)
     record_property("mean_2d_error_px", float(error_px.mean()))
-    # The first-frame search finds the hand (19.1 px mean measured with the shipped models; ~150 px hand box).
+    # The first-frame search finds the hand (14.0 px mean measured with the shipped models; ~150 px hand box).
     assert error_px.mean() < 30.0
     assert error_px[-10:].mean() < 30.0
 
@@ -43,6 +48,27 @@ def test_capture_from_the_first_frames_box_tracks_the_hand_through_the_sample(tm
     assert cli.main(["capture", str(asset_path(SAMPLE_CLIP)), "-o", str(out), "--box", box]) == 0
     error_px = np.linalg.norm(CaptureResult.load(out).joints_uv - truth.joints_uv, axis=-1)
     record_property("mean_2d_error_px_from_box", float(error_px.mean()))
-    # Measured 16.2 px mean (10.6 px median) with the shipped models; the hand's box is ~150 px across.
+    # Measured 14.5 px mean with the shipped models; the hand's box is ~150 px across.
     assert error_px.mean() < 30.0
     assert error_px[-10:].mean() < 30.0  # still on the hand at the end of the clip
+
+
+def test_search_finds_the_left_hand_of_the_mirrored_sample(tmp_path, record_property):
+    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
+    video = cv2.VideoCapture(str(asset_path(SAMPLE_CLIP)))
+    frames = []
+    for _ in range(MIRRORED_FRAMES):
+        readable, bgr = video.read()
+        assert readable
+        frames.append(np.ascontiguousarray(bgr[:, ::-1, ::-1]))  # mirrored, RGB
+    video.release()
+    folder = write_image_folder(tmp_path / "mirrored", frames)
+    out = tmp_path / "left.npz"
+    assert cli.main(["capture", str(folder), "-o", str(out), "--hand", "left"]) == 0
+    result = CaptureResult.load(out)
+    mirrored_truth = truth.joints_uv[:MIRRORED_FRAMES].copy()
+    mirrored_truth[..., 0] = truth.image_size[0] - 1 - mirrored_truth[..., 0]
+    error_px = np.linalg.norm(result.joints_uv - mirrored_truth, axis=-1)
+    record_property("mean_2d_error_px_mirrored_left", float(error_px.mean()))
+    # Measured 25.3 px over these frames; the pipeline is not mirror-exact (resampling), so the search differs.
+    assert result.hand == "left" and error_px.mean() < 35.0
