@@ -131,16 +131,32 @@ def test_lost_hand_triggers_searches_that_back_off():
         searched = tracker.needs_search
         if searched:
             searches.append(frame)
-            candidates = tracker.candidates()
-            assert candidates[0] == CropBox.full_frame(image_size)
-            assert CropBox.around(*good.centre, good.size) in candidates  # around the last good box
-            tracker.update(candidates[0], uv, low, searched=True)
+            local, grid = tracker.search_stages()
+            assert local == [CropBox.around(*good.centre, good.size * k) for k in settings.local_scales]
+            assert grid[0] == CropBox.full_frame(image_size)
+            tracker.update(grid[0], uv, low, searched=True)
         else:
             assert tracker.box == (good if not searches else CropBox.full_frame(image_size))
             tracker.update(tracker.box, uv, low)
     # First search after 3 low frames, then waits of 6, 12, 12, ... frames.
     assert searches[:5] == [3, 10, 23, 36, 49]
     # A confident search resumes tracking around the joints it found.
-    tracker.update(tracker.candidates()[1], uv, high, searched=True)
+    tracker.update(tracker.search_stages()[1][1], uv, high, searched=True)
     tracker.update(tracker.box, uv, high)
     assert not tracker.needs_search and tracker.box.size < 0.5 * CropBox.full_frame(image_size).size
+
+
+def test_a_search_tries_the_last_good_box_first_and_then_the_rest_of_the_grid():
+    image_size = (320, 240)
+    settings = TrackerSettings()
+    tracker = HandTracker(image_size, settings)
+    (first,) = tracker.search_stages()
+    assert first == search_boxes(image_size, settings.search_scales)
+    uv = hand_track(1, image_size)[0]
+    tracker.update(first[3], uv, np.full(21, 0.9), searched=True)
+    good = tracker.box
+    local, grid = tracker.search_stages()
+    assert local[0] == good and local[1] == CropBox.around(*good.centre, good.size * settings.local_scales[1])
+    assert set(grid) == set(first) - set(local) and len(grid) == len(set(grid))
+    assert tracker.is_confident(np.full(21, settings.min_confidence + 1e-3))
+    assert not tracker.is_confident(np.full(21, settings.min_confidence - 1e-3))

@@ -69,33 +69,29 @@ class _View:
 def _detect(view: _View, images: list[np.ndarray], indices: list[int], detnet: DetNetRunner, times: StageTimes) -> None:
     """Run DetNet for a batch of frames in one view and record the joints in the true image and camera frame.
 
-    With a tracker, the batch is one frame (the next box depends on it) and a search tries every candidate
-    box, crops the most confident few again around their joints (``_refine_search``) and keeps the most
-    confident crop; without one, each frame is cropped whole.
+    With a tracker, the batch is one frame (the next box depends on it) and is cropped with the tracker's box or,
+    when it needs one, found by a search (``_search``); without one, each frame is cropped whole.
     """
-    searched = False
-    with times.stage("crop"):
-        if view.tracker is None:
+    if view.tracker is None:
+        with times.stage("crop"):
             boxes = [CropBox.full_frame((images[0].shape[1], images[0].shape[0]))] * len(images)
             crops = np.stack([box.extract(image) for box, image in zip(boxes, images, strict=True)])
+        uv, xyz, confidence = _run_detnet(detnet, crops, view.mirror, times)
+        per_frame = zip(indices, boxes, uv, xyz, confidence, strict=True)
+        rows = [(index, box.to_frame(u), x, c) for index, box, u, x, c in per_frame]
+    else:
+        searched = view.tracker.needs_search
+        if searched:
+            boxes, uv, xyz, confidence = _search(view.tracker, images[0], view.mirror, detnet, times)
         else:
-            searched = view.tracker.needs_search
-            boxes = view.tracker.candidates() if searched else [view.tracker.box]
-            crops = np.stack([box.extract(images[0]) for box in boxes])
-            times.searches += searched
-    uv, xyz, confidence = _run_detnet(detnet, crops, view.mirror, times)
-    if view.tracker is not None:
-        if searched and view.tracker.settings.search_refinements > 0:
-            boxes, uv, xyz, confidence = _refine_search(
-                view.tracker, images[0], boxes, uv, xyz, confidence, view.mirror, detnet, times
-            )
+            with times.stage("crop"):
+                boxes = [view.tracker.box]
+                crops = boxes[0].extract(images[0])[None]
+            uv, xyz, confidence = _run_detnet(detnet, crops, view.mirror, times)
         best = int(np.argmax(confidence.mean(axis=1)))
         uv_frame = boxes[best].to_frame(uv[best])
         view.tracker.update(boxes[best], uv_frame, confidence[best], searched=searched)
         rows = [(indices[0], uv_frame, xyz[best], confidence[best])]
-    else:
-        per_frame = zip(indices, boxes, uv, xyz, confidence, strict=True)
-        rows = [(index, box.to_frame(u), x, c) for index, box, u, x, c in per_frame]
     for index, frame_uv, frame_xyz, frame_confidence in rows:
         view.index.append(index)
         view.uv.append(frame_uv)
@@ -121,31 +117,38 @@ def _run_detnet(
     return uv, xyz, found.confidence
 
 
-def _refine_search(
-    tracker: HandTracker,
-    image: np.ndarray,
-    boxes: list[CropBox],
-    uv: np.ndarray,
-    xyz: np.ndarray,
-    confidence: np.ndarray,
-    mirror: bool,
-    detnet: DetNetRunner,
-    times: StageTimes,
+def _search(
+    tracker: HandTracker, image: np.ndarray, mirror: bool, detnet: DetNetRunner, times: StageTimes
 ) -> tuple[list[CropBox], np.ndarray, np.ndarray, np.ndarray]:
-    """A search's candidates plus its ``search_refinements`` most confident ones cropped again around the joints
-    found in them (``HandTracker.joint_crop``): a hand a grid box holds off-centre or small is then framed as the
-    tracker frames it, where DetNet is most sure of it. Returns the boxes and their ``_run_detnet`` answers."""
-    order = np.argsort(-confidence.mean(axis=1), kind="stable")[: tracker.settings.search_refinements]
-    refined = list(dict.fromkeys(tracker.joint_crop(boxes[k].to_frame(uv[k])) for k in order))
-    with times.stage("crop"):
-        crops = np.stack([box.extract(image) for box in refined])
-    more_uv, more_xyz, more_confidence = _run_detnet(detnet, crops, mirror, times)
-    return (
-        boxes + refined,
-        np.concatenate((uv, more_uv)),
-        np.concatenate((xyz, more_xyz)),
-        np.concatenate((confidence, more_confidence)),
-    )
+    """The tracker's search of one ``(H, W, 3)`` frame: its ``search_stages`` in turn, each stage's boxes and its
+    ``search_refinements`` most confident answers cropped again around the joints found in them
+    (``HandTracker.joint_crop``: a hand a box holds off-centre or small is then framed as the tracker frames it,
+    where DetNet is most sure of it), until the most confident answer so far is confident.
+
+    Returns every box tried and its ``_run_detnet`` answers (uv ``(n, 21, 2)`` crop pixels, xyz ``(n, 21, 3)``,
+    confidence ``(n, 21)``).
+    """
+    times.searches += 1
+    boxes: list[CropBox] = []
+    answers: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def try_boxes(candidates: list[CropBox]) -> tuple[np.ndarray, np.ndarray]:
+        with times.stage("crop"):
+            crops = np.stack([box.extract(image) for box in candidates])
+        answers.append(_run_detnet(detnet, crops, mirror, times))
+        boxes.extend(candidates)
+        return answers[-1][0], answers[-1][2]
+
+    for stage in tracker.search_stages():
+        uv, confidence = try_boxes(stage)
+        order = np.argsort(-confidence.mean(axis=1), kind="stable")[: tracker.settings.search_refinements]
+        if len(order):
+            try_boxes(list(dict.fromkeys(tracker.joint_crop(stage[k].to_frame(uv[k])) for k in order)))
+        confidence = np.concatenate([answer[2] for answer in answers])
+        if tracker.is_confident(confidence[int(np.argmax(confidence.mean(axis=1)))]):
+            break
+    uv, xyz, confidence = (np.concatenate([answer[k] for answer in answers]) for k in range(3))
+    return boxes, uv, xyz, confidence
 
 
 def detect_sequence(

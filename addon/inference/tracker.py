@@ -13,7 +13,8 @@ The tracker (``HandTracker``) crops each frame around the previous frame's joint
 joint box, smoothed over time. It starts from the user's box or a search of the first frame (overlapping boxes
 at a few scales; the most confident few are cropped again around the joints DetNet found in them, and the most
 confident crop of all wins) and searches again after a few low-confidence frames, backing off while the hand
-stays lost (out of view) so that a lost hand does not multiply the work.
+stays lost (out of view) so that a lost hand does not multiply the work. A search after the hand was tracked
+tries the boxes around where it was last seen first, and the whole frame only if none of them is confident.
 """
 
 from __future__ import annotations
@@ -142,7 +143,8 @@ class TrackerSettings:
         lost_after: consecutive low frames after which the tracker searches again.
         max_backoff: while searches keep failing, the wait between them doubles up to this many frames.
         search_scales: crop sides of a search as fractions of the shorter image side (≥ 1: the full frame).
-        local_scales: extra candidates around the last good box, as multiples of its side.
+        local_scales: the first candidates of a search once the hand has been tracked: boxes around the last good
+            box, as multiples of its side.
         search_refinements: how many of a search's most confident candidates are cropped again around the joints
             found in them (``joint_crop``) before the most confident crop is chosen.
     """
@@ -161,9 +163,10 @@ class TrackerSettings:
 class HandTracker:
     """The crop box of each frame, from the joints DetNet found in the previous one.
 
-    Use per frame: if ``needs_search``, run DetNet on every ``candidates()`` box and on the ``joint_crop`` of the
-    ``search_refinements`` most confident answers, and pass the most confident of all (box, joints, confidence)
-    to ``update``; else run it on ``box`` and pass the result to ``update``.
+    Use per frame: if ``needs_search``, take the ``search_stages()`` in turn: run DetNet on every box of the stage
+    and on the ``joint_crop`` of its ``search_refinements`` most confident answers, and stop once the most
+    confident answer so far ``is_confident``; pass the most confident of all (box, joints, confidence) to
+    ``update``. Else run it on ``box`` and pass the result to ``update``.
     """
 
     def __init__(
@@ -183,13 +186,19 @@ class HandTracker:
         self._low_run = 0
         self._backoff = self.settings.lost_after
 
-    def candidates(self) -> list[CropBox]:
-        """Boxes to try in a search: the whole-frame grid, plus boxes around the last good one."""
-        boxes = search_boxes(self.image_size, self.settings.search_scales)
-        if self._last_good is not None:
-            x, y = self._last_good.centre
-            boxes += [CropBox.around(x, y, self._last_good.size * k) for k in self.settings.local_scales]
-        return list(dict.fromkeys(boxes))
+    def search_stages(self) -> list[list[CropBox]]:
+        """The boxes of a search, in the order they are tried: those around the last good box (``local_scales``;
+        only once the hand has been tracked), then the whole-frame grid (``search_scales``) without them."""
+        grid = search_boxes(self.image_size, self.settings.search_scales)
+        if self._last_good is None:
+            return [grid]
+        x, y = self._last_good.centre
+        local = list(dict.fromkeys(CropBox.around(x, y, self._last_good.size * k) for k in self.settings.local_scales))
+        return [local, [box for box in dict.fromkeys(grid) if box not in local]]
+
+    def is_confident(self, confidence: np.ndarray) -> bool:
+        """Whether ``(21,)`` DetNet confidence (mean ≥ ``min_confidence``) counts as the hand found."""
+        return float(np.mean(confidence)) >= self.settings.min_confidence
 
     def joint_crop(self, uv: np.ndarray) -> CropBox:
         """The unsmoothed box around ``(21, 2)`` joints in original-frame pixels: ``box_scale`` × their 2D box
@@ -207,10 +216,10 @@ class HandTracker:
             used: the box this frame was cropped with.
             uv: ``(21, 2)`` joints in original-frame pixels.
             confidence: ``(21,)`` DetNet confidence.
-            searched: whether this frame's box came from a search (``candidates``).
+            searched: whether this frame's box came from a search (``search_stages``).
         """
         settings = self.settings
-        confident = float(np.mean(confidence)) >= settings.min_confidence
+        confident = self.is_confident(confidence)
         if searched:
             self.needs_search = False
             self._backoff = settings.lost_after if confident else min(2 * self._backoff, settings.max_backoff)
