@@ -158,5 +158,11 @@ def test_a_search_tries_the_last_good_box_first_and_then_the_rest_of_the_grid():
     local, grid = tracker.search_stages()
     assert local[0] == good and local[1] == CropBox.around(*good.centre, good.size * settings.local_scales[1])
     assert set(grid) == set(first) - set(local) and len(grid) == len(set(grid))
+    # The user's box counts as seen; a stage keeps no box an earlier one has, and no stage is empty.
+    whole = CropBox.full_frame(image_size)
+    local, grid = HandTracker(image_size, settings, start=whole).search_stages()
+    assert local[0] == whole and whole not in grid
+    (only,) = HandTracker(image_size, TrackerSettings(search_scales=(1.0,), local_scales=(1.0,)), whole).search_stages()
+    assert only == [whole]
     assert tracker.is_confident(np.full(21, settings.min_confidence + 1e-3))
     assert not tracker.is_confident(np.full(21, settings.min_confidence - 1e-3))

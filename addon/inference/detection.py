@@ -123,7 +123,8 @@ def _search(
     """The tracker's search of one ``(H, W, 3)`` frame: its ``search_stages`` in turn, each stage's boxes and its
     ``search_refinements`` most confident answers cropped again around the joints found in them
     (``HandTracker.joint_crop``: a hand a box holds off-centre or small is then framed as the tracker frames it,
-    where DetNet is most sure of it), until the most confident answer so far is confident.
+    where DetNet is most sure of it; a re-crop already tried is not run again), until the most confident answer
+    so far is confident.
 
     Returns every box tried and its ``_run_detnet`` answers (uv ``(n, 21, 2)`` crop pixels, xyz ``(n, 21, 3)``,
     confidence ``(n, 21)``).
@@ -139,11 +140,14 @@ def _search(
         boxes.extend(candidates)
         return answers[-1][0], answers[-1][2]
 
+    refinements = max(0, tracker.settings.search_refinements)
     for stage in tracker.search_stages():
         uv, confidence = try_boxes(stage)
-        order = np.argsort(-confidence.mean(axis=1), kind="stable")[: tracker.settings.search_refinements]
-        if len(order):
-            try_boxes(list(dict.fromkeys(tracker.joint_crop(stage[k].to_frame(uv[k])) for k in order)))
+        order = np.argsort(-confidence.mean(axis=1), kind="stable")[:refinements]
+        recrops = dict.fromkeys(tracker.joint_crop(stage[k].to_frame(uv[k])) for k in order)
+        recrops = [box for box in recrops if box not in boxes]
+        if recrops:
+            try_boxes(recrops)
         confidence = np.concatenate([answer[2] for answer in answers])
         if tracker.is_confident(confidence[int(np.argmax(confidence.mean(axis=1)))]):
             break

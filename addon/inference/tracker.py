@@ -13,8 +13,9 @@ The tracker (``HandTracker``) crops each frame around the previous frame's joint
 joint box, smoothed over time. It starts from the user's box or a search of the first frame (overlapping boxes
 at a few scales; the most confident few are cropped again around the joints DetNet found in them, and the most
 confident crop of all wins) and searches again after a few low-confidence frames, backing off while the hand
-stays lost (out of view) so that a lost hand does not multiply the work. A search after the hand was tracked
-tries the boxes around where it was last seen first, and the whole frame only if none of them is confident.
+stays lost (out of view) so that a lost hand does not multiply the work. A search once the hand has been seen
+(tracked, or boxed by the user) tries the boxes around where it was last seen first, and the whole-frame grid
+only if neither they nor their joint re-crops are confident.
 """
 
 from __future__ import annotations
@@ -143,10 +144,10 @@ class TrackerSettings:
         lost_after: consecutive low frames after which the tracker searches again.
         max_backoff: while searches keep failing, the wait between them doubles up to this many frames.
         search_scales: crop sides of a search as fractions of the shorter image side (≥ 1: the full frame).
-        local_scales: the first candidates of a search once the hand has been tracked: boxes around the last good
-            box, as multiples of its side.
-        search_refinements: how many of a search's most confident candidates are cropped again around the joints
-            found in them (``joint_crop``) before the most confident crop is chosen.
+        local_scales: the first candidates of a search once the hand has been seen: boxes around the last good box
+            (or the user's start box), as multiples of its side.
+        search_refinements: how many of each search stage's most confident boxes are cropped again around the
+            joints found in them (``joint_crop``) before the most confident crop is chosen.
     """
 
     box_scale: float = 1.3
@@ -187,14 +188,18 @@ class HandTracker:
         self._backoff = self.settings.lost_after
 
     def search_stages(self) -> list[list[CropBox]]:
-        """The boxes of a search, in the order they are tried: those around the last good box (``local_scales``;
-        only once the hand has been tracked), then the whole-frame grid (``search_scales``) without them."""
-        grid = search_boxes(self.image_size, self.settings.search_scales)
-        if self._last_good is None:
-            return [grid]
-        x, y = self._last_good.centre
-        local = list(dict.fromkeys(CropBox.around(x, y, self._last_good.size * k) for k in self.settings.local_scales))
-        return [local, [box for box in dict.fromkeys(grid) if box not in local]]
+        """The boxes of a search, in the order they are tried, each stage non-empty and no box twice: those around
+        the last good box (``local_scales``; only once the hand has been seen), then the whole-frame grid
+        (``search_scales``)."""
+        local: list[CropBox] = []
+        if self._last_good is not None:
+            x, y = self._last_good.centre
+            local = [CropBox.around(x, y, self._last_good.size * k) for k in self.settings.local_scales]
+        local = list(dict.fromkeys(local))
+        grid = [
+            box for box in dict.fromkeys(search_boxes(self.image_size, self.settings.search_scales)) if box not in local
+        ]
+        return [stage for stage in (local, grid) if stage]
 
     def is_confident(self, confidence: np.ndarray) -> bool:
         """Whether ``(21,)`` DetNet confidence (mean ≥ ``min_confidence``) counts as the hand found."""

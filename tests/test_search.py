@@ -1,0 +1,91 @@
+"""The tracker's search (``detection._search``) with a stand-in for DetNet whose answers are known exactly.
+
+The stand-in "sees" a white disc: its joints span the disc's bounding box in the crop and its confidence grows
+with the share of the crop the disc fills, so a crop framing the disc as the tracker would is fully confident,
+one holding it small is not, and one without it is zero.
+"""
+
+import numpy as np
+
+from addon.inference.detection import _search
+from addon.inference.runners import Detections
+from addon.inference.timing import StageTimes
+from addon.inference.tracker import CROP_SIZE, CropBox, HandTracker, TrackerSettings
+
+IMAGE_SIZE = (320, 240)
+DISC_CENTRE, DISC_RADIUS = (230.0, 80.0), 24.0
+
+
+class DiscDetector:
+    """``(N, 128, 128, 3)`` crops → ``Detections``: joints along the white disc's box diagonal, confidence
+    ``min(1, 2.5 × white share)`` (a disc ~1.3× inside its crop fills ~46 %); counts the crops it ran on."""
+
+    def __init__(self) -> None:
+        self.crops = 0
+
+    def __call__(self, crops: np.ndarray) -> Detections:
+        self.crops += len(crops)
+        uv = np.full((len(crops), 21, 2), CROP_SIZE / 2, dtype=np.float32)
+        confidence = np.zeros((len(crops), 21), dtype=np.float32)
+        for k, crop in enumerate(crops):
+            rows, columns = np.nonzero(crop[..., 0] > 127)
+            if len(rows):
+                along = np.linspace(0.0, 1.0, 21)[:, None]
+                low, high = np.array([columns.min(), rows.min()]), np.array([columns.max(), rows.max()])
+                uv[k] = low + along * (high - low)
+                confidence[k] = min(1.0, 2.5 * len(rows) / CROP_SIZE**2)
+        return Detections(uv, np.zeros((len(crops), 21, 3), dtype=np.float32), confidence)
+
+
+def disc_image() -> np.ndarray:
+    width, height = IMAGE_SIZE
+    y, x = np.mgrid[:height, :width]
+    inside = (x - DISC_CENTRE[0]) ** 2 + (y - DISC_CENTRE[1]) ** 2 <= DISC_RADIUS**2
+    return np.repeat(np.where(inside, 255, 0).astype(np.uint8)[..., None], 3, axis=2)
+
+
+def best_box(boxes: list[CropBox], confidence: np.ndarray) -> CropBox:
+    return boxes[int(np.argmax(confidence.mean(axis=1)))]
+
+
+def test_a_first_search_tries_the_grid_and_frames_the_disc_by_its_joints():
+    tracker, detector, times = HandTracker(IMAGE_SIZE), DiscDetector(), StageTimes()
+    (grid,) = tracker.search_stages()
+    boxes, uv, _, confidence = _search(tracker, disc_image(), False, detector, times)
+    assert boxes[: len(grid)] == grid and detector.crops == times.detnet_crops == len(boxes) <= len(grid) + 3
+    best = best_box(boxes, confidence)
+    assert best not in grid and confidence.mean(axis=1).max() == 1.0  # a re-crop around the joints won
+    assert np.allclose(best.centre, DISC_CENTRE, atol=1.5) and abs(best.size - 1.3 * 2 * DISC_RADIUS) < 2
+    assert uv.shape == (len(boxes), 21, 2) and times.searches == 1
+
+
+def test_a_search_near_the_last_good_box_stops_before_the_grid():
+    last_good = CropBox.around(*DISC_CENTRE, 70)
+    tracker, detector = HandTracker(IMAGE_SIZE, start=last_good), DiscDetector()
+    local, grid = tracker.search_stages()
+    boxes, _, _, confidence = _search(tracker, disc_image(), False, detector, StageTimes())
+    assert boxes[: len(local)] == local and not set(grid) & set(boxes)
+    assert detector.crops == len(boxes) <= len(local) + 2
+    assert tracker.is_confident(confidence[int(np.argmax(confidence.mean(axis=1)))])
+
+
+def test_a_search_whose_last_good_box_lost_the_disc_goes_on_to_the_grid():
+    tracker, detector = HandTracker(IMAGE_SIZE, start=CropBox.around(60, 180, 60)), DiscDetector()
+    local, grid = tracker.search_stages()
+    boxes, _, _, confidence = _search(tracker, disc_image(), False, detector, StageTimes())
+    assert boxes[: len(local)] == local and set(grid) <= set(boxes)
+    assert np.allclose(best_box(boxes, confidence).centre, DISC_CENTRE, atol=1.5)
+
+
+def test_a_mirrored_search_chooses_the_same_boxes():
+    image = disc_image()
+    plain = _search(HandTracker(IMAGE_SIZE), image, False, DiscDetector(), StageTimes())
+    mirrored = _search(HandTracker(IMAGE_SIZE), image, True, DiscDetector(), StageTimes())
+    assert plain[0] == mirrored[0] and np.array_equal(plain[3], mirrored[3])
+
+
+def test_no_refinements_tries_only_the_stage_boxes():
+    tracker = HandTracker(IMAGE_SIZE, TrackerSettings(search_refinements=0))
+    (grid,) = tracker.search_stages()
+    boxes, _, _, _ = _search(tracker, disc_image(), False, DiscDetector(), StageTimes())
+    assert boxes == grid
