@@ -164,5 +164,7 @@ def test_a_search_tries_the_last_good_box_first_and_then_the_rest_of_the_grid():
     assert local[0] == whole and whole not in grid
     (only,) = HandTracker(image_size, TrackerSettings(search_scales=(1.0,), local_scales=(1.0,)), whole).search_stages()
     assert only == [whole]
+    with pytest.raises(ValueError, match="search_scales"):
+        TrackerSettings(search_scales=())
     assert tracker.is_confident(np.full(21, settings.min_confidence + 1e-3))
     assert not tracker.is_confident(np.full(21, settings.min_confidence - 1e-3))

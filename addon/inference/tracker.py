@@ -160,6 +160,10 @@ class TrackerSettings:
     local_scales: tuple[float, ...] = (1.0, 1.6)
     search_refinements: int = 3
 
+    def __post_init__(self) -> None:
+        if not self.search_scales:
+            raise ValueError("TrackerSettings.search_scales: a search needs at least one scale")
+
 
 class HandTracker:
     """The crop box of each frame, from the joints DetNet found in the previous one.
