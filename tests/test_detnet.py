@@ -19,6 +19,7 @@ from training.detnet_losses import DetNetLossWeights, delta_targets, detnet_loss
 from training.loop import LoopConfig, load_checkpoint, train
 from training.models.detnet import (
     MAP_SIZE,
+    READOUT_RADIUS,
     DetNet,
     DetNetConfig,
     DetNetInference,
@@ -97,27 +98,64 @@ def gaussian_maps(centres_cells: torch.Tensor, sigma: float) -> torch.Tensor:
     return torch.exp(-(dv[..., :, None] + du[..., None, :]) / (2 * sigma**2)).float()
 
 
+def maps_with_constant_locations(heatmaps: torch.Tensor, xyz: torch.Tensor) -> DetNetMaps:
+    """Maps whose location map of joint ``j`` holds ``xyz[:, j]`` in every cell; delta maps zero."""
+    batch = heatmaps.shape[0]
+    locations = xyz[..., None, None].expand(batch, NUM_JOINTS, 3, MAP_SIZE, MAP_SIZE).contiguous()
+    return DetNetMaps(heatmaps, torch.zeros_like(locations), locations)
+
+
 @pytest.mark.parametrize("sigma", [1.0, 1.3])
-def test_readout_recovers_known_joints(sigma):
+def test_readout_recovers_gaussian_peaks_and_their_locations(sigma):
     generator = torch.Generator().manual_seed(3)
     batch = 4
-    centres = 1.0 + 29.0 * torch.rand(batch, NUM_JOINTS, 2, generator=generator, dtype=torch.float64)
-    centres[0, 0] = torch.tensor([0.0, 0.0])  # a peak on the corner cell: no neighbours on two sides
-    centres[0, 1] = torch.tensor([31.0, 12.0])
+    lowest, highest = READOUT_RADIUS, MAP_SIZE - 1 - READOUT_RADIUS
+    centres = lowest + (highest - lowest) * torch.rand(batch, NUM_JOINTS, 2, generator=generator, dtype=torch.float64)
     heatmaps = 0.9 * gaussian_maps(centres, sigma)
-    locations = torch.randn(batch, NUM_JOINTS, 3, MAP_SIZE, MAP_SIZE, generator=generator)
-    deltas = torch.randn(batch, NUM_JOINTS, 3, MAP_SIZE, MAP_SIZE, generator=generator)
+    xyz_true = torch.randn(batch, NUM_JOINTS, 3, generator=generator)
     peaks = centres.round().long()
     n, j = torch.meshgrid(torch.arange(batch), torch.arange(NUM_JOINTS), indexing="ij")
-    expected_xyz = locations[n, j, :, peaks[..., 1], peaks[..., 0]]
 
-    uv, xyz, confidence = readout(DetNetMaps(heatmaps, deltas, locations))
+    uv, xyz, confidence = readout(maps_with_constant_locations(heatmaps, xyz_true))
 
     expected_uv = (centres + 0.5) * 4 - 0.5
-    assert torch.max(torch.abs(uv.double() - expected_uv)) < 0.05
-    assert torch.equal(xyz, expected_xyz)
+    assert torch.max(torch.abs(uv.double() - expected_uv)) < 0.01
+    torch.testing.assert_close(xyz, xyz_true)
     torch.testing.assert_close(confidence, heatmaps[n, j, peaks[..., 1], peaks[..., 0]])
+
+
+def test_readout_window_stays_centred_on_a_peak_at_the_edge():
+    centres = torch.full((1, NUM_JOINTS, 2), 15.0, dtype=torch.float64)
+    centres[0, 0] = torch.tensor([0.0, 0.3])  # the corner cell: a window of that cell alone
+    centres[0, 1] = torch.tensor([31.0, 12.4])  # the right edge: no width, full height
+    generator = torch.Generator().manual_seed(4)
+    locations = torch.randn(1, NUM_JOINTS, 3, MAP_SIZE, MAP_SIZE, generator=generator)
+
+    uv, xyz, _ = readout(DetNetMaps(gaussian_maps(centres, 1.0), torch.zeros_like(locations), locations))
+
     assert uv[0, 0].tolist() == [1.5, 1.5]
+    torch.testing.assert_close(xyz[0, 0], locations[0, 0, :, 0, 0])
+    assert uv[0, 1, 0].item() == pytest.approx(125.5, abs=1e-4)
+    assert uv[0, 1, 1].item() == pytest.approx((12.4 + 0.5) * 4 - 0.5, abs=0.01)
+
+
+@pytest.mark.parametrize(("distance", "pulled"), [(READOUT_RADIUS + 5, False), (2, True)])
+def test_readout_averages_inside_its_window_only(distance, pulled):
+    centres = torch.full((1, NUM_JOINTS, 2), 10.0, dtype=torch.float64)
+    second = centres.clone()
+    second[..., 0] += distance
+    heatmaps = torch.maximum(0.9 * gaussian_maps(centres, 1.0), 0.6 * gaussian_maps(second, 1.0))
+    xyz_main = torch.ones(1, NUM_JOINTS, 3)  # and -1 in the cells nearer the second peak
+    maps = maps_with_constant_locations(heatmaps, xyz_main)
+    near_second = gaussian_maps(second, 1.0) > gaussian_maps(centres, 1.0)
+    maps.location_maps[near_second[:, :, None].expand_as(maps.location_maps)] = -1.0
+
+    uv, xyz, _ = readout(maps)
+
+    on_main = torch.allclose(uv, torch.full_like(uv, 41.5), atol=0.01) and torch.allclose(xyz, xyz_main, atol=1e-3)
+    assert on_main is not pulled
+    if pulled:
+        assert torch.all(uv[..., 0] > 41.5) and torch.all((xyz < 1.0) & (xyz > -1.0))
 
 
 def test_cell_centres_map_to_the_centre_of_their_four_pixels():
@@ -126,7 +164,8 @@ def test_cell_centres_map_to_the_centre_of_their_four_pixels():
 
 def test_heatmap_target_peaks_at_the_annotation_and_is_zero_for_missing_joints():
     generator = torch.Generator().manual_seed(5)
-    uv = 4.0 + 120.0 * torch.rand(2, NUM_JOINTS, 2, generator=generator)
+    margin = 4.0 * READOUT_RADIUS + 4.0  # crop pixels: a full window away from the map's edges
+    uv = margin + (124.0 - 2.0 * margin) * torch.rand(2, NUM_JOINTS, 2, generator=generator)
     uv[0, 3] = torch.tensor([-3.0, 60.0])  # outside the crop
     visible = torch.ones(2, NUM_JOINTS, dtype=torch.bool)
     visible[1, 7] = False

@@ -76,8 +76,9 @@ def export_detnet(checkpoint_path: Path | None, variant: str, out: Path) -> floa
 
 UV_PARITY_SCALE = 500.0
 """``readout_parity`` counts uv differences (crop pixels) divided by this: with the export's 1e-4 tolerance, uv
-may differ by 0.05 px. The sub-cell parabola on the log heatmap amplifies float rounding where a peak is low
-and flat, as a trained net's maps are on the export's random-noise example (peaks ~1e-4)."""
+may differ by 0.05 px. Where a peak is low and flat, as a trained net's maps are on the export's random-noise
+example (peaks ~1e-4), float rounding moves the read-out's weighted mean by hundredths of a pixel (0.025 px
+seen with run 6's weights on 8 noise crops)."""
 
 
 def readout_parity(expected: Sequence[np.ndarray], actual: Sequence[np.ndarray]) -> float:

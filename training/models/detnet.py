@@ -317,33 +317,28 @@ def cell_to_crop_pixels(cell: torch.Tensor) -> torch.Tensor:
     return (cell + 0.5) * MAP_STRIDE - 0.5
 
 
-MIN_LOG_CURVATURE = 0.5
-"""Smallest downward curvature (per cell²) of the log heatmap that the sub-cell fit divides by.
-
-A Gaussian peak of σ cells has curvature 1/σ², so the fit stays exact up to σ = √2 cells (the targets have
-σ = 1); flatter peaks, an untrained net's, get proportionally smaller offsets instead of ill-conditioned
-ones, which keeps the read-out a smooth function of the heatmaps (torch and onnxruntime agree on it)."""
+READOUT_RADIUS = 5
+"""Half-side, in cells, of the window around each heatmap's peak that ``readout`` averages over (11×11 cells,
+44 crop pixels: a finger's length at the evaluation crop's scale)."""
 
 
-def _peak_offset(before: torch.Tensor, centre: torch.Tensor, after: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """Sub-cell offset in [−½, ½] of the vertex of the parabola through (−1, before), (0, centre), (1, after).
-
-    The vertex is at ``(before − after) / (2 · (2 · centre − before − after))``; zero where a neighbour is off
-    the map.
-    """
-    curvature = (2.0 * centre - before - after).clamp_min(MIN_LOG_CURVATURE)
-    offset = 0.5 * (after - before) / curvature
-    return torch.where(valid, offset, torch.zeros_like(offset)).clamp(-0.5, 0.5)
+def _window_radius(peak: torch.Tensor, size: int) -> torch.Tensor:
+    """``READOUT_RADIUS`` cut to the peak cell's distance from the nearer edge of a map ``size`` cells wide, so
+    that the window stays symmetric about the peak (a window cut by the edge would pull the mean inwards)."""
+    return torch.minimum(torch.minimum(peak, size - 1 - peak), torch.full_like(peak, READOUT_RADIUS))
 
 
 def readout(maps: DetNetMaps) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Joints from DetNet's maps, as the paper reads them (§4.4), in torch ops that export to ONNX.
+    """Joints from DetNet's maps, in torch ops that export to ONNX.
 
-    The argmax cell of each heatmap picks the joint: its location-map value is the joint's xyz. uv is
-    refined inside that cell by fitting a parabola to the log heatmap along each axis through the peak and
-    its two neighbours (exact for a Gaussian peak such as the σ = 1 training targets; Zhang et al.,
-    "Distribution-Aware Coordinate Representation for Human Pose Estimation", CVPR 2020), offset clamped to
-    half a cell, then converted with ``cell_to_crop_pixels``.
+    The argmax cell of each heatmap finds the joint, as in the paper (§4.4); then, where the paper reads uv at
+    that cell and xyz from the location map there, both are averaged over a window of up to
+    ``READOUT_RADIUS`` cells around it, weighted by the heatmap (integral regression over the peak, as in Sun et
+    al., "Integral Human Pose Regression", ECCV 2018). A deviation, measured on the held-out renders: it
+    recovers a Gaussian peak to within a hundredth of a pixel, ignores a second peak outside the window, and on a
+    trained net's maps it lowers the 2D and 3D errors (the location maps are trained under the whole target
+    peak, not at one cell). At the map's edge the window shrinks to stay centred on the peak cell, down to that
+    cell alone in a corner.
 
     Args:
         maps: ``DetNetMaps`` of ``N`` crops.
@@ -354,25 +349,20 @@ def readout(maps: DetNetMaps) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]
         heatmap value in (0, 1).
     """
     heatmaps = maps.heatmaps.float()
-    batch, joints, height, width = heatmaps.shape
-    flat = heatmaps.flatten(2)
-    confidence, index = flat.max(dim=2)
+    _, _, height, width = heatmaps.shape
+    confidence, index = heatmaps.flatten(2).max(dim=2)
     row = torch.div(index, width, rounding_mode="floor")
     col = index - row * width
-    locations = maps.location_maps.float().flatten(3)
-    xyz = locations.gather(3, index[:, :, None, None].expand(batch, joints, 3, 1)).squeeze(3)
-
-    log_flat = flat.clamp_min(1e-10).log()
-
-    def log_at(r: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        r, c = r.clamp(0, height - 1), c.clamp(0, width - 1)
-        return log_flat.gather(2, (r * width + c)[:, :, None]).squeeze(2)
-
-    centre = log_at(row, col)
-    du = _peak_offset(log_at(row, col - 1), centre, log_at(row, col + 1), (col > 0) & (col < width - 1))
-    dv = _peak_offset(log_at(row - 1, col), centre, log_at(row + 1, col), (row > 0) & (row < height - 1))
-    uv = cell_to_crop_pixels(torch.stack((col.to(torch.float32) + du, row.to(torch.float32) + dv), dim=-1))
-    return uv, xyz, confidence
+    rows = torch.arange(height, device=heatmaps.device)[:, None]
+    cols = torch.arange(width, device=heatmaps.device)[None, :]
+    row, col = row[..., None, None], col[..., None, None]
+    window = ((rows - row).abs() <= _window_radius(row, height)) & ((cols - col).abs() <= _window_radius(col, width))
+    weights = heatmaps * window
+    weights = weights / weights.sum(dim=(2, 3), keepdim=True).clamp_min(1e-30)
+    u = (weights * cols.to(weights.dtype)).sum(dim=(2, 3))
+    v = (weights * rows.to(weights.dtype)).sum(dim=(2, 3))
+    xyz = (weights[:, :, None] * maps.location_maps.float()).sum(dim=(3, 4))
+    return cell_to_crop_pixels(torch.stack((u, v), dim=-1)), xyz, confidence
 
 
 class DetNetInference(nn.Module):
