@@ -98,64 +98,86 @@ def gaussian_maps(centres_cells: torch.Tensor, sigma: float) -> torch.Tensor:
     return torch.exp(-(dv[..., :, None] + du[..., None, :]) / (2 * sigma**2)).float()
 
 
-def maps_with_constant_locations(heatmaps: torch.Tensor, xyz: torch.Tensor) -> DetNetMaps:
-    """Maps whose location map of joint ``j`` holds ``xyz[:, j]`` in every cell; delta maps zero."""
-    batch = heatmaps.shape[0]
-    locations = xyz[..., None, None].expand(batch, NUM_JOINTS, 3, MAP_SIZE, MAP_SIZE).contiguous()
-    return DetNetMaps(heatmaps, torch.zeros_like(locations), locations)
+def linear_locations(batch: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Location maps ``(batch, 21, 3, 32, 32)`` that are ``a · column + b · row + c`` per joint and axis, and
+    the ``(batch, 21, 3, 3)`` coefficients ``(a, b, c)``."""
+    coefficients = torch.randn(batch, NUM_JOINTS, 3, 3, generator=generator)
+    cells = torch.arange(MAP_SIZE, dtype=torch.float32)
+    a, b, c = (coefficients[..., k, None, None] for k in range(3))
+    return a * cells[None, :] + b * cells[:, None] + c, coefficients
+
+
+def location_at(coefficients: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """``linear_locations``' value at crop pixels ``uv`` ``(batch, 21, 2)``: ``(batch, 21, 3)``."""
+    column, row = ((uv + 0.5) / 4 - 0.5).unbind(-1)
+    return coefficients[..., 0] * column[..., None] + coefficients[..., 1] * row[..., None] + coefficients[..., 2]
 
 
 @pytest.mark.parametrize("sigma", [1.0, 1.3])
-def test_readout_recovers_gaussian_peaks_and_their_locations(sigma):
+def test_readout_recovers_gaussian_peaks_and_the_locations_under_them(sigma):
     generator = torch.Generator().manual_seed(3)
     batch = 4
     lowest, highest = READOUT_RADIUS, MAP_SIZE - 1 - READOUT_RADIUS
     centres = lowest + (highest - lowest) * torch.rand(batch, NUM_JOINTS, 2, generator=generator, dtype=torch.float64)
     heatmaps = 0.9 * gaussian_maps(centres, sigma)
-    xyz_true = torch.randn(batch, NUM_JOINTS, 3, generator=generator)
+    locations, coefficients = linear_locations(batch, generator)
     peaks = centres.round().long()
     n, j = torch.meshgrid(torch.arange(batch), torch.arange(NUM_JOINTS), indexing="ij")
 
-    uv, xyz, confidence = readout(maps_with_constant_locations(heatmaps, xyz_true))
+    uv, xyz, confidence = readout(DetNetMaps(heatmaps, torch.zeros_like(locations), locations))
 
     expected_uv = (centres + 0.5) * 4 - 0.5
     assert torch.max(torch.abs(uv.double() - expected_uv)) < 0.01
-    torch.testing.assert_close(xyz, xyz_true)
+    # The heatmap-weighted mean of a linear map is its value at the peak's centre, not at the peak cell.
+    torch.testing.assert_close(xyz, location_at(coefficients, expected_uv.float()), atol=2e-3, rtol=0.0)
     torch.testing.assert_close(confidence, heatmaps[n, j, peaks[..., 1], peaks[..., 0]])
 
 
-def test_readout_window_stays_centred_on_a_peak_at_the_edge():
-    centres = torch.full((1, NUM_JOINTS, 2), 15.0, dtype=torch.float64)
+def test_readout_error_near_the_map_edge_stays_within_its_documented_bounds():
+    columns = torch.linspace(0.0, MAP_SIZE - 1.0, 2 * NUM_JOINTS, dtype=torch.float64).reshape(2, NUM_JOINTS)
+    centres = torch.stack((columns, torch.full_like(columns, 15.3)), dim=-1)
     centres[0, 0] = torch.tensor([0.0, 0.3])  # the corner cell: a window of that cell alone
-    centres[0, 1] = torch.tensor([31.0, 12.4])  # the right edge: no width, full height
-    generator = torch.Generator().manual_seed(4)
-    locations = torch.randn(1, NUM_JOINTS, 3, MAP_SIZE, MAP_SIZE, generator=generator)
+    heatmaps = 0.9 * gaussian_maps(centres, 1.0)
+    zeros = torch.zeros(2, NUM_JOINTS, 3, MAP_SIZE, MAP_SIZE)
 
-    uv, xyz, _ = readout(DetNetMaps(gaussian_maps(centres, 1.0), torch.zeros_like(locations), locations))
+    uv, _, _ = readout(DetNetMaps(heatmaps, zeros, zeros))
 
+    error = (uv.double() - ((centres + 0.5) * 4 - 0.5)).abs()[..., 0]
+    from_edge = torch.minimum(centres[..., 0].round(), MAP_SIZE - 1 - centres[..., 0].round())
+    assert torch.all(error[from_edge >= 3] < 0.02)
+    assert torch.all(error[(from_edge >= 1) & (from_edge <= 2)] < 1.0)
+    edge_cells = centres[..., 0].round()[from_edge == 0]
+    torch.testing.assert_close(uv[..., 0][from_edge == 0].double(), (edge_cells + 0.5) * 4 - 0.5)
     assert uv[0, 0].tolist() == [1.5, 1.5]
-    torch.testing.assert_close(xyz[0, 0], locations[0, 0, :, 0, 0])
-    assert uv[0, 1, 0].item() == pytest.approx(125.5, abs=1e-4)
-    assert uv[0, 1, 1].item() == pytest.approx((12.4 + 0.5) * 4 - 0.5, abs=0.01)
 
 
-@pytest.mark.parametrize(("distance", "pulled"), [(READOUT_RADIUS + 5, False), (2, True)])
-def test_readout_averages_inside_its_window_only(distance, pulled):
+def two_peaks(distance: int) -> tuple[DetNetMaps, DetNetMaps]:
+    """Maps of one Gaussian peak at cell (10, 10) with locations 1, and the same with a lower second peak
+    ``distance`` cells to its right whose cells hold locations −1."""
     centres = torch.full((1, NUM_JOINTS, 2), 10.0, dtype=torch.float64)
     second = centres.clone()
     second[..., 0] += distance
-    heatmaps = torch.maximum(0.9 * gaussian_maps(centres, 1.0), 0.6 * gaussian_maps(second, 1.0))
-    xyz_main = torch.ones(1, NUM_JOINTS, 3)  # and -1 in the cells nearer the second peak
-    maps = maps_with_constant_locations(heatmaps, xyz_main)
-    near_second = gaussian_maps(second, 1.0) > gaussian_maps(centres, 1.0)
-    maps.location_maps[near_second[:, :, None].expand_as(maps.location_maps)] = -1.0
+    main_map, second_map = gaussian_maps(centres, 1.0), gaussian_maps(second, 1.0)
+    ones = torch.ones(1, NUM_JOINTS, 3, MAP_SIZE, MAP_SIZE)
+    locations = torch.where((second_map > main_map)[:, :, None], -ones, ones)
+    return (
+        DetNetMaps(0.9 * main_map, torch.zeros_like(ones), ones),
+        DetNetMaps(torch.maximum(0.9 * main_map, 0.6 * second_map), torch.zeros_like(ones), locations),
+    )
 
-    uv, xyz, _ = readout(maps)
 
-    on_main = torch.allclose(uv, torch.full_like(uv, 41.5), atol=0.01) and torch.allclose(xyz, xyz_main, atol=1e-3)
-    assert on_main is not pulled
-    if pulled:
-        assert torch.all(uv[..., 0] > 41.5) and torch.all((xyz < 1.0) & (xyz > -1.0))
+def test_readout_ignores_a_second_peak_outside_its_window():
+    alone, with_second = two_peaks(READOUT_RADIUS + 5)
+    for expected, found in zip(readout(alone), readout(with_second), strict=True):
+        torch.testing.assert_close(found, expected, atol=1e-4, rtol=0.0)
+
+
+def test_readout_is_pulled_towards_a_second_peak_inside_its_window():
+    alone, with_second = two_peaks(2)
+    (uv_alone, _, _), (uv, xyz, _) = readout(alone), readout(with_second)
+    assert torch.all(uv[..., 0] > uv_alone[..., 0] + 1.0)
+    torch.testing.assert_close(uv[..., 1], uv_alone[..., 1])
+    assert torch.all((xyz < 0.9) & (xyz > -1.0))
 
 
 def test_cell_centres_map_to_the_centre_of_their_four_pixels():
@@ -164,8 +186,7 @@ def test_cell_centres_map_to_the_centre_of_their_four_pixels():
 
 def test_heatmap_target_peaks_at_the_annotation_and_is_zero_for_missing_joints():
     generator = torch.Generator().manual_seed(5)
-    margin = 4.0 * READOUT_RADIUS + 4.0  # crop pixels: a full window away from the map's edges
-    uv = margin + (124.0 - 2.0 * margin) * torch.rand(2, NUM_JOINTS, 2, generator=generator)
+    uv = 4.0 + 120.0 * torch.rand(2, NUM_JOINTS, 2, generator=generator)
     uv[0, 3] = torch.tensor([-3.0, 60.0])  # outside the crop
     visible = torch.ones(2, NUM_JOINTS, dtype=torch.bool)
     visible[1, 7] = False
@@ -175,7 +196,10 @@ def test_heatmap_target_peaks_at_the_annotation_and_is_zero_for_missing_joints()
     zeros = torch.zeros(2, NUM_JOINTS, 3, 32, 32)
     found, _, peak = readout(DetNetMaps(targets, zeros, zeros))
     present = targets.flatten(2).amax(dim=2) > 0
-    assert torch.max(torch.abs(found - uv)[present]) < 0.05
+    peak_cells = ((uv + 0.5) / 4 - 0.5).round()
+    inside = (peak_cells.amin(dim=-1) >= 3) & (peak_cells.amax(dim=-1) <= MAP_SIZE - 4)
+    assert torch.max(torch.abs(found - uv)[present & inside]) < 0.05
+    assert torch.max(torch.abs(found - uv)[present]) <= 2.0  # half a cell where the window shrinks at an edge
     centred = heatmap_targets(torch.tensor([[[1.5, 125.5]]]).expand(1, NUM_JOINTS, 2), visible[:1])
     assert torch.allclose(centred.flatten(2).amax(dim=2), torch.ones(1, NUM_JOINTS))
     assert 0.6 < peak[present].min() <= peak.max() <= 1.0

@@ -322,23 +322,37 @@ READOUT_RADIUS = 5
 44 crop pixels: a finger's length at the evaluation crop's scale)."""
 
 
-def _window_radius(peak: torch.Tensor, size: int) -> torch.Tensor:
-    """``READOUT_RADIUS`` cut to the peak cell's distance from the nearer edge of a map ``size`` cells wide, so
-    that the window stays symmetric about the peak (a window cut by the edge would pull the mean inwards)."""
+def _symmetric_radius(peak: torch.Tensor, size: int) -> torch.Tensor:
+    """``READOUT_RADIUS`` cut to the distance of each peak cell from the nearer edge of a map ``size`` cells wide.
+
+    Args:
+        peak: int64 cell indices along one axis, any shape.
+
+    Returns:
+        int64 radii of ``peak``'s shape, 0 … ``READOUT_RADIUS``: a window of that half-side is centred on the
+        peak cell and lies inside the map.
+    """
     return torch.minimum(torch.minimum(peak, size - 1 - peak), torch.full_like(peak, READOUT_RADIUS))
+
+
+def _normalised(weights: torch.Tensor) -> torch.Tensor:
+    """``(N, J, H, W)`` weights divided by their sum over each map (all zero where the sum is zero)."""
+    return weights / weights.sum(dim=(2, 3), keepdim=True).clamp_min(1e-30)
 
 
 def readout(maps: DetNetMaps) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Joints from DetNet's maps, in torch ops that export to ONNX.
 
-    The argmax cell of each heatmap finds the joint, as in the paper (§4.4); then, where the paper reads uv at
-    that cell and xyz from the location map there, both are averaged over a window of up to
-    ``READOUT_RADIUS`` cells around it, weighted by the heatmap (integral regression over the peak, as in Sun et
-    al., "Integral Human Pose Regression", ECCV 2018). A deviation, measured on the held-out renders: it
-    recovers a Gaussian peak to within a hundredth of a pixel, ignores a second peak outside the window, and on a
-    trained net's maps it lowers the 2D and 3D errors (the location maps are trained under the whole target
-    peak, not at one cell). At the map's edge the window shrinks to stay centred on the peak cell, down to that
-    cell alone in a corner.
+    The argmax cell of each heatmap finds the joint, as in the paper (§4.4). Where the paper then reads uv at
+    that cell and xyz from the location map there, both are local heatmap-weighted means around it (a windowed
+    soft-argmax, applied to the trained maps): uv the mean cell position over a window of up to
+    ``READOUT_RADIUS`` cells each side, shrunk at the map's edges to stay centred on the peak cell (a window cut
+    by the edge would pull the mean inwards); xyz the mean of the location map over the window of that radius
+    cut by the edges (xyz is not a position on the map, so nothing is pulled). A deviation, chosen because on
+    the held-out renders it lowers the 2D and 3D errors of trained nets (the location maps are trained under the
+    whole target peak, not at one cell). On a Gaussian peak of σ = 1 cell, as the training targets, uv is exact
+    to within 0.02 px three or more cells from the edge, within 1 px one or two cells from it, and on the edge
+    cell itself is that cell's centre (up to 2 px off).
 
     Args:
         maps: ``DetNetMaps`` of ``N`` crops.
@@ -346,22 +360,24 @@ def readout(maps: DetNetMaps) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]
     Returns:
         uv ``(N, 21, 2)`` float32 crop pixels (u right, v down, pixel centres at integers, 0 … 127);
         xyz ``(N, 21, 3)`` float32, DetNet's normalised frame; confidence ``(N, 21)`` float32, the peak
-        heatmap value in (0, 1).
+        heatmap value in (0, 1). A joint whose heatmap is all zero gets confidence 0, uv the centre of cell
+        (0, 0) and xyz 0.
     """
     heatmaps = maps.heatmaps.float()
     _, _, height, width = heatmaps.shape
     confidence, index = heatmaps.flatten(2).max(dim=2)
     row = torch.div(index, width, rounding_mode="floor")
-    col = index - row * width
+    row, col = row[..., None, None], (index - row * width)[..., None, None]
     rows = torch.arange(height, device=heatmaps.device)[:, None]
     cols = torch.arange(width, device=heatmaps.device)[None, :]
-    row, col = row[..., None, None], col[..., None, None]
-    window = ((rows - row).abs() <= _window_radius(row, height)) & ((cols - col).abs() <= _window_radius(col, width))
-    weights = heatmaps * window
-    weights = weights / weights.sum(dim=(2, 3), keepdim=True).clamp_min(1e-30)
-    u = (weights * cols.to(weights.dtype)).sum(dim=(2, 3))
-    v = (weights * rows.to(weights.dtype)).sum(dim=(2, 3))
-    xyz = (weights[:, :, None] * maps.location_maps.float()).sum(dim=(3, 4))
+    row_offset, col_offset = (rows - row).abs(), (cols - col).abs()
+    symmetric = (row_offset <= _symmetric_radius(row, height)) & (col_offset <= _symmetric_radius(col, width))
+    cut = (row_offset <= READOUT_RADIUS) & (col_offset <= READOUT_RADIUS)
+    position_weights = _normalised(heatmaps * symmetric.to(heatmaps.dtype))
+    u = (position_weights * cols.to(heatmaps.dtype)).sum(dim=(2, 3))
+    v = (position_weights * rows.to(heatmaps.dtype)).sum(dim=(2, 3))
+    location_weights = _normalised(heatmaps * cut.to(heatmaps.dtype))
+    xyz = (location_weights[:, :, None] * maps.location_maps.float()).sum(dim=(3, 4))
     return cell_to_crop_pixels(torch.stack((u, v), dim=-1)), xyz, confidence
 
 
