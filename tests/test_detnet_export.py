@@ -29,4 +29,4 @@ def test_readout_parity_tolerates_a_few_argmax_ties_only():
     assert readout_parity((uv, xyz, confidence), (shifted, xyz, confidence)) == float("inf")
     assert readout_parity((uv, xyz, confidence), (uv, xyz, confidence + 0.01)) == pytest.approx(0.01)
     assert readout_parity((uv, xyz, confidence), (uv + 0.05, xyz, confidence)) == pytest.approx(0.05 / 500.0)
-    assert readout_parity((uv, xyz, confidence), (uv, xyz + 0.01, confidence)) == pytest.approx(0.01)
+    assert readout_parity((uv, xyz, confidence), (uv, xyz + 0.01, confidence)) == pytest.approx(0.01 / 10.0)

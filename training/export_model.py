@@ -77,8 +77,13 @@ def export_detnet(checkpoint_path: Path | None, variant: str, out: Path) -> floa
 UV_PARITY_SCALE = 500.0
 """``readout_parity`` counts uv differences (crop pixels) divided by this: with the export's 1e-4 tolerance, uv
 may differ by 0.05 px. Where a peak is low and flat, as a trained net's maps are on the export's random-noise
-example (peaks ~1e-4), float rounding moves the read-out's weighted mean by hundredths of a pixel (0.025 px
+example (peaks ~1e-3), float rounding moves the read-out's weighted mean by hundredths of a pixel (0.025 px
 seen with run 6's weights on 8 noise crops)."""
+
+XYZ_PARITY_SCALE = 10.0
+"""``readout_parity`` counts xyz differences (wrist → middle-MCP lengths) divided by this: xyz may differ by
+1e-3 of that bone (under 0.1 mm). The same low, flat peaks move the read-out's weighted mean of the location
+maps by ~1.5e-4 (run 6's weights on the noise example)."""
 
 
 def readout_parity(expected: Sequence[np.ndarray], actual: Sequence[np.ndarray]) -> float:
@@ -87,8 +92,8 @@ def readout_parity(expected: Sequence[np.ndarray], actual: Sequence[np.ndarray])
     The peak value (confidence) must agree everywhere. Where two heatmap cells are within float
     rounding of each other (an untrained net's maps are nearly flat) torch and onnxruntime may pick
     different ones, so uv and xyz are compared on the joints whose peak both picked (uv within one
-    map cell, uv differences divided by ``UV_PARITY_SCALE``); at least 90% of joints must be such, or the error
-    is infinite.
+    map cell, uv and xyz differences divided by ``UV_PARITY_SCALE`` and ``XYZ_PARITY_SCALE``); at least 90% of
+    joints must be such, or the error is infinite.
     """
     (uv, xyz, confidence), (uv_ort, xyz_ort, confidence_ort) = expected, actual
     same_peak = np.all(np.abs(uv - uv_ort) < 2.0, axis=-1)
@@ -97,7 +102,7 @@ def readout_parity(expected: Sequence[np.ndarray], actual: Sequence[np.ndarray])
     return max(
         float(np.max(np.abs(confidence - confidence_ort))),
         float(np.max(np.abs(uv - uv_ort)[same_peak])) / UV_PARITY_SCALE,
-        float(np.max(np.abs(xyz - xyz_ort)[same_peak])),
+        float(np.max(np.abs(xyz - xyz_ort)[same_peak])) / XYZ_PARITY_SCALE,
     )
 
 
