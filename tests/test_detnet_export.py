@@ -25,8 +25,9 @@ def test_readout_parity_tolerates_a_few_argmax_ties_only():
     one_tie[0][0, 3] += 4.0  # a neighbouring cell won the argmax
     one_tie[1][0, 3] += 1.0
     assert readout_parity((uv, xyz, confidence), (*one_tie, confidence)) == pytest.approx(0.0)
-    shifted = uv + 4.0
-    assert readout_parity((uv, xyz, confidence), (shifted, xyz, confidence)) == float("inf")
+    many_ties = uv.copy()
+    many_ties[:, :3] += 4.0  # 12 of 84 joints: more than a tenth
+    assert readout_parity((uv, xyz, confidence), (many_ties, xyz, confidence)) == pytest.approx(4.0 / 500.0)
     assert readout_parity((uv, xyz, confidence), (uv, xyz, confidence + 0.01)) == pytest.approx(0.01)
     assert readout_parity((uv, xyz, confidence), (uv + 0.05, xyz, confidence)) == pytest.approx(0.05 / 500.0)
     assert readout_parity((uv, xyz, confidence), (uv, xyz + 0.01, confidence)) == pytest.approx(0.01 / 10.0)

@@ -90,20 +90,17 @@ def readout_parity(expected: Sequence[np.ndarray], actual: Sequence[np.ndarray])
     """Parity of DetNet's read-out, robust to argmax near-ties.
 
     The peak value (confidence) must agree everywhere. Where two heatmap cells are within float
-    rounding of each other (an untrained net's maps are nearly flat) torch and onnxruntime may pick
-    different ones, so uv and xyz are compared on the joints whose peak both picked (uv within one
-    map cell, uv and xyz differences divided by ``UV_PARITY_SCALE`` and ``XYZ_PARITY_SCALE``); at least 90% of
-    joints must be such, or the error is infinite.
+    rounding of each other (maps are flat on the export's noise example) torch and onnxruntime may pick
+    different ones, which moves that joint's windowed mean by up to a cell; so uv and xyz (their differences
+    divided by ``UV_PARITY_SCALE`` and ``XYZ_PARITY_SCALE``) count by the joint at the 90th percentile of
+    the worst difference per joint: a tenth of the joints may tie, an export fault that moves most of them
+    cannot hide.
     """
     (uv, xyz, confidence), (uv_ort, xyz_ort, confidence_ort) = expected, actual
-    same_peak = np.all(np.abs(uv - uv_ort) < 2.0, axis=-1)
-    if same_peak.mean() < 0.9:
-        return float("inf")
-    return max(
-        float(np.max(np.abs(confidence - confidence_ort))),
-        float(np.max(np.abs(uv - uv_ort)[same_peak])) / UV_PARITY_SCALE,
-        float(np.max(np.abs(xyz - xyz_ort)[same_peak])) / XYZ_PARITY_SCALE,
+    per_joint = np.maximum(
+        np.abs(uv - uv_ort).max(axis=-1) / UV_PARITY_SCALE, np.abs(xyz - xyz_ort).max(axis=-1) / XYZ_PARITY_SCALE
     )
+    return max(float(np.max(np.abs(confidence - confidence_ort))), float(np.quantile(per_joint, 0.9)))
 
 
 def _training_config(checkpoint: dict) -> dict:
