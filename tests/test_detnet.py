@@ -98,6 +98,11 @@ def gaussian_maps(centres_cells: torch.Tensor, sigma: float) -> torch.Tensor:
     return torch.exp(-(dv[..., :, None] + du[..., None, :]) / (2 * sigma**2)).float()
 
 
+def crop_pixels_to_cells(uv: torch.Tensor) -> torch.Tensor:
+    """The inverse of ``cell_to_crop_pixels``: crop pixels → map coordinates in cells."""
+    return (uv + 0.5) / 4 - 0.5
+
+
 def linear_locations(batch: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     """Location maps ``(batch, 21, 3, 32, 32)`` that are ``a · column + b · row + c`` per joint and axis, and
     the ``(batch, 21, 3, 3)`` coefficients ``(a, b, c)``."""
@@ -109,7 +114,7 @@ def linear_locations(batch: int, generator: torch.Generator) -> tuple[torch.Tens
 
 def location_at(coefficients: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     """``linear_locations``' value at crop pixels ``uv`` ``(batch, 21, 2)``: ``(batch, 21, 3)``."""
-    column, row = ((uv + 0.5) / 4 - 0.5).unbind(-1)
+    column, row = crop_pixels_to_cells(uv).unbind(-1)
     return coefficients[..., 0] * column[..., None] + coefficients[..., 1] * row[..., None] + coefficients[..., 2]
 
 
@@ -196,7 +201,7 @@ def test_heatmap_target_peaks_at_the_annotation_and_is_zero_for_missing_joints()
     zeros = torch.zeros(2, NUM_JOINTS, 3, 32, 32)
     found, _, peak = readout(DetNetMaps(targets, zeros, zeros))
     present = targets.flatten(2).amax(dim=2) > 0
-    peak_cells = ((uv + 0.5) / 4 - 0.5).round()
+    peak_cells = crop_pixels_to_cells(uv).round()
     inside = (peak_cells.amin(dim=-1) >= 3) & (peak_cells.amax(dim=-1) <= MAP_SIZE - 4)
     assert torch.max(torch.abs(found - uv)[present & inside]) < 0.05
     assert torch.max(torch.abs(found - uv)[present]) <= 2.0  # half a cell where the window shrinks at an edge
