@@ -19,6 +19,7 @@ from training.detnet_losses import DetNetLossWeights, delta_targets, detnet_loss
 from training.loop import LoopConfig, load_checkpoint, train
 from training.models.detnet import (
     MAP_SIZE,
+    MAP_STRIDE,
     READOUT_RADIUS,
     DetNet,
     DetNetConfig,
@@ -100,7 +101,7 @@ def gaussian_maps(centres_cells: torch.Tensor, sigma: float) -> torch.Tensor:
 
 def crop_pixels_to_cells(uv: torch.Tensor) -> torch.Tensor:
     """The inverse of ``cell_to_crop_pixels``: crop pixels → map coordinates in cells."""
-    return (uv + 0.5) / 4 - 0.5
+    return (uv + 0.5) / MAP_STRIDE - 0.5
 
 
 def linear_locations(batch: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
