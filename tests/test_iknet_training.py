@@ -71,6 +71,35 @@ def test_tiny_training_lowers_the_loss_and_resumes(tmp_path):
         train(IKNetTask(IKNetConfig(width=32, depth=2, residual=False)), tiny_loop(90), tmp_path, progress=False)
 
 
+class BatchRecordingTask(IKNetTask):
+    """The real IKNet task, remembering the first input value of every batch it hands the loop."""
+
+    def __init__(self, config):
+        super().__init__(config)
+        self.batches = []
+
+    def batch(self, generator, batch_size):
+        batch = super().batch(generator, batch_size)
+        self.batches.append(batch["features"][0, 0, 0].item())
+        return batch
+
+
+def test_a_run_from_another_runs_weights_draws_the_batches_after_its_sources(tmp_path):
+    straight = BatchRecordingTask(TINY)
+    train(straight, tiny_loop(30), tmp_path / "straight", progress=False)
+    source = BatchRecordingTask(TINY)
+    train(source, tiny_loop(10), tmp_path / "source", progress=False)
+    assert source.batches == straight.batches[:10]
+
+    tuned = BatchRecordingTask(TINY)
+    train(tuned, tiny_loop(15), tmp_path / "tuned", progress=False, init_from=tmp_path / "source" / "checkpoint.pt")
+    assert tuned.batches == straight.batches[10:25]
+    resumed = BatchRecordingTask(TINY)
+    train(resumed, tiny_loop(20), tmp_path / "tuned", progress=False)
+    assert resumed.batches == straight.batches[25:30]
+    assert load_checkpoint(tmp_path / "tuned" / "checkpoint.pt")["first_batch"] == 10
+
+
 def test_run_folders_stay_outside_the_repository(tmp_path):
     assert outside_repository(tmp_path) == tmp_path.resolve()
     with pytest.raises(ValueError, match="inside the repository"):

@@ -6,8 +6,11 @@ A run lives in a folder outside the repository::
     RUN/losses.csv      every loss term every ``log_every`` steps
     RUN/losses.png      their curves, redrawn at each checkpoint
 
-Batches are drawn from ``np.random.default_rng((seed, step))``, so a resumed run sees exactly the
-batches the uninterrupted one would have, without saving generator state.
+Batches are drawn from ``np.random.default_rng((seed, first_batch + step))``, so a resumed run sees exactly
+the batches the uninterrupted one would have, without saving generator state. ``first_batch`` is 0 for a run
+from scratch; a run started from another's weights (``init_from``) begins where its source's batches ended
+(the source's ``first_batch`` plus its steps), so a fine-tune draws new batches instead of replaying the ones
+its source already learnt from.
 """
 
 from __future__ import annotations
@@ -96,7 +99,8 @@ def train(
     """Train ``task`` to ``config.steps``, resuming from ``run_dir/checkpoint.pt`` when it exists.
 
     ``init_from`` starts a new run from another run's weights (fine-tuning: new data, learning rate or
-    schedule); it is recorded in the checkpoint's data description and ignored once the run has its own.
+    schedule), drawing the batches that follow its source's; it is recorded in the checkpoint's data
+    description and ignored once the run has its own.
     """
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
@@ -104,17 +108,20 @@ def train(
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: _learning_rate_factor(step, config))
     checkpoint_path = run_dir / CHECKPOINT_NAME
-    step, seconds, metrics = 0, 0.0, {}
+    step, seconds, metrics, first_batch = 0, 0.0, {}, 0
     data = task.data_description()
     if init_from is not None and not checkpoint_path.exists():
         source = load_checkpoint(init_from)
         _check_same_model(source, task, init_from)
         model.load_state_dict(source["model"])
+        first_batch = source.get("first_batch", 0) + source["step"]
         data = {
             **data,
             "initialised_from": {"checkpoint": str(init_from), "step": source["step"], "data": source["data"]},
         }
-        log.info("initialising %s from %s (step %d)", task.name, init_from, source["step"])
+        log.info(
+            "initialising %s from %s (step %d); batches from %d on", task.name, init_from, source["step"], first_batch
+        )
     if checkpoint_path.exists():
         checkpoint = load_checkpoint(checkpoint_path)
         _check_resumable(checkpoint, task, config, checkpoint_path)
@@ -122,6 +129,7 @@ def train(
         optimizer.load_state_dict(checkpoint["optimizer"])
         scheduler.load_state_dict(checkpoint["scheduler"])
         step, seconds, metrics = checkpoint["step"], checkpoint["seconds"], checkpoint["metrics"]
+        first_batch = checkpoint.get("first_batch", 0)
         data = checkpoint["data"]
         log.info("resuming %s from step %d of %d (%s)", task.name, step, config.steps, checkpoint_path)
     loss_log = LossLog(run_dir / "losses.csv", resume_step=step)
@@ -136,6 +144,7 @@ def train(
             "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(),
             "step": step,
+            "first_batch": first_batch,
             "seconds": seconds,
             "metrics": metrics,
         }
@@ -148,7 +157,7 @@ def train(
     bar = tqdm(total=config.steps, initial=step, desc=task.name, disable=not progress, dynamic_ncols=True)
     while step < config.steps:
         started = time.perf_counter()
-        batch = task.batch(np.random.default_rng((config.seed, step)), config.batch_size)
+        batch = task.batch(np.random.default_rng((config.seed, first_batch + step)), config.batch_size)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
             terms = task.losses(model, batch)
         optimizer.zero_grad(set_to_none=True)
