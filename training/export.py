@@ -20,6 +20,8 @@ import onnx
 import onnxruntime
 import torch
 
+from training.lineage import flat_lineage
+
 log = logging.getLogger(__name__)
 
 OPSET = 18
@@ -89,10 +91,13 @@ def read_metadata(path: Path) -> dict[str, str]:
 
 
 def provenance(data: Mapping[str, Any], config: Mapping[str, Any], metrics: Mapping[str, Any]) -> dict[str, str]:
-    """The provenance fields (``model_contract.PROVENANCE_FIELDS``) for a model trained from this checkout."""
+    """The provenance fields (``model_contract.PROVENANCE_FIELDS``) for a model trained from this checkout.
+
+    ``training_data`` is ``data`` with its ``init_from`` chain flattened (``training.lineage.flat_lineage``).
+    """
     return {
         "training_commit": _git_commit(),
-        "training_data": json.dumps(data, sort_keys=True),
+        "training_data": json.dumps(flat_lineage(data), sort_keys=True),
         "training_config": json.dumps(config, sort_keys=True),
         "metrics": json.dumps(metrics, sort_keys=True),
     }
