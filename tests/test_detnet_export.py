@@ -2,9 +2,13 @@ import numpy as np
 import onnxruntime
 import pytest
 
+from addon.core.assets import SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
+from addon.core.capture_result import CaptureResult
 from addon.core.model_contract import DETNET_CONTRACT, check_contract
+from addon.inference.frame_source import FrameRange, open_frame_source
+from addon.inference.tracker import CropBox, joint_box
 from training.export import read_metadata
-from training.export_model import export_detnet, readout_parity
+from training.export_model import export_detnet, readout_parity, sample_hand_crops
 
 
 def test_untrained_detnet_exports_with_its_contract(tmp_path):
@@ -31,3 +35,17 @@ def test_readout_parity_tolerates_a_few_argmax_ties_only():
     assert readout_parity((uv, xyz, confidence), (uv, xyz, confidence + 0.01)) == pytest.approx(0.01)
     assert readout_parity((uv, xyz, confidence), (uv + 0.05, xyz, confidence)) == pytest.approx(0.05 / 500.0)
     assert readout_parity((uv, xyz, confidence), (uv, xyz + 0.01, confidence)) == pytest.approx(0.01 / 10.0)
+
+
+def test_a_trained_detnets_parity_crops_hold_the_sample_clips_hand():
+    crops = sample_hand_crops().numpy()
+    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
+    assert crops.shape == (2, 128, 128, 3) and crops.dtype == np.float32
+    frames = open_frame_source(asset_path(SAMPLE_CLIP), FrameRange(end=46)).frames()
+    images = [frame.image for frame in frames if frame.index in (0, 45)]
+    for crop, image, joints in zip(crops, images, truth.joints_uv[[0, 45]], strict=True):
+        box = CropBox.around(*joint_box(joints, 1.3, 0.0))
+        inside = box.from_frame(joints)
+        assert np.all((inside > 10) & (inside < 118))
+        assert np.array_equal(crop, box.extract(image).astype(np.float32))
+        assert crop.std() > 20.0

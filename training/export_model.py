@@ -19,7 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from addon.core.assets import SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
+from addon.core.capture_result import CaptureResult
 from addon.core.model_contract import DETNET_CONTRACT, IKNET_CONTRACT
+from addon.inference.frame_source import FrameRange, open_frame_source
+from addon.inference.tracker import CROP_SIZE, CropBox, TrackerSettings, joint_box
 
 from .export import export_onnx, provenance
 from .loop import load_checkpoint
@@ -52,17 +56,21 @@ def export_iknet(checkpoint_path: Path, out: Path, evaluation: dict | None = Non
 
 
 def export_detnet(checkpoint_path: Path | None, variant: str, out: Path) -> float:
-    """Export a trained DetNet checkpoint, or an untrained ``variant`` when ``checkpoint_path`` is None."""
+    """Export a trained DetNet checkpoint, or an untrained ``variant`` when ``checkpoint_path`` is None.
+
+    Parity is checked on the sample clip's hand crops for a trained net, on random noise for an untrained one.
+    """
     if checkpoint_path is None:
         torch.manual_seed(0)
         detnet = DetNet(DetNetConfig(variant=variant))
         details = provenance({"source": "untrained: random initialisation, seed 0"}, {"variant": variant}, {})
+        example = torch.rand(2, CROP_SIZE, CROP_SIZE, 3, generator=torch.Generator().manual_seed(0)) * 255.0
     else:
         checkpoint = load_checkpoint(checkpoint_path)
         detnet = DetNet(DetNetConfig(**checkpoint["model_config"]))
         detnet.load_state_dict(checkpoint["model"])
         details = provenance(checkpoint["data"], _training_config(checkpoint), checkpoint["metrics"])
-    example = torch.rand(2, 128, 128, 3, generator=torch.Generator().manual_seed(0)) * 255.0
+        example = sample_hand_crops()
     return export_onnx(
         DetNetInference(detnet),
         example,
@@ -74,16 +82,39 @@ def export_detnet(checkpoint_path: Path | None, variant: str, out: Path) -> floa
     )
 
 
+PARITY_FRAMES = FrameRange(step=45)
+"""The frames of the bundled sample clip (0 and 45) whose hand crops a trained DetNet's export is checked on."""
+
+
+def sample_hand_crops() -> torch.Tensor:
+    """``(2, 128, 128, 3)`` float32 RGB 0–255: the bundled sample clip's frames 0 and 45, each cropped to the
+    tracker's box (``box_scale`` × the box of its ground-truth 2D joints).
+
+    A trained DetNet is sure that random noise holds no hand: runs 1–11's maps there peak at ~3e-4, so flat that
+    float rounding alone moved the read-out's uv by up to 0.15 px between torch and onnxruntime. On hand crops its
+    peaks are ~0.3 and the two read-outs agree to 1e-6 (``readout_parity``), so an export fault cannot hide there.
+    """
+    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
+    settings = TrackerSettings()
+    crops = [
+        CropBox.around(*joint_box(truth.joints_uv[frame.index], settings.box_scale, settings.min_size)).extract(
+            frame.image
+        )
+        for frame in open_frame_source(asset_path(SAMPLE_CLIP), PARITY_FRAMES).frames()
+    ]
+    return torch.from_numpy(np.stack(crops).astype(np.float32))
+
+
 UV_PARITY_SCALE = 500.0
 """``readout_parity`` counts uv differences (crop pixels) divided by this: with the export's 1e-4 tolerance, uv
-may differ by 0.05 px. Where a peak is low and flat, as a trained net's maps are on the export's random-noise
-example (peaks ~1e-3), float rounding moves the read-out's weighted mean by hundredths of a pixel (0.025 px
-seen with run 6's weights on 8 noise crops)."""
+may differ by 0.05 px. Where a peak is low and flat, as a trained net's maps are on random noise (peaks ~1e-3),
+float rounding moves the read-out's weighted mean by hundredths of a pixel (0.025 px seen with run 6's weights on
+8 noise crops, 0.15 px with run 11's): so a trained net is checked on hand crops (``sample_hand_crops``)."""
 
 XYZ_PARITY_SCALE = 10.0
 """``readout_parity`` counts xyz differences (wrist → middle-MCP lengths) divided by this: xyz may differ by
 1e-3 of that bone (under 0.1 mm). The same low, flat peaks move the read-out's weighted mean of the location
-maps by ~1.5e-4 (run 6's weights on the noise example)."""
+maps by ~1.5e-4 (run 6's weights on noise)."""
 
 
 def readout_parity(expected: Sequence[np.ndarray], actual: Sequence[np.ndarray]) -> float:
