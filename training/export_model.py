@@ -90,9 +90,9 @@ def sample_hand_crops() -> torch.Tensor:
     """``(2, 128, 128, 3)`` float32 RGB 0–255: the bundled sample clip's frames 0 and 45, each cropped to the
     tracker's box (``box_scale`` × the box of its ground-truth 2D joints).
 
-    A trained DetNet is sure that random noise holds no hand: runs 1–11's maps there peak at ~3e-4, so flat that
-    float rounding alone moved the read-out's uv by up to 0.15 px between torch and onnxruntime. On hand crops its
-    peaks are ~0.3 and the two read-outs agree to 1e-6 (``readout_parity``), so an export fault cannot hide there.
+    A trained DetNet is sure that random noise holds no hand: run 11's maps there peak at ~3e-4, so flat that
+    float rounding alone moved the read-out's uv by up to 0.15 px between torch and onnxruntime. On these crops
+    its peaks are ~0.3 and the two read-outs agree to 1e-6 (``readout_parity``), so an export fault cannot hide.
     """
     truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
     settings = TrackerSettings()
