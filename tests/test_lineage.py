@@ -53,20 +53,9 @@ def test_a_chain_of_sources_becomes_a_list_of_ancestors_with_only_their_differen
 def test_an_exported_fine_tune_of_a_fine_tune_names_both_ancestors_once(tmp_path):
     train(IKNetTask(TINY), tiny_loop(10), tmp_path / "source", progress=False)
     tuned_weights = IKLossWeights(position=2.0)
-    train(
-        IKNetTask(TINY, loss_weights=tuned_weights),
-        tiny_loop(5),
-        tmp_path / "tuned",
-        progress=False,
-        init_from=tmp_path / "source" / "checkpoint.pt",
-    )
-    train(
-        IKNetTask(TINY, loss_weights=tuned_weights),
-        tiny_loop(5),
-        tmp_path / "retuned",
-        progress=False,
-        init_from=tmp_path / "tuned" / "checkpoint.pt",
-    )
+    for source, run in (("source", "tuned"), ("tuned", "retuned")):
+        task = IKNetTask(TINY, loss_weights=tuned_weights)
+        train(task, tiny_loop(5), tmp_path / run, progress=False, init_from=tmp_path / source / "checkpoint.pt")
     out = tmp_path / "iknet.onnx"
     export_iknet(tmp_path / "retuned" / "checkpoint.pt", out)
 
