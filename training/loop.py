@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from .lineage import SOURCE_KEY
 from .run_log import LossLog
 
 log = logging.getLogger(__name__)
@@ -117,7 +118,7 @@ def train(
         first_batch = source.get("first_batch", 0) + source["step"]
         data = {
             **data,
-            "initialised_from": {"checkpoint": str(init_from), "step": source["step"], "data": source["data"]},
+            SOURCE_KEY: {"checkpoint": str(init_from), "step": source["step"], "data": source["data"]},
         }
         log.info(
             "initialising %s from %s (step %d); batches from %d on", task.name, init_from, source["step"], first_batch
