@@ -50,6 +50,28 @@ def test_a_chain_of_sources_becomes_a_list_of_ancestors_with_only_their_differen
     assert flat_lineage(first) == first
 
 
+def test_ancestors_already_listed_by_an_exported_source_are_restated_against_the_final_data():
+    exported = {
+        **SHARED,
+        "images": 200,
+        "initialised_from": [
+            {"checkpoint": "run2/checkpoint.pt", "step": 70, "data_differences": {}},
+            {"checkpoint": "run1/checkpoint.pt", "step": 50, "data_differences": {"images": 100}},
+        ],
+    }
+    final = {
+        **SHARED,
+        "images": 300,
+        "initialised_from": {"checkpoint": "detnet.onnx", "step": 90, "data": exported},
+    }
+
+    assert flat_lineage(final)["initialised_from"] == [
+        {"checkpoint": "detnet.onnx", "step": 90, "data_differences": {"images": 200}},
+        {"checkpoint": "run2/checkpoint.pt", "step": 70, "data_differences": {"images": 200}},
+        {"checkpoint": "run1/checkpoint.pt", "step": 50, "data_differences": {"images": 100}},
+    ]
+
+
 def test_an_exported_fine_tune_of_a_fine_tune_names_both_ancestors_once(tmp_path):
     train(IKNetTask(TINY), tiny_loop(10), tmp_path / "source", progress=False)
     tuned_weights = IKLossWeights(position=2.0)

@@ -19,21 +19,32 @@ def flat_lineage(data: Mapping[str, Any]) -> dict[str, Any]:
     """``data`` with its nested ``initialised_from`` chain replaced by a list of ancestors, newest first.
 
     Each ancestor is ``{"checkpoint": path, "step": steps it ran, "data_differences": {field: its value}}``;
-    a description without a source comes back unchanged, and one already flat stays as it is.
+    a description without a source comes back unchanged, and one already flat stays as it is. A source whose
+    own description is already flat (a run started from an exported model, ``training.onnx_import``) has its
+    listed ancestors appended, their differences restated against ``data``.
     """
-    final = {key: value for key, value in data.items() if key != SOURCE_KEY}
+    final = _fields(data)
     source = data.get(SOURCE_KEY)
     if not isinstance(source, Mapping):
         return dict(data)
     ancestors = []
     while isinstance(source, Mapping):
-        ancestor_data = source["data"]
-        ancestor_fields = {key: value for key, value in ancestor_data.items() if key != SOURCE_KEY}
-        differences = {
-            key: ancestor_fields.get(key)
-            for key in sorted(final.keys() | ancestor_fields.keys())
-            if ancestor_fields.get(key) != final.get(key)
-        }
-        ancestors.append({"checkpoint": source["checkpoint"], "step": source["step"], "data_differences": differences})
-        source = ancestor_data.get(SOURCE_KEY)
+        fields = _fields(source["data"])
+        ancestors.append(_ancestor(source["checkpoint"], source["step"], fields, final))
+        source = source["data"].get(SOURCE_KEY)
+    for listed in source or []:
+        restored = {**fields, **listed["data_differences"]}
+        listed_fields = {key: value for key, value in restored.items() if value is not None}
+        ancestors.append(_ancestor(listed["checkpoint"], listed["step"], listed_fields, final))
     return {**final, SOURCE_KEY: ancestors}
+
+
+def _fields(data: Mapping[str, Any]) -> dict[str, Any]:
+    return {key: value for key, value in data.items() if key != SOURCE_KEY}
+
+
+def _ancestor(checkpoint: str, step: int, fields: Mapping[str, Any], final: Mapping[str, Any]) -> dict[str, Any]:
+    differences = {
+        key: fields.get(key) for key in sorted(final.keys() | fields.keys()) if fields.get(key) != final.get(key)
+    }
+    return {"checkpoint": checkpoint, "step": step, "data_differences": differences}

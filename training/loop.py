@@ -19,6 +19,7 @@ import dataclasses
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -96,12 +97,15 @@ def train(
     run_dir: Path,
     progress: bool = True,
     init_from: Path | None = None,
+    load_source: Callable[[Path], dict[str, Any]] | None = None,
 ) -> TrainingResult:
     """Train ``task`` to ``config.steps``, resuming from ``run_dir/checkpoint.pt`` when it exists.
 
     ``init_from`` starts a new run from another run's weights (fine-tuning: new data, learning rate or
     schedule), drawing the batches that follow its source's; it is recorded in the checkpoint's data
-    description and ignored once the run has its own.
+    description and ignored once the run has its own. ``load_source`` reads it (default ``load_checkpoint``;
+    any function returning a checkpoint's ``task``, ``model_config``, ``model``, ``step`` and ``data``, e.g.
+    ``training.onnx_import`` for an exported model).
     """
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
@@ -112,7 +116,7 @@ def train(
     step, seconds, metrics, first_batch = 0, 0.0, {}, 0
     data = task.data_description()
     if init_from is not None and not checkpoint_path.exists():
-        source = load_checkpoint(init_from)
+        source = (load_source or load_checkpoint)(init_from)
         _check_same_model(source, task, init_from)
         model.load_state_dict(source["model"])
         first_batch = source.get("first_batch", 0) + source["step"]

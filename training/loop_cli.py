@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -31,9 +33,15 @@ def add_loop_arguments(parser: argparse.ArgumentParser, defaults: LoopConfig) ->
 
 
 def train_from_arguments(
-    task: TrainingTask, args: argparse.Namespace, parser: argparse.ArgumentParser
+    task: TrainingTask,
+    args: argparse.Namespace,
+    parser: argparse.ArgumentParser,
+    load_source: Callable[[Path], dict[str, Any]] | None = None,
 ) -> TrainingResult:
-    """Train ``task`` with the options ``add_loop_arguments`` added, logging the outcome."""
+    """Train ``task`` with the options ``add_loop_arguments`` added, logging the outcome.
+
+    ``load_source`` reads ``--init-from`` (``training.loop.train``).
+    """
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         run_dir = outside_repository(args.run_dir)
@@ -42,6 +50,8 @@ def train_from_arguments(
     if args.threads:
         torch.set_num_threads(args.threads)
     config = LoopConfig(**{field.name: getattr(args, field.name) for field in dataclasses.fields(LoopConfig)})
-    result = train(task, config, run_dir, progress=not args.no_progress, init_from=args.init_from)
+    result = train(
+        task, config, run_dir, progress=not args.no_progress, init_from=args.init_from, load_source=load_source
+    )
     log.info("done: step %d, %.0f s of training, final metrics %s", result.step, result.seconds, result.metrics)
     return result

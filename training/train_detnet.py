@@ -8,7 +8,8 @@ with augmentation (``training.render_dataset``)::
 
 ``BG`` holds the background files (``training.backgrounds`` says how to fetch them); only ``TRAIN_BACKGROUNDS``
 are used. The run folder (outside the repository) holds the checkpoint, the loss CSV and its plot, and a
-stopped run resumes where it stopped.
+stopped run resumes where it stopped. ``--init-from`` takes another run's checkpoint or an exported DetNet
+(``--init-from assets/models/detnet.onnx`` fine-tunes the shipped model; ``training.onnx_import``).
 """
 
 from __future__ import annotations
@@ -24,9 +25,10 @@ import torch
 from .backgrounds import training_backgrounds
 from .detnet_data import ToyHandDataset
 from .detnet_losses import DetNetLossWeights, detnet_losses
-from .loop import LoopConfig
+from .loop import LoopConfig, load_checkpoint
 from .loop_cli import add_loop_arguments, train_from_arguments
 from .models.detnet import DetNet, DetNetConfig, readout
+from .onnx_import import detnet_checkpoint_from_onnx
 from .render_dataset import RenderedHandDataset
 
 
@@ -87,6 +89,22 @@ class DetNetTask:
         return terms
 
 
+CALIBRATION_CROPS = 64
+"""Training crops whose statistics a DetNet rebuilt from ONNX takes as its BatchNorm statistics."""
+
+
+def load_source(path: Path, task: DetNetTask) -> dict[str, Any]:
+    """The checkpoint ``--init-from`` names, or one rebuilt from an exported ``.onnx`` DetNet.
+
+    The rebuilt net's BatchNorm statistics come from ``CALIBRATION_CROPS`` crops of ``task``'s data (batch
+    generator seeded 0; ``training.onnx_import``).
+    """
+    if path.suffix != ".onnx":
+        return load_checkpoint(path)
+    images = task.batch(np.random.default_rng(0), CALIBRATION_CROPS)["images"]
+    return detnet_checkpoint_from_onnx(path, images)
+
+
 def build_dataset(args: argparse.Namespace, parser: argparse.ArgumentParser) -> DetNetDataset:
     """The dataset ``--data`` names; a missing or empty folder ends the command with a message naming it."""
     if args.data == "toy":
@@ -132,7 +150,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     weights = DetNetLossWeights(heatmap=args.heatmap_weight, heatmap_bce=args.heatmap_bce)
     task = DetNetTask(DetNetConfig(variant=args.variant), build_dataset(args, parser), weights)
-    train_from_arguments(task, args, parser)
+    train_from_arguments(task, args, parser, load_source=lambda path: load_source(path, task))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,73 @@
+import json
+
+import onnxruntime
+import pytest
+import torch
+
+from addon.core.assets import DETNET_MODEL, IKNET_MODEL, asset_path
+from training.detnet_data import ToyHandDataset
+from training.export import read_metadata
+from training.export_model import export_detnet, readout_parity, sample_hand_crops
+from training.loop import LoopConfig, load_checkpoint, train
+from training.models.detnet import DetNet, DetNetConfig, DetNetInference
+from training.onnx_import import detnet_checkpoint_from_onnx
+from training.train_detnet import DetNetTask, load_source
+
+
+def shipped_outputs(crops):
+    session = onnxruntime.InferenceSession(str(asset_path(DETNET_MODEL)), providers=["CPUExecutionProvider"])
+    return session.run(None, {"images": crops.numpy()})
+
+
+def rebuilt_outputs(checkpoint, crops, training_mode):
+    detnet = DetNet(DetNetConfig(**checkpoint["model_config"]))
+    detnet.load_state_dict(checkpoint["model"])
+    detnet.train(training_mode)
+    with torch.no_grad():
+        return [output.numpy() for output in DetNetInference(detnet)(crops)]
+
+
+def test_the_shipped_detnet_rebuilt_from_onnx_computes_what_the_file_does():
+    crops = sample_hand_crops()
+    checkpoint = detnet_checkpoint_from_onnx(asset_path(DETNET_MODEL), crops)
+    expected = shipped_outputs(crops)
+
+    assert readout_parity(expected, rebuilt_outputs(checkpoint, crops, training_mode=False)) <= 1e-5
+    # In training, BatchNorm uses the batch's statistics: on the calibration crops those are the ones it took.
+    assert readout_parity(expected, rebuilt_outputs(checkpoint, crops, training_mode=True)) <= 1e-4
+
+
+def test_a_rebuilt_detnets_batchnorm_takes_the_calibration_statistics():
+    crops = sample_hand_crops()
+    calibrated = detnet_checkpoint_from_onnx(asset_path(DETNET_MODEL), crops)["model"]
+    other = detnet_checkpoint_from_onnx(asset_path(DETNET_MODEL), crops.flip(2))["model"]
+    stem = "trunk.stem.0.1"
+    assert not torch.allclose(calibrated[f"{stem}.running_mean"], other[f"{stem}.running_mean"])
+    assert torch.allclose(calibrated[f"{stem}.weight"] ** 2, calibrated[f"{stem}.running_var"] + 1e-5)
+
+
+def test_a_fine_tune_from_the_shipped_onnx_continues_its_batches_and_lineage(tmp_path):
+    shipped = asset_path(DETNET_MODEL)
+    metadata = read_metadata(shipped)
+    shipped_step = json.loads(metadata["training_config"])["step"]
+    shipped_ancestors = json.loads(metadata["training_data"])["initialised_from"]
+    task = DetNetTask(DetNetConfig(variant="lite"), ToyHandDataset())
+    loop = LoopConfig(steps=1, batch_size=2, learning_rate=1e-5, warmup_steps=1, log_every=1, checkpoint_every=1)
+
+    train(task, loop, tmp_path / "run", progress=False, init_from=shipped, load_source=lambda p: load_source(p, task))
+    checkpoint = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    out = tmp_path / "detnet.onnx"
+    assert export_detnet(tmp_path / "run" / "checkpoint.pt", "lite", out) <= 1e-4
+
+    lineage_steps = shipped_step + sum(ancestor["step"] for ancestor in shipped_ancestors)
+    assert checkpoint["first_batch"] == lineage_steps
+    ancestors = json.loads(read_metadata(out)["training_data"])["initialised_from"]
+    assert [(a["checkpoint"], a["step"]) for a in ancestors] == [(str(shipped), shipped_step)] + [
+        (a["checkpoint"], a["step"]) for a in shipped_ancestors
+    ]
+    assert ancestors[0]["data_differences"]["dataset"] == "rendered"
+
+
+def test_only_a_trained_detnet_file_can_be_rebuilt():
+    with pytest.raises(ValueError, match=r"iknet\.onnx: not a trained handmocap DetNet"):
+        detnet_checkpoint_from_onnx(asset_path(IKNET_MODEL), torch.zeros(1, 128, 128, 3))
