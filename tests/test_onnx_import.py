@@ -1,3 +1,4 @@
+import hashlib
 import json
 
 import onnxruntime
@@ -62,9 +63,12 @@ def test_a_fine_tune_from_the_shipped_onnx_continues_its_batches_and_lineage(tmp
     lineage_steps = shipped_step + sum(ancestor["step"] for ancestor in shipped_ancestors)
     assert checkpoint["first_batch"] == lineage_steps
     ancestors = json.loads(read_metadata(out)["training_data"])["initialised_from"]
-    assert [(a["checkpoint"], a["step"]) for a in ancestors] == [(str(shipped), shipped_step)] + [
+    assert [(a["checkpoint"], a["step"]) for a in ancestors[1:]] == [
         (a["checkpoint"], a["step"]) for a in shipped_ancestors
     ]
+    digest = hashlib.sha256(shipped.read_bytes()).hexdigest()[:12]
+    assert ancestors[0]["checkpoint"].startswith(f"{shipped} (sha256 {digest}…, training commit ")
+    assert ancestors[0]["step"] == shipped_step
     assert ancestors[0]["data_differences"]["dataset"] == "rendered"
 
 

@@ -105,7 +105,7 @@ def train(
     schedule), drawing the batches that follow its source's; it is recorded in the checkpoint's data
     description and ignored once the run has its own. ``load_source`` reads it (default ``load_checkpoint``;
     any function returning a checkpoint's ``task``, ``model_config``, ``model``, ``step`` and ``data``, e.g.
-    ``training.onnx_import`` for an exported model).
+    ``training.onnx_import`` for an exported model, whose ``name``, if any, is recorded instead of the path).
     """
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
@@ -120,10 +120,8 @@ def train(
         _check_same_model(source, task, init_from)
         model.load_state_dict(source["model"])
         first_batch = source.get("first_batch", 0) + source["step"]
-        data = {
-            **data,
-            SOURCE_KEY: {"checkpoint": str(init_from), "step": source["step"], "data": source["data"]},
-        }
+        name = source.get("name", str(init_from))
+        data = {**data, SOURCE_KEY: {"checkpoint": name, "step": source["step"], "data": source["data"]}}
         log.info(
             "initialising %s from %s (step %d); batches from %d on", task.name, init_from, source["step"], first_batch
         )

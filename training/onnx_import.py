@@ -15,6 +15,7 @@ are the calibration's). The optimiser's moments are not in the file: a run start
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 from pathlib import Path
@@ -37,7 +38,8 @@ def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) ->
 
     ``calibration_images`` are ``(N, 128, 128, 3)`` RGB crops in [0, 255] (training batches; N of 32 or more)
     whose per-channel statistics become the BatchNorm statistics (module docstring). The result has
-    ``task``, ``model_config``, ``model`` (state dict), ``step`` (the exported run's own steps),
+    ``task``, ``model_config``, ``model`` (state dict), ``name`` (the path with the file's SHA-256 prefix and
+    training commit, since a shipped file is replaced in place), ``step`` (the exported run's own steps),
     ``first_batch`` (its ancestors' steps, so a fine-tune draws batches past the whole lineage's) and
     ``data`` (the file's flat ``training_data``). Raises ``ValueError`` naming the file when it is not a
     trained handmocap DetNet or its weights do not fit the model it names.
@@ -53,10 +55,12 @@ def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) ->
     batchnorms = _load_folded_weights(detnet, model_file, path)
     _calibrate(detnet, batchnorms, calibration_images)
     ancestors = data.get(SOURCE_KEY, [])
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
     return {
         "task": "detnet",
         "model_config": model_config,
         "model": detnet.state_dict(),
+        "name": f"{path} (sha256 {digest}…, training commit {metadata.get('training_commit', 'unknown')[:7]})",
         "step": int(training_config["step"]),
         "first_batch": sum(int(ancestor["step"]) for ancestor in ancestors),
         "data": data,
