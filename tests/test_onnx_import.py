@@ -1,11 +1,15 @@
 import hashlib
 import json
+import re
 
+import onnx
 import onnxruntime
 import pytest
 import torch
+from onnx import numpy_helper
 
 from addon.core.assets import DETNET_MODEL, IKNET_MODEL, asset_path
+from training import train_iknet
 from training.detnet_data import ToyHandDataset
 from training.export import read_metadata
 from training.export_model import export_detnet, readout_parity, sample_hand_crops
@@ -13,6 +17,11 @@ from training.loop import LoopConfig, load_checkpoint, train
 from training.models.detnet import DetNet, DetNetConfig, DetNetInference
 from training.onnx_import import detnet_checkpoint_from_onnx
 from training.train_detnet import DetNetTask, load_source
+
+
+def read_initializer(path, name):
+    (tensor,) = [tensor for tensor in onnx.load(str(path)).graph.initializer if tensor.name == name]
+    return torch.from_numpy(numpy_helper.to_array(tensor).copy())
 
 
 def shipped_outputs(crops):
@@ -38,13 +47,20 @@ def test_the_shipped_detnet_rebuilt_from_onnx_computes_what_the_file_does():
     assert readout_parity(expected, rebuilt_outputs(checkpoint, crops, training_mode=True)) <= 1e-4
 
 
-def test_a_rebuilt_detnets_batchnorm_takes_the_calibration_statistics():
+def test_a_rebuilt_detnets_batchnorm_takes_its_convolutions_statistics_on_the_calibration_crops():
     crops = sample_hand_crops()
-    calibrated = detnet_checkpoint_from_onnx(asset_path(DETNET_MODEL), crops)["model"]
-    other = detnet_checkpoint_from_onnx(asset_path(DETNET_MODEL), crops.flip(2))["model"]
-    stem = "trunk.stem.0.1"
-    assert not torch.allclose(calibrated[f"{stem}.running_mean"], other[f"{stem}.running_mean"])
-    assert torch.allclose(calibrated[f"{stem}.weight"] ** 2, calibrated[f"{stem}.running_var"] + 1e-5)
+    rebuilt = detnet_checkpoint_from_onnx(asset_path(DETNET_MODEL), crops)["model"]
+    stem = DetNet(DetNetConfig(variant="lite")).trunk.stem[0][0]
+    folded_weight = read_initializer(asset_path(DETNET_MODEL), "detnet.trunk.stem.0.0.weight")
+    stem_output = torch.nn.functional.conv2d(
+        (crops / 255.0 - 0.5).permute(0, 3, 1, 2), folded_weight, stride=stem.stride, padding=stem.padding
+    )
+
+    expected_mean = stem_output.mean(dim=(0, 2, 3))
+    expected_variance = stem_output.var(dim=(0, 2, 3), unbiased=False)
+    assert torch.allclose(rebuilt["trunk.stem.0.1.running_mean"], expected_mean, atol=1e-5)
+    assert torch.allclose(rebuilt["trunk.stem.0.1.running_var"], expected_variance, rtol=1e-4, atol=1e-6)
+    assert torch.allclose(rebuilt["trunk.stem.0.1.weight"], torch.sqrt(expected_variance + 1e-5), rtol=1e-4)
 
 
 def test_a_fine_tune_from_the_shipped_onnx_continues_its_batches_and_lineage(tmp_path):
@@ -72,6 +88,16 @@ def test_a_fine_tune_from_the_shipped_onnx_continues_its_batches_and_lineage(tmp
     assert ancestors[0]["data_differences"]["dataset"] == "rendered"
 
 
-def test_only_a_trained_detnet_file_can_be_rebuilt():
-    with pytest.raises(ValueError, match=r"iknet\.onnx: not a trained handmocap DetNet"):
-        detnet_checkpoint_from_onnx(asset_path(IKNET_MODEL), torch.zeros(1, 128, 128, 3))
+def test_only_a_trained_detnet_file_can_be_rebuilt(tmp_path):
+    untrained = tmp_path / "untrained.onnx"
+    export_detnet(None, "lite", untrained)
+    crops = torch.zeros(1, 128, 128, 3)
+    for path in (asset_path(IKNET_MODEL), untrained):
+        with pytest.raises(ValueError, match=rf"{re.escape(path.name)}: not a trained handmocap DetNet"):
+            detnet_checkpoint_from_onnx(path, crops)
+
+
+def test_a_trainer_without_an_onnx_loader_refuses_an_exported_model(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        train_iknet.main(["--run-dir", str(tmp_path / "run"), "--init-from", str(asset_path(IKNET_MODEL))])
+    assert "iknet.onnx: this trainer starts only from a run's checkpoint.pt" in capsys.readouterr().err

@@ -40,13 +40,16 @@ def train_from_arguments(
 ) -> TrainingResult:
     """Train ``task`` with the options ``add_loop_arguments`` added, logging the outcome.
 
-    ``load_source`` reads ``--init-from`` (``training.loop.train``).
+    ``load_source`` reads ``--init-from`` (``training.loop.train``); without one, an exported ``.onnx`` source
+    is refused (only the trainers that can rebuild a checkpoint from their exports pass one).
     """
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         run_dir = outside_repository(args.run_dir)
     except ValueError as error:
         parser.error(str(error))
+    if args.init_from is not None and args.init_from.suffix == ".onnx" and load_source is None:
+        parser.error(f"{args.init_from}: this trainer starts only from a run's checkpoint.pt, not an exported model")
     if args.threads:
         torch.set_num_threads(args.threads)
     config = LoopConfig(**{field.name: getattr(args, field.name) for field in dataclasses.fields(LoopConfig)})

@@ -21,16 +21,22 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import onnx
+import onnxruntime
 import torch
 from onnx import numpy_helper
 from torch import nn
 
-from .lineage import SOURCE_KEY
-from .models.detnet import DetNet, DetNetConfig
+from .export_model import readout_parity, sample_hand_crops
+from .lineage import SOURCE_KEY, flat_lineage
+from .models.detnet import DetNet, DetNetConfig, DetNetInference
 
 INFERENCE_PREFIX = "detnet."
 """How the exported graph names DetNet's parameters: ``DetNetInference`` holds the net as ``detnet``."""
+
+PARITY_TOLERANCE = 1e-4
+"""The largest ``readout_parity`` between the rebuilt net and the file, as the export itself allows."""
 
 
 def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) -> dict[str, Any]:
@@ -41,28 +47,34 @@ def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) ->
     ``task``, ``model_config``, ``model`` (state dict), ``name`` (the path with the file's SHA-256 prefix and
     training commit, since a shipped file is replaced in place), ``step`` (the exported run's own steps),
     ``first_batch`` (its ancestors' steps, so a fine-tune draws batches past the whole lineage's) and
-    ``data`` (the file's flat ``training_data``). Raises ``ValueError`` naming the file when it is not a
-    trained handmocap DetNet or its weights do not fit the model it names.
+    ``data`` (the file's ``training_data``, lineage flat). Raises ``ValueError`` naming the file when it is not
+    a trained handmocap DetNet with folded BatchNorms, its weights do not fit the model it names, or the rebuilt
+    net's read-out on the sample clip's hand crops differs from onnxruntime's on the file by more than 1e-4.
     """
     model_file = onnx.load(str(path))
     metadata = {prop.key: prop.value for prop in model_file.metadata_props}
-    if metadata.get("handmocap.model") != "detnet" or "training_config" not in metadata:
-        raise ValueError(f"{path}: not a trained handmocap DetNet (no detnet training_config in its metadata)")
-    training_config = json.loads(metadata["training_config"])
-    data = json.loads(metadata.get("training_data", "{}"))
-    model_config = training_config["model"]
-    detnet = DetNet(DetNetConfig(**model_config))
-    batchnorms = _load_folded_weights(detnet, model_file, path)
-    _calibrate(detnet, batchnorms, calibration_images)
-    ancestors = data.get(SOURCE_KEY, [])
+    training_config = json.loads(metadata.get("training_config", "{}"))
+    if metadata.get("handmocap.model") != "detnet" or not {"model", "step"} <= training_config.keys():
+        raise ValueError(f"{path}: not a trained handmocap DetNet (no model and step in its training_config)")
+    if any(node.op_type == "BatchNormalization" for node in model_file.graph.node):
+        raise ValueError(f"{path}: its BatchNorms are not folded into the convolutions; only folded exports load")
+    try:
+        detnet = DetNet(DetNetConfig(**training_config["model"]))
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{path}: its model config {training_config['model']} is not a DetNet's: {error}") from None
+    pairs = _load_folded_weights(detnet, model_file, path)
+    _calibrate(detnet, pairs, calibration_images)
+    _check_parity(detnet, path)
+    data = flat_lineage(json.loads(metadata.get("training_data", "{}")))
+    commit = metadata.get("training_commit", "unknown")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
     return {
         "task": "detnet",
-        "model_config": model_config,
+        "model_config": training_config["model"],
         "model": detnet.state_dict(),
-        "name": f"{path} (sha256 {digest}…, training commit {metadata.get('training_commit', 'unknown')[:7]})",
+        "name": f"{path} (sha256 {digest}…, training commit {commit})",
         "step": int(training_config["step"]),
-        "first_batch": sum(int(ancestor["step"]) for ancestor in ancestors),
+        "first_batch": sum(int(ancestor["step"]) for ancestor in data.get(SOURCE_KEY, [])),
         "data": data,
         "metrics": json.loads(metadata.get("metrics", "{}")),
     }
@@ -81,32 +93,42 @@ def _load_folded_weights(
         node.input[1]: node.input[2] for node in model_file.graph.node if node.op_type == "Conv" and len(node.input) > 2
     }
     followers = _batchnorm_after_conv(detnet)
+    batchnorms = [module for module in detnet.modules() if isinstance(module, nn.BatchNorm2d)]
+    if len(batchnorms) != len(followers):
+        raise ValueError(f"{path}: DetNet has BatchNorms that follow no convolution; they cannot be unfolded")
     pairs = []
     for name, conv in detnet.named_modules():
         if not isinstance(conv, nn.Conv2d):
             continue
         weight_name = f"{INFERENCE_PREFIX}{name}.weight"
-        if weight_name not in arrays:
-            raise ValueError(f"{path}: no weight {weight_name!r} for DetNet({detnet.config}); another model variant?")
-        weight = torch.from_numpy(arrays[weight_name].copy())
-        if weight.shape != conv.weight.shape:
-            raise ValueError(f"{path}: {weight_name} is {tuple(weight.shape)}, DetNet needs {tuple(conv.weight.shape)}")
-        bias = torch.from_numpy(arrays[conv_bias[weight_name]].copy()) if weight_name in conv_bias else None
+        weight = _array(arrays, weight_name, conv.weight.shape, path)
+        batchnorm = followers.get(conv)
+        bias_shape = (conv.out_channels,) if batchnorm is not None or conv.bias is not None else None
+        if (weight_name in conv_bias) != (bias_shape is not None):
+            raise ValueError(f"{path}: {weight_name}'s bias does not match DetNet's convolution {name}")
         with torch.no_grad():
             conv.weight.copy_(weight)
-            batchnorm = followers.get(conv)
+            if bias_shape is None:
+                continue
+            bias = _array(arrays, conv_bias[weight_name], bias_shape, path)
             if batchnorm is None:
-                if (bias is None) != (conv.bias is None):
-                    raise ValueError(f"{path}: {weight_name}'s bias does not match DetNet's convolution")
-                if bias is not None:
-                    conv.bias.copy_(bias)
+                conv.bias.copy_(bias)
                 continue
             batchnorm.weight.fill_(1.0)
-            batchnorm.bias.copy_(bias if bias is not None else torch.zeros_like(batchnorm.bias))
+            batchnorm.bias.copy_(bias)
             batchnorm.running_mean.zero_()
             batchnorm.running_var.fill_(1.0 - batchnorm.eps)
         pairs.append((conv, batchnorm))
     return pairs
+
+
+def _array(arrays: dict[str, np.ndarray], name: str, shape: tuple[int, ...], path: Path) -> torch.Tensor:
+    """The initializer ``name`` as a float32 tensor of ``shape``; a missing or misshapen one raises."""
+    if name not in arrays:
+        raise ValueError(f"{path}: no initializer {name!r}; another DetNet variant?")
+    if tuple(arrays[name].shape) != tuple(shape):
+        raise ValueError(f"{path}: {name} is {tuple(arrays[name].shape)}, DetNet needs {tuple(shape)}")
+    return torch.from_numpy(arrays[name].astype(np.float32))
 
 
 def _batchnorm_after_conv(model: nn.Module) -> dict[nn.Conv2d, nn.BatchNorm2d]:
@@ -122,20 +144,35 @@ def _batchnorm_after_conv(model: nn.Module) -> dict[nn.Conv2d, nn.BatchNorm2d]:
 
 def _calibrate(detnet: DetNet, pairs: list[tuple[nn.Conv2d, nn.BatchNorm2d]], calibration_images: torch.Tensor) -> None:
     """Give each BatchNorm its convolution's statistics over ``calibration_images`` (module docstring)."""
-    statistics: dict[nn.Conv2d, tuple[torch.Tensor, torch.Tensor]] = {}
+    statistics: dict[nn.Module, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def record(conv: nn.Module, _inputs: tuple[torch.Tensor, ...], output: torch.Tensor) -> None:
         statistics[conv] = (output.mean(dim=(0, 2, 3)), output.var(dim=(0, 2, 3), unbiased=False))
 
     hooks = [conv.register_forward_hook(record) for conv, _ in pairs]
     detnet.eval()
+    try:
+        with torch.no_grad():
+            detnet(calibration_images)
+    finally:
+        for hook in hooks:
+            hook.remove()
     with torch.no_grad():
-        detnet(calibration_images)
         for conv, batchnorm in pairs:
             mean, variance = statistics[conv]
             batchnorm.running_mean.copy_(mean)
             batchnorm.running_var.copy_(variance)
             batchnorm.weight.copy_(torch.sqrt(variance + batchnorm.eps))
             batchnorm.bias.add_(mean)
-    for hook in hooks:
-        hook.remove()
+
+
+def _check_parity(detnet: DetNet, path: Path) -> None:
+    """Raise unless the rebuilt net's read-out matches onnxruntime's on ``path`` (``readout_parity`` ≤ 1e-4)."""
+    crops = sample_hand_crops()
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    expected = session.run(None, {"images": crops.numpy()})
+    with torch.no_grad():
+        rebuilt = [output.numpy() for output in DetNetInference(detnet)(crops)]
+    error = readout_parity(expected, rebuilt)
+    if error > PARITY_TOLERANCE:
+        raise ValueError(f"{path}: the rebuilt DetNet differs from the file by {error:.2g} (> {PARITY_TOLERANCE})")
