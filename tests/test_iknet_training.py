@@ -1,4 +1,6 @@
 import csv
+import dataclasses
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +11,7 @@ import torch
 from addon import cli
 from addon.core import kinematics, rotations
 from addon.core.model_contract import IKNET_CONTRACT, ModelContractError, check_contract
+from training import loop
 from training.export import read_metadata
 from training.export_model import export_iknet
 from training.loop import LoopConfig, load_checkpoint, train
@@ -69,6 +72,14 @@ def test_tiny_training_lowers_the_loss_and_resumes(tmp_path):
 
     with pytest.raises(ValueError, match="'width' was 64, now 32"):
         train(IKNetTask(IKNetConfig(width=32, depth=2, residual=False)), tiny_loop(90), tmp_path, progress=False)
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_bf16_autocast_is_warned_of_only_where_the_cpu_would_emulate_it(tmp_path, monkeypatch, caplog, native):
+    monkeypatch.setattr(loop, "bf16_is_native", lambda: native)
+    with caplog.at_level(logging.WARNING, logger="training.loop"):
+        train(IKNetTask(TINY), dataclasses.replace(tiny_loop(1), bf16=True), tmp_path, progress=False)
+    assert ("without native bfloat16" in caplog.text) != native
 
 
 class BatchRecordingTask(IKNetTask):

@@ -156,6 +156,12 @@ def train(
         temporary.replace(checkpoint_path)
         loss_log.plot(run_dir / "losses.png", f"{task.name}: step {step}")
 
+    if config.bf16 and not bf16_is_native():
+        log.warning(
+            "bf16 autocast on a CPU without native bfloat16 (%s): emulated, it is many times slower than float32 "
+            "(fewer than 10 steps in 7 min against 3 s a step for DetNet lite on an AVX2 EPYC); train without --bf16",
+            torch.backends.cpu.get_cpu_capability(),
+        )
     model.train()
     bar = tqdm(total=config.steps, initial=step, desc=task.name, disable=not progress, dynamic_ncols=True)
     while step < config.steps:
@@ -180,6 +186,11 @@ def train(
     bar.close()
     model.eval()
     return TrainingResult(model=model, step=step, metrics=metrics, seconds=seconds)
+
+
+def bf16_is_native() -> bool:
+    """Whether oneDNN has native bfloat16 kernels on this CPU (AVX-512 BF16 or AMX); otherwise autocast emulates."""
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
