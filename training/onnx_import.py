@@ -51,7 +51,8 @@ def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) ->
     a trained handmocap DetNet with folded BatchNorms, its weights do not fit the model it names, or the rebuilt
     net's read-out on the sample clip's hand crops differs from onnxruntime's on the file by more than 1e-4.
     """
-    model_file = onnx.load(str(path))
+    raw = path.read_bytes()
+    model_file = onnx.load_from_string(raw)
     metadata = {prop.key: prop.value for prop in model_file.metadata_props}
     training_config = json.loads(metadata.get("training_config", "{}"))
     if metadata.get("handmocap.model") != "detnet" or not {"model", "step"} <= training_config.keys():
@@ -67,7 +68,7 @@ def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) ->
     _check_parity(detnet, path)
     data = flat_lineage(json.loads(metadata.get("training_data", "{}")))
     commit = metadata.get("training_commit", "unknown")
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+    digest = hashlib.sha256(raw).hexdigest()[:12]
     return {
         "task": "detnet",
         "model_config": training_config["model"],
