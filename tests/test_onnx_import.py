@@ -47,7 +47,7 @@ def test_the_shipped_detnet_rebuilt_from_onnx_computes_what_the_file_does():
     assert readout_parity(expected, rebuilt_outputs(checkpoint, crops, training_mode=True)) <= 1e-4
 
 
-def test_a_rebuilt_detnets_batchnorm_takes_its_convolutions_statistics_on_the_calibration_crops():
+def test_a_rebuilt_detnets_stem_has_its_initial_norm_and_batchnorm_its_statistics_on_the_calibration_crops():
     crops = sample_hand_crops()
     rebuilt = detnet_checkpoint_from_onnx(asset_path(DETNET_MODEL), crops)["model"]
     stem = DetNet(DetNetConfig(variant="lite")).trunk.stem[0][0]
@@ -55,12 +55,17 @@ def test_a_rebuilt_detnets_batchnorm_takes_its_convolutions_statistics_on_the_ca
     stem_output = torch.nn.functional.conv2d(
         (crops / 255.0 - 0.5).permute(0, 3, 1, 2), folded_weight, stride=stem.stride, padding=stem.padding
     )
+    # Xavier-uniform: 27 entries a channel (3 × 3 × 3), each of variance 2 / (27 + 24 · 9).
+    initial_norm = (27 * 2 / (27 + 24 * 9)) ** 0.5
+    scale = initial_norm / folded_weight.flatten(1).norm(dim=1)
 
-    expected_mean = stem_output.mean(dim=(0, 2, 3))
-    expected_variance = stem_output.var(dim=(0, 2, 3), unbiased=False)
-    assert torch.allclose(rebuilt["trunk.stem.0.1.running_mean"], expected_mean, atol=1e-5)
-    assert torch.allclose(rebuilt["trunk.stem.0.1.running_var"], expected_variance, rtol=1e-4, atol=1e-6)
-    assert torch.allclose(rebuilt["trunk.stem.0.1.weight"], torch.sqrt(expected_variance + 1e-5), rtol=1e-4)
+    weight = rebuilt["trunk.stem.0.0.weight"]
+    assert torch.allclose(weight.flatten(1).norm(dim=1), torch.full((24,), initial_norm), rtol=1e-5)
+    assert torch.allclose(weight, scale[:, None, None, None] * folded_weight, rtol=1e-5, atol=1e-7)
+    mean, variance = stem_output.mean(dim=(0, 2, 3)), stem_output.var(dim=(0, 2, 3), unbiased=False)
+    assert torch.allclose(rebuilt["trunk.stem.0.1.running_mean"], scale * mean, rtol=1e-4, atol=1e-6)
+    assert torch.allclose(rebuilt["trunk.stem.0.1.running_var"], scale**2 * variance, rtol=1e-4, atol=1e-7)
+    assert torch.allclose(rebuilt["trunk.stem.0.1.weight"], torch.sqrt(variance + 1e-5 / scale**2), rtol=1e-4)
 
 
 def test_a_fine_tune_from_the_shipped_onnx_continues_its_batches_and_lineage(tmp_path):

@@ -5,12 +5,18 @@ The export folds every BatchNorm into the convolution before it: the file holds 
 ``b' = β − μ·γ/√(σ² + ε)`` per output channel, not ``W, γ, β, μ, σ²``. In evaluation the unfolded layer
 must compute ``W'·x + b'``; in training BatchNorm normalises each channel by its batch statistics, so the
 unfolded layer should also hand the next layer what it did before. Both hold when, for each channel with
-``y = W'·x`` over calibration crops of mean ``m`` and variance ``v``::
+``y = W'·x`` over calibration crops of mean ``m`` and variance ``v``, and any scale ``s > 0``::
 
-    W = W',  running mean = m,  running variance = v,  γ = √(v + ε),  β = b' + m
+    W = s·W',  running mean = s·m,  running variance = s²·v,  γ = √(v + ε/s²),  β = b' + m
 
-(evaluation: ``γ·(y − m)/√(v + ε) + β = y + b'`` exactly; training: the same while the batch's statistics
-are the calibration's). The optimiser's moments are not in the file: a run started from it warms up afresh.
+(evaluation: ``γ·(s·y − s·m)/√(s²·v + ε) + β = y + b'`` exactly; training: the same while the batch's
+statistics are the calibration's). ``γ`` comes out near the trained one, but the trained ``W``'s scale is lost
+with ``σ²``, and BatchNorm makes the function blind to it while Adam's steps are not: each moves a weight by
+about the learning rate, so a weight far smaller than at initialisation turns a fine-tune's learning rate into a
+much larger relative step. ``s`` gives each channel of ``W`` the norm it had on average at initialisation
+(Xavier-uniform, ``DetNet._initialise``). In the shipped file, ``W'``'s channels have 0.32 to 72 times that norm
+(5th to 95th percentile; the smallest, 0.1–0.3, in the heads).
+The optimiser's moments are not in the file either: a run started from it warms up afresh.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -161,10 +168,22 @@ def _calibrate(detnet: DetNet, pairs: list[tuple[nn.Conv2d, nn.BatchNorm2d]], ca
     with torch.no_grad():
         for conv, batchnorm in pairs:
             mean, variance = statistics[conv]
-            batchnorm.running_mean.copy_(mean)
-            batchnorm.running_var.copy_(variance)
-            batchnorm.weight.copy_(torch.sqrt(variance + batchnorm.eps))
+            scale = _initial_norm(conv.weight) / conv.weight.flatten(1).norm(dim=1).clamp_min(1e-12)
+            conv.weight.mul_(scale[:, None, None, None])
+            batchnorm.running_mean.copy_(scale * mean)
+            batchnorm.running_var.copy_(scale.square() * variance)
+            batchnorm.weight.copy_(torch.sqrt(variance + batchnorm.eps / scale.square()))
             batchnorm.bias.add_(mean)
+
+
+def _initial_norm(weight: torch.Tensor) -> float:
+    """The expected norm of one output channel of ``weight`` (out, in/groups, kh, kw) under Xavier-uniform init.
+
+    Each entry has variance ``2/(fan_in + fan_out)``, ``fan_in = in/groups·kh·kw`` entries per channel.
+    """
+    fan_in = weight[0].numel()
+    fan_out = weight.shape[0] * weight[0, 0].numel()
+    return math.sqrt(2.0 * fan_in / (fan_in + fan_out))
 
 
 def _check_parity(detnet: DetNet, path: Path) -> None:
