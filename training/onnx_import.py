@@ -151,7 +151,8 @@ def _batchnorm_after_conv(model: nn.Module) -> dict[nn.Conv2d, nn.BatchNorm2d]:
 
 
 def _calibrate(detnet: DetNet, pairs: list[tuple[nn.Conv2d, nn.BatchNorm2d]], calibration_images: torch.Tensor) -> None:
-    """Give each BatchNorm its convolution's statistics over ``calibration_images`` (module docstring)."""
+    """Scale each convolution channel to its initial norm and give its BatchNorm the scaled channel's statistics
+    over ``calibration_images`` (module docstring)."""
     statistics: dict[nn.Module, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def record(conv: nn.Module, _inputs: tuple[torch.Tensor, ...], output: torch.Tensor) -> None:
