@@ -34,6 +34,7 @@ from .core.filters import DEFAULT_SMOOTH
 from .core.hand_model import HandModel, default_hand_model
 from .core.kinematics import bone_vectors, reference_length
 from .core.skeleton import BONES, JOINT_NAMES, PARENTS
+from .inference.crop_views import CROP_VIEW_COUNTS
 from .inference.model_file import read_model_file
 
 if TYPE_CHECKING:
@@ -109,6 +110,13 @@ def _add_capture_options(parser: argparse.ArgumentParser) -> None:
     )
     smooth.add_argument("--no-smooth", action="store_true", help="no temporal filtering")
     parser.add_argument("--focal", type=float, help="focal length in pixels (default: a 60° field of view)")
+    parser.add_argument(
+        "--crop-views",
+        type=int,
+        choices=CROP_VIEW_COUNTS,
+        default=CROP_VIEW_COUNTS[-1],
+        help="DetNet views of each crop, the crop and turned, zoomed copies of it (default %(default)s; 1 is fastest)",
+    )
     parser.add_argument("--threads", type=int, default=0, help="onnxruntime threads (default: one per core)")
     parser.add_argument("--provider", choices=("cpu", "cuda"), default="cpu", help="onnxruntime provider")
     parser.add_argument("--detnet", type=Path, help="a DetNet .onnx instead of the bundled one")
@@ -182,6 +190,7 @@ def _capture_settings(
         fps=args.fps,
         smooth=0.0 if args.no_smooth else args.smooth,
         focal=args.focal,
+        crop_views=args.crop_views,
         threads=args.threads,
         provider=args.provider,
         detnet=args.detnet,

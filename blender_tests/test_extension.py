@@ -165,7 +165,7 @@ def test_build_rig_makes_an_unanimated_rig_of_the_chosen_hand(registered):
 
 def test_capture_builds_and_animates_a_new_rig_and_keeps_the_users_keys(registered, clip):
     settings = registered
-    settings.filepath, settings.hand = str(clip), "LEFT"
+    settings.filepath, settings.hand, settings.crop_views = str(clip), "LEFT", "3"
     cube = user_animation()
     cube_keys = fcurve_keys(cube.animation_data.action)
 

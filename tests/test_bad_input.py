@@ -12,6 +12,7 @@ from addon import cli
 from addon.core.assets import asset_path
 from addon.core.capture_result import CaptureResult
 from addon.inference.frame_source import MAX_PIXELS
+from addon.inference.pipeline import CaptureSettings, CaptureSettingsError
 from tests.media import synthetic_frames, write_image_folder, write_video
 
 
@@ -116,6 +117,13 @@ def test_a_model_that_breaks_its_contract(tmp_path, caplog):
 def test_settings_out_of_range(tmp_path, caplog, options, fragment):
     folder = write_image_folder(tmp_path / "shots", synthetic_frames(2, size=(64, 48)))
     assert_refused(run_cli(tmp_path, caplog, folder, *options), fragment)
+
+
+def test_a_crop_view_count_without_symmetric_turns_is_refused(tmp_path):
+    with pytest.raises(CaptureSettingsError, match="crop_views is 2; expected one of 1, 3, 5"):
+        CaptureSettings(input=tmp_path, crop_views=2)
+    with pytest.raises(SystemExit):  # argparse: "invalid choice: 4"
+        cli.main(["capture", str(tmp_path), "-o", str(tmp_path / "out.npz"), "--crop-views", "4"])
 
 
 def test_unsupported_outputs_and_missing_folders_are_refused(tmp_path, caplog):

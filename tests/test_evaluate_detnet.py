@@ -225,6 +225,13 @@ def test_evaluation_on_rendered_data_uses_the_test_backgrounds_and_is_determinis
     for group in ("hand", "background"):
         assert 0.0 < confidence[group]["p5"] <= confidence[group]["p50"] <= confidence[group]["p95"] < 1.0
     assert "crops without a hand" in (tmp_path / "first" / "metrics.md").read_text()
+    assert first["settings"]["crop_views"] == [[0.0, 1.0]]
+
+    evaluate_detnet.main([*argv, "--seed", "2", "--crop-views", "3", "--out", str(tmp_path / "views")])
+    views = json.loads((tmp_path / "views" / "metrics.json").read_text())
+    assert views["settings"]["crop_views"] == [[0.0, 1.0], [10.0, 1.1], [-10.0, 1.1]]
+    assert views["metrics"]["confidence"] == first["metrics"]["confidence"]  # the crop's own, as the tracker's
+    assert views["metrics"]["2d"] != first["metrics"]["2d"]
 
 
 def test_confidence_separation_is_the_chance_a_hand_crop_is_the_more_confident():

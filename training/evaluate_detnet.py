@@ -1,12 +1,15 @@
 """Evaluate a DetNet ONNX model on held-out hand crops: 2D PCK, 3D PCK curve, AUC, mean errors, confidence.
 
     .venv/bin/python -m training.evaluate_detnet --onnx assets/models/detnet.onnx \\
-        --data-dir renders/test --backgrounds backgrounds [--samples 2000] [--seed 0] [--out evaluation/detnet]
+        --data-dir renders/test --backgrounds backgrounds [--samples 2000] [--seed 0] [--crop-views 5] \\
+        [--out evaluation/detnet]
 
 Instead of ``--data-dir`` (rendered shards, composited over the held-out ``TEST_BACKGROUNDS`` of
 ``--backgrounds``), ``--freihand ROOT`` or ``--rhd ROOT`` evaluates on a research dataset the user has
 (``training.hand_datasets``; ``--split evaluation`` by default). The model runs through the product's
-``DetNetRunner``, so the shipped graph and its contract checks are what is measured.
+``DetNetRunner``, so the shipped graph and its contract checks are what is measured. ``--crop-views N`` measures
+what a capture with ``N`` views reads instead (``addon.inference.crop_views``: the median over the crop and its
+turned, zoomed copies; the confidence stays the crop's own); the default, 1, is the model alone.
 
 Each sample is the evaluation crop: the square 1.3 × the box of its ground-truth 2D joints, 128 × 128. With
 ``--samples N`` a seeded choice of ``N`` samples is evaluated (all of them by default); sample ``i`` draws its
@@ -51,6 +54,7 @@ from matplotlib.figure import Figure
 
 from addon.core.errors import HandMocapError
 from addon.core.skeleton import JOINT_NAMES, ROOT_JOINT
+from addon.inference.crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, detect_views
 from addon.inference.runners import Detections, DetNetRunner
 
 from .backgrounds import TEST_BACKGROUNDS, BackgroundPool
@@ -304,7 +308,8 @@ def markdown_report(report: dict[str, Any]) -> str:
     summary = (
         f"DetNet `{Path(settings['onnx']).name}` (sha256 `{settings['onnx_sha256'][:12]}…`) on {source['dataset']} "
         f"({', '.join(source['paths'])}): {settings['samples']} of {settings['dataset_size']} samples, seed "
-        f"{settings['seed']}. 2D on 128 px crops of {settings['box_margin']:g}× the joint box; 3D root-relative "
+        f"{settings['seed']}, {len(settings['crop_views'])} crop views. 2D on 128 px crops of "
+        f"{settings['box_margin']:g}× the joint box; 3D root-relative "
         "(middle MCP), in mm by the true wrist → middle-MCP length."
     )
     tables = (headline_table(report["metrics"]), per_joint_table(report["metrics"]))
@@ -376,16 +381,28 @@ def open_dataset(args: argparse.Namespace) -> tuple[HandSamples, dict[str, Any]]
 
 
 def evaluate(
-    onnx: Path, dataset: HandSamples, description: dict[str, Any], samples: int | None, seed: int, provider: str = "cpu"
+    onnx: Path,
+    dataset: HandSamples,
+    description: dict[str, Any],
+    samples: int | None,
+    seed: int,
+    provider: str = "cpu",
+    crop_views: int = 1,
 ) -> dict[str, Any]:
-    """``{"settings": …, "metrics": …}`` of the model at ``onnx`` on ``dataset`` (see the module docstring)."""
+    """``{"settings": …, "metrics": …}`` of the model at ``onnx`` on ``dataset`` (see the module docstring), read
+    through the first ``crop_views`` of ``CROP_VIEWS``."""
     runner = DetNetRunner(onnx, provider=provider)
+    views = CROP_VIEWS[:crop_views]
+
+    def detect(crops: np.ndarray) -> Detections:
+        return detect_views(runner, crops, views)
+
     indices = sample_indices(len(dataset), samples, seed)
-    log.info("evaluating %s on %d of %d samples", onnx, len(indices), len(dataset))
-    labels = predict(runner, dataset, indices, seed)
+    log.info("evaluating %s on %d of %d samples, %d crop views", onnx, len(indices), len(dataset), crop_views)
+    labels = predict(detect, dataset, indices, seed)
     metrics = compute_metrics(labels)
     if isinstance(dataset, RenderedHandDataset):
-        without_hand = background_confidence(runner, dataset, len(indices), seed)
+        without_hand = background_confidence(detect, dataset, len(indices), seed)
         metrics["confidence"] = confidence_metrics(labels["confidence_predicted"], without_hand)
     metadata = runner.session.get_modelmeta().custom_metadata_map
     settings = {
@@ -396,6 +413,7 @@ def evaluate(
         "samples": len(indices),
         "dataset_size": len(dataset),
         "seed": seed,
+        "crop_views": [[view.angle_degrees, view.zoom] for view in views],
         "crop_px": CROP_SIZE,
         "box_margin": BOX_MARGIN,
         "pck_2d_fractions": list(PCK_2D_FRACTIONS),
@@ -419,6 +437,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--samples", type=int, help="evaluate a seeded choice of this many samples (default: all)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--provider", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument(
+        "--crop-views", type=int, choices=CROP_VIEW_COUNTS, default=1, help="views of each crop, as a capture's"
+    )
     parser.add_argument("--out", type=Path, help="write metrics.json, pck_3d.png and metrics.md here")
     args = parser.parse_args(argv)
     if args.data_dir is not None and args.backgrounds is None:
@@ -434,14 +455,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     try:
         # The rendered set and the backgrounds report missing or unreadable files as OSError / ValueError.
         dataset, description = open_dataset(args)
-        report = evaluate(args.onnx, dataset, description, args.samples, args.seed, args.provider)
+        report = evaluate(args.onnx, dataset, description, args.samples, args.seed, args.provider, args.crop_views)
     except (HandMocapError, OSError, ValueError) as error:
         raise SystemExit(f"error: {error}") from None
     if args.out is not None:
         write_report(report, args.out)
         log.info("wrote %s", args.out)
     settings = report["settings"]
-    print(f"{settings['data']['dataset']}: {settings['samples']} samples (seed {settings['seed']})")
+    views = len(settings["crop_views"])
+    print(f"{settings['data']['dataset']}: {settings['samples']} samples (seed {settings['seed']}), {views} crop views")
     print(headline_table(report["metrics"]))
     if "confidence" in report["metrics"]:
         print(confidence_line(report["metrics"]["confidence"]))

@@ -40,7 +40,7 @@ class BenchResult:
         lines = [
             f"handmocap bench: {self.input}",
             f"  {self.frames} frames, {width} x {height}, crop {settings.crop}, hand {settings.hand}, "
-            f"provider {settings.provider}, threads {settings.threads or 'default'}",
+            f"provider {settings.provider}, threads {settings.threads or 'default'}, crop views {settings.crop_views}",
             f"  {'stage':<11}{'total s':>9}{'ms/frame':>10}{'share':>8}",
         ]
         for stage, seconds in self.times.seconds.items():
@@ -56,7 +56,7 @@ class BenchResult:
         )
         lines.append(
             f"  DetNet ran on {self.times.detnet_crops} crops ({self.times.detnet_crops / self.frames:.2f} per frame, "
-            f"{self.times.searches} searches)"
+            f"{self.times.searches} searches), {settings.crop_views} views each"
         )
         return "\n".join(lines)
 

@@ -11,19 +11,25 @@ holding the pose of the previous readable frame (the next one, at the start).
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
 from ..core.errors import HandMocapError
 from ..core.skeleton import NUM_JOINTS
+from .crop_views import CROP_VIEWS, CropView, detect_views
 from .frame_source import Frame, FrameSource
 from .report import CaptureCancelledError, Progress, Report, ShouldCancel
-from .runners import DetNetRunner
+from .runners import Detections, DetNetRunner
 from .timing import StageTimes
 from .tracker import CROP_SIZE, CropBox, HandTracker, TrackerSettings
 
 log = logging.getLogger(__name__)
+
+Detect = Callable[[np.ndarray], Detections]
+"""DetNet over ``(n, 128, 128, 3)`` uint8 crops: the runner itself or its ``crop_views.detect_views``."""
 
 
 @dataclass(frozen=True)
@@ -66,7 +72,7 @@ class _View:
         return float(np.mean(self.confidence)) if self.confidence else 0.0
 
 
-def _detect(view: _View, images: list[np.ndarray], indices: list[int], detnet: DetNetRunner, times: StageTimes) -> None:
+def _detect(view: _View, images: list[np.ndarray], indices: list[int], detnet: Detect, times: StageTimes) -> None:
     """Run DetNet for a batch of frames in one view and record the joints in the true image and camera frame.
 
     With a tracker, the batch is one frame (the next box depends on it) and is cropped with the tracker's box or,
@@ -100,7 +106,7 @@ def _detect(view: _View, images: list[np.ndarray], indices: list[int], detnet: D
 
 
 def _run_detnet(
-    detnet: DetNetRunner, crops: np.ndarray, mirror: bool, times: StageTimes
+    detnet: Detect, crops: np.ndarray, mirror: bool, times: StageTimes
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """DetNet on ``(n, 128, 128, 3)`` uint8 RGB crops of the true image → uv ``(n, 21, 2)`` crop pixels, xyz
     ``(n, 21, 3)`` normalised camera axes, confidence ``(n, 21)``; a left hand's crops (``mirror``) go in mirrored
@@ -118,7 +124,7 @@ def _run_detnet(
 
 
 def _search(
-    tracker: HandTracker, image: np.ndarray, mirror: bool, detnet: DetNetRunner, times: StageTimes
+    tracker: HandTracker, image: np.ndarray, mirror: bool, detnet: Detect, times: StageTimes
 ) -> tuple[list[CropBox], np.ndarray, np.ndarray, np.ndarray]:
     """The tracker's search of one ``(H, W, 3)`` frame: its ``search_stages`` in turn, each stage's boxes and its
     ``search_refinements`` most confident answers cropped again around the joints found in them
@@ -169,6 +175,7 @@ def detect_sequence(
     progress: Progress,
     should_cancel: ShouldCancel,
     times: StageTimes,
+    crop_views: tuple[CropView, ...] = CROP_VIEWS,
 ) -> SequenceDetections:
     """Every selected frame of ``source`` through DetNet (module docstring).
 
@@ -178,12 +185,14 @@ def detect_sequence(
         start: the first frame's box for the tracker (``None``: search).
         batch_size: frames per DetNet call with ``crop="full"``.
         auto_hand_frames: readable frames both views run on with ``hand="auto"``.
+        crop_views: the test-time views of each crop (``crop_views.CROP_VIEWS[:1]``: the crop alone).
 
     Raises:
         CaptureCancelledError: ``should_cancel()`` returned ``True`` (checked before each frame).
         HandMocapError: no selected frame could be read.
     """
     hands = ("right", "left") if hand == "auto" else (hand,)
+    detect = partial(detect_views, detnet, views=crop_views)
 
     def tracker() -> HandTracker | None:
         return HandTracker(source.image_size, tracker_settings, start) if crop == "track" else None
@@ -200,7 +209,7 @@ def detect_sequence(
         if not pending:
             return
         for view in views:
-            _detect(view, [f.image for f in pending], [f.index for f in pending], detnet, times)
+            _detect(view, [f.image for f in pending], [f.index for f in pending], detect, times)
         pending.clear()
         if len(views) > 1 and len(views[0].index) >= auto_hand_frames:
             views = [_decide_hand(views, report)]

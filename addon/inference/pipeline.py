@@ -30,6 +30,7 @@ from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel, default_hand_model
 from ..core.shape_fit import fit_shape_to_sequence
+from .crop_views import CROP_VIEW_COUNTS, CROP_VIEWS
 from .detection import detect_sequence
 from .frame_source import FrameRange, open_frame_source
 from .overlay import CODECS, write_overlay
@@ -73,6 +74,8 @@ class CaptureSettings:
         tracker: how the crop follows the hand.
         auto_hand_frames: readable frames both views are run on when ``hand="auto"``.
         batch_size: frames per DetNet call with ``crop="full"``.
+        crop_views: DetNet views of each crop, 1, 3 or 5 (``crop_views.CROP_VIEWS``: the crop, then turned and
+            zoomed copies, combined by the median; each view costs one more DetNet run).
     """
 
     input: Path
@@ -93,6 +96,7 @@ class CaptureSettings:
     tracker: TrackerSettings = field(default_factory=TrackerSettings)
     auto_hand_frames: int = 10
     batch_size: int = 8
+    crop_views: int = 5
 
     def __post_init__(self) -> None:
         if self.hand not in HAND_CHOICES:
@@ -107,6 +111,9 @@ class CaptureSettings:
             raise CaptureSettingsError(f"focal is {self.focal}; expected a length in pixels > 0")
         if self.threads < 0 or self.batch_size < 1 or self.auto_hand_frames < 1:
             raise CaptureSettingsError("threads must be ≥ 0, batch_size and auto_hand_frames ≥ 1")
+        if self.crop_views not in CROP_VIEW_COUNTS:
+            counts = ", ".join(map(str, CROP_VIEW_COUNTS))
+            raise CaptureSettingsError(f"crop_views is {self.crop_views}; expected one of {counts}")
         if self.output is not None:
             if Path(self.output).suffix.lower() not in (".npz", *BLENDER_FORMATS):
                 raise CaptureSettingsError(f"{self.output}: results are written as .npz, .blend, .fbx or .bvh")
@@ -187,6 +194,7 @@ def run_capture(
         progress=progress,
         should_cancel=should_cancel,
         times=times,
+        crop_views=CROP_VIEWS[: settings.crop_views],
     )
     frame_index, uv, xyz, confidence = found.frame_index, found.uv, found.xyz, found.confidence
     mirrored = found.hand == "left"

@@ -122,6 +122,7 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
                 frame_range=settings.frame_range(),
                 fps=settings.source_fps(scene),
                 smooth=settings.smooth,
+                crop_views=int(settings.crop_views),
                 threads=options.threads,
                 provider=options.provider,
                 detnet=options.detnet,

@@ -1,4 +1,5 @@
-"""The 3D viewport's sidebar tab "HandMocap": Capture (source, hand, frames, smoothing, target), Rig and Retarget."""
+"""The 3D viewport's sidebar tab "HandMocap": Capture (source, hand, smoothing, views, frames, target), Rig and
+Retarget."""
 
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ class VIEW3D_PT_handmocap_capture(_HandMocapPanel, bpy.types.Panel):  # noqa: N8
             layout.template_ID(settings, "clip", open="clip.open")
         layout.prop(settings, "hand", expand=True)
         layout.prop(settings, "smooth", slider=True)
+        layout.prop(settings, "crop_views", expand=True)
 
         frames = layout.column(align=True)
         frames.prop(settings, "frame_start", text="Source Frames Start")

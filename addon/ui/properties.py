@@ -25,6 +25,11 @@ HAND_ITEMS = (
 )
 PATH_OPTIONS = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0) else set()
 """Paths may be ``//``-relative to the .blend (``source_path`` resolves them); Blender 4.5 added the flag saying so."""
+CROP_VIEW_ITEMS = (
+    ("5", "5", "DetNet reads the crop and four turned, zoomed copies of it, combined by the median: most accurate"),
+    ("3", "3", "The crop and two turned, zoomed copies: about half the DetNet time of 5"),
+    ("1", "1", "The crop alone: fastest, least accurate"),
+)
 TARGET_ITEMS = (
     ("NEW", "New Rig", "Build a new hand rig at the captured shape and animate it"),
     ("EXISTING", "Existing Rig", "Add the capture as a new action on an existing hand armature"),
@@ -62,6 +67,7 @@ class HANDMOCAP_PG_settings(bpy.types.PropertyGroup):  # noqa: N801  (Blender's 
         max=1.0,
         subtype="FACTOR",
     )
+    crop_views: bpy.props.EnumProperty(name="Views", items=CROP_VIEW_ITEMS, default="5")
     target: bpy.props.EnumProperty(name="Target", items=TARGET_ITEMS, default="NEW")
     target_rig: bpy.props.PointerProperty(
         name="Rig", description="The armature that gets the new action", type=bpy.types.Object, poll=_is_armature
