@@ -129,6 +129,7 @@ def test_posdata_holds_predictions_and_the_labels_of_each_crop(posdata_file, unt
     assert metadata["data_dirs"] == [str(folder)] and metadata["dataset_size"] == sum(SHARD_SIZES)
     assert metadata["augment"] == "mild" and metadata["augment_config"]["rotation_probability"] == 0.0
     assert metadata["mean_error_mm"] > 0.0
+    assert metadata["crop_views"] == [[0.0, 1.0]]
 
 
 def test_crops_are_split_into_chunks_in_order(monkeypatch, untrained_detnet, backgrounds, renders, tmp_path):

@@ -46,6 +46,7 @@ import hashlib
 import json
 import logging
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -393,9 +394,7 @@ def evaluate(
     through the first ``crop_views`` of ``CROP_VIEWS``."""
     runner = DetNetRunner(onnx, provider=provider)
     views = CROP_VIEWS[:crop_views]
-
-    def detect(crops: np.ndarray) -> Detections:
-        return detect_views(runner, crops, views)
+    detect = partial(detect_views, runner, views=views)
 
     indices = sample_indices(len(dataset), samples, seed)
     log.info("evaluating %s on %d of %d samples, %d crop views", onnx, len(indices), len(dataset), crop_views)

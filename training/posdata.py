@@ -1,7 +1,8 @@
 """The paper's "3DPosData": DetNet's own predictions on the training renders, to fine-tune IKNet on DetNet's errors.
 
     .venv/bin/python -m training.posdata --onnx DETNET.onnx --data-dir RENDERS [--data-dir ...] \\
-        --backgrounds BGDIR --out posdata.npz [--limit N] [--seed S] [--augment mild|none] [--provider cpu|cuda]
+        --backgrounds BGDIR --out posdata.npz [--limit N] [--seed S] [--augment mild|none] [--crop-views 1|3|5] \\
+        [--provider cpu|cuda]
 
 Each rendered image (``training.render_data``) is cropped as ``RenderedHandDataset`` crops it, composited over the
 training backgrounds (``training.backgrounds.training_backgrounds``), and read by the DetNet ONNX model through the
@@ -9,8 +10,9 @@ product's ``DetNetRunner``. The crop is ``MILD_AUGMENT`` by default: the product
 of the *previous* frame's prediction, smoothed, so at run time the crop's centre and side are a few percent off the
 exact box and the footage is compressed and noisy; never turned in the image plane (the tracker does not turn its
 crop, and a turn would also turn the 3D labels and their rotations) and without drawn occluders. ``--augment none``
-gives the exact evaluation crop. Sample ``i`` draws its randomness from ``np.random.default_rng((seed, i))``; with
-``--limit N`` a seeded choice of ``N`` images is used (all by default).
+gives the exact evaluation crop. ``--crop-views N`` reads each crop as a capture with ``N`` views does
+(``addon.inference.crop_views``; the default, 1, is the model alone). Sample ``i`` draws its randomness from
+``np.random.default_rng((seed, i))``; with ``--limit N`` a seeded choice of ``N`` images is used (all by default).
 
 The ``.npz`` (written whole or not at all), ``N`` samples, float32 unless said:
 
@@ -34,8 +36,9 @@ import argparse
 import dataclasses
 import json
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +49,8 @@ from addon.core.atomic import replacing
 from addon.core.errors import HandMocapError
 from addon.core.hand_model import HandModel, default_hand_model
 from addon.core.skeleton import NUM_JOINTS
-from addon.inference.runners import DetNetRunner
+from addon.inference.crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, detect_views
+from addon.inference.runners import Detections, DetNetRunner
 
 from .backgrounds import training_backgrounds
 from .evaluate_detnet import errors_3d_mm, sample_indices, sha256
@@ -122,10 +126,15 @@ def image_labels(dataset: RenderedHandDataset, index: int) -> dict[str, np.ndarr
 
 
 def collect(
-    runner: DetNetRunner, dataset: RenderedHandDataset, indices: np.ndarray, seed: int, hand_model: HandModel
+    detect: Callable[[np.ndarray], Detections],
+    dataset: RenderedHandDataset,
+    indices: np.ndarray,
+    seed: int,
+    hand_model: HandModel,
 ) -> dict[str, np.ndarray]:
     """The arrays of the module docstring (float64 here) for the images ``indices``, and ``bone_m`` ``(N,)``; each
-    chunk's labels are checked (``check_consistent``) before DetNet reads its crops."""
+    chunk's labels are checked (``check_consistent``) before ``detect`` (a ``DetNetRunner``, or its
+    ``detect_views``) reads its crops."""
     if dataset.augment is not None and dataset.augment.rotation_probability > 0.0:
         raise ValueError("posdata needs crops that are never turned (the rotations would have to turn too)")
     folders = ", ".join(str(folder) for folder in dataset.data_dirs)
@@ -136,7 +145,7 @@ def collect(
         part = {name: np.stack([label[name] for label in labels]) for name in labels[0]}
         check_consistent(part, hand_model, f"{folders} (images {chunk[0]}…{chunk[-1]})")
         samples = [dataset.sample(index, np.random.default_rng((seed, index))) for index in chunk]
-        detections = runner(np.stack([sample["images"] for sample in samples]))
+        detections = detect(np.stack([sample["images"] for sample in samples]))
         parts.append(
             {
                 **part,
@@ -272,9 +281,14 @@ def make_posdata(args: argparse.Namespace) -> dict[str, Any]:
     augment = AUGMENTS[args.augment]
     dataset = RenderedHandDataset(args.data_dir, training_backgrounds(args.backgrounds), augment=augment)
     runner = DetNetRunner(args.onnx, provider=args.provider, threads=args.threads)
+    views = CROP_VIEWS[: args.crop_views]
+    detect = partial(detect_views, runner, views=views)
+
     indices = sample_indices(len(dataset), args.limit, args.seed)
-    log.info("posdata: %s on %d of %d rendered images", args.onnx, len(indices), len(dataset))
-    arrays = collect(runner, dataset, indices, args.seed, hand_model)
+    log.info(
+        "posdata: %s on %d of %d rendered images, %d crop views", args.onnx, len(indices), len(dataset), len(views)
+    )
+    arrays = collect(detect, dataset, indices, args.seed, hand_model)
     error_mm = errors_3d_mm(arrays["xyz_pred"], arrays["xyz_true"], arrays["bone_m"])
     metadata = {
         "format": FORMAT,
@@ -286,6 +300,7 @@ def make_posdata(args: argparse.Namespace) -> dict[str, Any]:
         "backgrounds": str(args.backgrounds),
         "augment": args.augment,
         "augment_config": None if augment is None else dataclasses.asdict(augment),
+        "crop_views": [[view.angle_degrees, view.zoom] for view in views],
         "seed": args.seed,
         "limit": args.limit,
         "count": len(indices),
@@ -306,6 +321,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--limit", type=int, help="use a seeded choice of this many images (default: all)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--augment", choices=sorted(AUGMENTS), default="mild", help="crop changes (default mild)")
+    parser.add_argument(
+        "--crop-views", type=int, choices=CROP_VIEW_COUNTS, default=1, help="views of each crop, as a capture's"
+    )
     parser.add_argument("--provider", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--threads", type=int, default=0, help="onnxruntime threads (0: its choice)")
     args = parser.parse_args(argv)
