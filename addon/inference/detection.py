@@ -1,8 +1,10 @@
 """Every frame of a sequence through DetNet: crops, the tracker, left-hand mirroring and the ``auto`` hand choice.
 
 Per frame the crop is the tracked square box (``crop="track"``) or the whole frame (``crop="full"``, several
-frames per DetNet call). A left hand's crop is mirrored before DetNet and the answer mirrored back (crop
-u → 127 − u, x → −x), so every value recorded here is in the true image and camera frame. With
+frames per DetNet call). DetNet reads every crop through ``crop_views`` (the crop and turned, zoomed copies of
+it, combined by the median; the confidence is the crop's own). A left hand's crop is mirrored before DetNet and
+the answer mirrored back (crop u → 127 − u, x → −x), so every value recorded here is in the true image and
+camera frame. With
 ``hand="auto"`` both views run on the first ``auto_hand_frames`` readable frames and the one DetNet is more
 confident in is kept. A frame the source could not read is reported and kept in time with zero confidence,
 holding the pose of the previous readable frame (the next one, at the start).

@@ -7,8 +7,8 @@ writes (``settings.output`` when it is ``.npz``, ``settings.overlay``) appear co
 
 Per sequence:
 
-1. frames stream from the source, are cropped and read by DetNet (``detection``: tracking, left-hand
-   mirroring, the ``auto`` hand choice; unreadable frames kept with zero confidence);
+1. frames stream from the source, are cropped and read by DetNet (``detection``: tracking, crop views,
+   left-hand mirroring, the ``auto`` hand choice; unreadable frames kept with zero confidence);
 2. the whole sequence's joints are then in memory (≈ 0.6 kB per frame; frames are not);
 3. β is fitted once from the bone-length ratios of the sequence (``shape_fit.fit_shape_to_sequence``);
 4. IKNet maps each frame's joints (in the right-hand view), with the rest joints at β, to global rotations
