@@ -12,6 +12,7 @@ import pytest
 from addon.core import kinematics
 from addon.core.hand_model import default_hand_model
 from addon.core.skeleton import NUM_JOINTS
+from addon.inference.crop_views import CROP_VIEWS, detect_views
 from addon.inference.runners import DetNetRunner
 from tests.test_render_dataset import write_shard
 from training import posdata
@@ -130,6 +131,21 @@ def test_posdata_holds_predictions_and_the_labels_of_each_crop(posdata_file, unt
     assert metadata["augment"] == "mild" and metadata["augment_config"]["rotation_probability"] == 0.0
     assert metadata["mean_error_mm"] > 0.0
     assert metadata["crop_views"] == [[0.0, 1.0]]
+
+
+def test_crop_views_read_the_crops_as_a_capture_does(posdata_file, untrained_detnet, backgrounds, renders, tmp_path):
+    out = tmp_path / "views.npz"
+    argv = ["--onnx", str(untrained_detnet), "--data-dir", str(renders[0]), "--backgrounds", str(backgrounds)]
+    posdata.main([*argv, "--out", str(out), "--limit", "4", "--seed", "1", "--crop-views", "3"])
+    with np.load(out) as views, np.load(posdata_file) as alone:
+        assert views["dataset_index"].tolist() == alone["dataset_index"].tolist()
+        np.testing.assert_array_equal(views["confidence"], alone["confidence"])  # the crop's own
+        indices, xyz_pred = views["dataset_index"], views["xyz_pred"]
+        assert json.loads(str(views["metadata"]))["crop_views"] == [[0.0, 1.0], [10.0, 1.1], [-10.0, 1.1]]
+    dataset = RenderedHandDataset([renders[0]], training_backgrounds(backgrounds), augment=posdata.MILD_AUGMENT)
+    crops = np.stack([dataset.sample(int(i), np.random.default_rng((1, int(i))))["images"] for i in indices])
+    expected = detect_views(DetNetRunner(untrained_detnet), crops, CROP_VIEWS[:3]).xyz
+    np.testing.assert_allclose(xyz_pred, expected, atol=1e-5)
 
 
 def test_crops_are_split_into_chunks_in_order(monkeypatch, untrained_detnet, backgrounds, renders, tmp_path):

@@ -8,8 +8,9 @@ turned back about the camera's z. The combined answer is the per-coordinate medi
 of xyz: one view that loses a joint moves it less than a mean would. Confidence is the first view's, the
 crop itself in ``CROP_VIEWS``, so the tracker's thresholds keep the meaning they were set with.
 
-``CROP_VIEWS`` (the crop, then ±10° and ±20° turns zoomed 1.1×) was chosen on 768 renders of a validation seed (7)
-and measured on the held-out seed (1): see the model card's "Test-time views".
+``CROP_VIEWS`` (the crop, then ±10° and ±20° turns zoomed 1.1×): the median and the reflected corners were picked
+in a first look at turns alone on the held-out renders (seed 1), the zoom and the five views on 768 renders of a
+validation seed (7), and the choice was then measured once on seed 1: see the model card's "Test-time views".
 """
 
 from __future__ import annotations
@@ -85,7 +86,8 @@ def detect_views(
     """DetNet's combined answer over ``views`` of each of ``(N, 128, 128, 3)`` uint8 crops (module docstring).
 
     All ``N × len(views)`` copies go to ``detect`` in one call. Returns uv ``(N, 21, 2)`` crop pixels and xyz
-    ``(N, 21, 3)`` as float64, and the first view's ``(N, 21)`` confidence.
+    ``(N, 21, 3)`` as float64 (with the crop alone, ``detect``'s own answer), and the first view's ``(N, 21)``
+    confidence.
     """
     crops = np.asarray(crops)
     if len(crops) == 0 or (len(views) == 1 and views[0] == CropView(0.0)):

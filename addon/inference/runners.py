@@ -90,7 +90,7 @@ def open_session(
 
 @dataclass(frozen=True)
 class Detections:
-    """DetNet's read-out for ``N`` crops (float32 from the runner; ``crop_views.detect_views`` gives float64 uv, xyz).
+    """DetNet's read-out for ``N`` crops (float32 from the runner; float64 uv, xyz from several ``crop_views``).
 
     Attributes:
         uv: ``(N, 21, 2)`` crop pixels (u right, v down, pixel centres at integers, 0 … 127).

@@ -27,7 +27,7 @@ PATH_OPTIONS = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0) 
 """Paths may be ``//``-relative to the .blend (``source_path`` resolves them); Blender 4.5 added the flag saying so."""
 CROP_VIEW_ITEMS = (
     ("5", "5", "DetNet reads the crop and four turned, zoomed copies of it, combined by the median: most accurate"),
-    ("3", "3", "The crop and two turned, zoomed copies: three fifths of the DetNet time of 5"),
+    ("3", "3", "The crop and two turned, zoomed copies: about two thirds of the time of 5"),
     ("1", "1", "The crop alone: fastest, least accurate"),
 )
 TARGET_ITEMS = (
