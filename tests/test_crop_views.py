@@ -1,10 +1,14 @@
+from functools import partial
+
 import cv2
 import numpy as np
 import pytest
 
 from addon.core.skeleton import NUM_JOINTS
 from addon.inference.crop_views import CROP_CENTRE, CROP_VIEWS, CropView, detect_views
+from addon.inference.detection import _run_detnet
 from addon.inference.runners import Detections
+from addon.inference.timing import StageTimes
 
 TURNS = (CropView(0.0), CropView(10.0, 1.1), CropView(-20.0, 1.1), CropView(35.0, 0.9))
 
@@ -91,3 +95,13 @@ def test_one_view_is_the_crop_alone():
     direct = find_spot(crops)
     for key in ("uv", "xyz", "confidence"):
         np.testing.assert_array_equal(getattr(alone, key), getattr(direct, key))
+
+
+def test_a_left_hands_mirrored_crop_is_read_through_the_views_and_mirrored_back():
+    crops = np.stack([spot_crop(30.0, 70.0)])
+    detect = partial(detect_views, find_spot, views=CROP_VIEWS)
+    uv, xyz, _ = _run_detnet(detect, crops, True, StageTimes())
+    np.testing.assert_allclose(uv[0, 0], [30.0, 70.0], atol=0.3)
+    np.testing.assert_allclose(
+        xyz[0, 0], [(30.0 - CROP_CENTRE) / SPOT_RADIUS, (70.0 - CROP_CENTRE) / SPOT_RADIUS, 1.0], atol=0.3
+    )
