@@ -34,7 +34,7 @@ from .core.filters import DEFAULT_SMOOTH
 from .core.hand_model import HandModel, default_hand_model
 from .core.kinematics import bone_vectors, reference_length
 from .core.skeleton import BONES, JOINT_NAMES, PARENTS
-from .inference.crop_views import CROP_VIEW_COUNTS
+from .inference.crop_views import CROP_VIEW_COUNTS, DEFAULT_CROP_VIEWS
 from .inference.model_file import read_model_file
 
 if TYPE_CHECKING:
@@ -114,7 +114,7 @@ def _add_capture_options(parser: argparse.ArgumentParser) -> None:
         "--crop-views",
         type=int,
         choices=CROP_VIEW_COUNTS,
-        default=CROP_VIEW_COUNTS[-1],
+        default=DEFAULT_CROP_VIEWS,
         help="DetNet views of each crop, the crop and turned, zoomed copies of it (default %(default)s; 1 is fastest)",
     )
     parser.add_argument("--threads", type=int, default=0, help="onnxruntime threads (default: one per core)")

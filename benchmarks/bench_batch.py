@@ -22,7 +22,7 @@ from addon.batch.jobs import plan_jobs
 from addon.batch.runner import run_batch
 from addon.batch.worker import usable_cores
 from addon.core.assets import SAMPLE_CLIP, asset_path
-from addon.inference.crop_views import CROP_VIEW_COUNTS
+from addon.inference.crop_views import CROP_VIEW_COUNTS, DEFAULT_CROP_VIEWS
 from addon.inference.pipeline import CaptureSettings
 
 
@@ -31,7 +31,7 @@ def main() -> None:
     parser.add_argument("--clips", type=int, default=8)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--crop", choices=("track", "full"), default="track")
-    parser.add_argument("--crop-views", type=int, choices=CROP_VIEW_COUNTS, default=CROP_VIEW_COUNTS[-1])
+    parser.add_argument("--crop-views", type=int, choices=CROP_VIEW_COUNTS, default=DEFAULT_CROP_VIEWS)
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
 

@@ -79,6 +79,9 @@ CROP_VIEWS: tuple[CropView, ...] = (
 CROP_VIEW_COUNTS: tuple[int, ...] = (1, 3, 5)
 """The numbers of views a capture may use (symmetric turns)."""
 
+DEFAULT_CROP_VIEWS = 5
+"""A capture's views unless it asks for others: all of ``CROP_VIEWS``."""
+
 
 def detect_views(
     detect: Callable[[np.ndarray], Detections], crops: np.ndarray, views: tuple[CropView, ...] = CROP_VIEWS

@@ -30,7 +30,7 @@ from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel, default_hand_model
 from ..core.shape_fit import fit_shape_to_sequence
-from .crop_views import CROP_VIEW_COUNTS, CROP_VIEWS
+from .crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, DEFAULT_CROP_VIEWS
 from .detection import detect_sequence
 from .frame_source import FrameRange, open_frame_source
 from .overlay import CODECS, write_overlay
@@ -96,7 +96,7 @@ class CaptureSettings:
     tracker: TrackerSettings = field(default_factory=TrackerSettings)
     auto_hand_frames: int = 10
     batch_size: int = 8
-    crop_views: int = 5
+    crop_views: int = DEFAULT_CROP_VIEWS
 
     def __post_init__(self) -> None:
         if self.hand not in HAND_CHOICES:

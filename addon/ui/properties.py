@@ -11,6 +11,7 @@ from pathlib import Path
 import bpy
 
 from ..core.filters import DEFAULT_SMOOTH
+from ..inference.crop_views import DEFAULT_CROP_VIEWS
 from ..inference.frame_source import FrameRange
 
 SOURCE_ITEMS = (
@@ -67,7 +68,7 @@ class HANDMOCAP_PG_settings(bpy.types.PropertyGroup):  # noqa: N801  (Blender's 
         max=1.0,
         subtype="FACTOR",
     )
-    crop_views: bpy.props.EnumProperty(name="Views", items=CROP_VIEW_ITEMS, default="5")
+    crop_views: bpy.props.EnumProperty(name="Views", items=CROP_VIEW_ITEMS, default=str(DEFAULT_CROP_VIEWS))
     target: bpy.props.EnumProperty(name="Target", items=TARGET_ITEMS, default="NEW")
     target_rig: bpy.props.PointerProperty(
         name="Rig", description="The armature that gets the new action", type=bpy.types.Object, poll=_is_armature
