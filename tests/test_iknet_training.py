@@ -18,6 +18,7 @@ from training.loop import LoopConfig, load_checkpoint, train
 from training.models.iknet import IKNet, IKNetConfig
 from training.run_dirs import outside_repository
 from training.train_iknet import IKNetTask
+from training.train_iknet import main as cli_train_iknet
 
 TINY = IKNetConfig(width=64, depth=2)
 TINY_PLAIN = IKNetConfig(width=64, depth=2, residual=False)
@@ -109,6 +110,47 @@ def test_a_run_from_another_runs_weights_draws_the_batches_after_its_sources(tmp
     train(resumed, tiny_loop(20), tmp_path / "tuned", progress=False)
     assert resumed.batches == straight.batches[25:30]
     assert load_checkpoint(tmp_path / "tuned" / "checkpoint.pt")["first_batch"] == 10
+
+
+def test_a_run_from_another_can_carry_its_optimiser_moments_under_its_own_schedule(tmp_path):
+    train(IKNetTask(TINY), tiny_loop(10), tmp_path / "source", progress=False)
+    source = load_checkpoint(tmp_path / "source" / "checkpoint.pt")
+    tuned_loop = dataclasses.replace(tiny_loop(5), learning_rate=2e-4, warmup_steps=2, weight_decay=0.0)
+    for run, carry in (("fresh", False), ("carried", True)):
+        init_from = tmp_path / "source" / "checkpoint.pt"
+        train(IKNetTask(TINY), tuned_loop, tmp_path / run, progress=False, init_from=init_from, carry_optimizer=carry)
+    fresh, carried = (load_checkpoint(tmp_path / run / "checkpoint.pt")["optimizer"] for run in ("fresh", "carried"))
+
+    steps = [float(state["step"]) for state in carried["state"].values()]
+    assert steps == [15.0] * len(source["optimizer"]["state"])  # Adam's bias correction goes on from the source's
+    assert {float(state["step"]) for state in fresh["state"].values()} == {5.0}
+    group = carried["param_groups"][0]
+    assert (group["initial_lr"], group["weight_decay"]) == (2e-4, 0.0)
+    assert group["lr"] == pytest.approx(2e-4 * 0.01)  # the end of this run's own cosine, not the source's
+    data = load_checkpoint(tmp_path / "carried" / "checkpoint.pt")["data"]
+    assert data["initialised_from"]["optimizer_carried"] is True
+    assert "optimizer_carried" not in load_checkpoint(tmp_path / "fresh" / "checkpoint.pt")["data"]["initialised_from"]
+
+
+def test_carrying_the_optimiser_needs_a_source_checkpoint_that_has_one(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        cli_train_iknet(["--run-dir", str(tmp_path / "run"), "--carry-optimizer", "--steps", "1"])
+    assert "--carry-optimizer needs --init-from a run's checkpoint.pt (got None)" in capsys.readouterr().err
+
+    train(IKNetTask(TINY), tiny_loop(5), tmp_path / "source", progress=False)
+    weights_only = tmp_path / "weights_only.pt"
+    checkpoint = load_checkpoint(tmp_path / "source" / "checkpoint.pt")
+    del checkpoint["optimizer"]
+    torch.save(checkpoint, weights_only)
+    with pytest.raises(ValueError, match=r"weights_only\.pt: holds no optimiser state to carry"):
+        train(
+            IKNetTask(TINY),
+            tiny_loop(5),
+            tmp_path / "run",
+            progress=False,
+            init_from=weights_only,
+            carry_optimizer=True,
+        )
 
 
 def test_run_folders_stay_outside_the_repository(tmp_path):

@@ -50,6 +50,23 @@ def test_a_chain_of_sources_becomes_a_list_of_ancestors_with_only_their_differen
     assert flat_lineage(first) == first
 
 
+def test_an_ancestor_whose_optimiser_state_was_carried_says_so_once_flat_and_stays_so():
+    first = {**SHARED, "images": 100}
+    final = {
+        **SHARED,
+        "images": 200,
+        "initialised_from": {"checkpoint": "run1/checkpoint.pt", "step": 50, "data": first, "optimizer_carried": True},
+    }
+
+    flat = flat_lineage(final)
+
+    assert flat["initialised_from"] == [
+        {"checkpoint": "run1/checkpoint.pt", "step": 50, "data_differences": {"images": 100}, "optimizer_carried": True}
+    ]
+    exported = {"checkpoint": "detnet.onnx", "step": 10, "data": flat}
+    assert flat_lineage({**final, "initialised_from": exported})["initialised_from"][1] == flat["initialised_from"][0]
+
+
 def test_ancestors_already_listed_by_an_exported_source_are_restated_against_the_final_data():
     exported = {
         **SHARED,

@@ -18,7 +18,8 @@ SOURCE_KEY = "initialised_from"
 def flat_lineage(data: Mapping[str, Any]) -> dict[str, Any]:
     """``data`` with its nested ``initialised_from`` chain replaced by a list of ancestors, newest first.
 
-    Each ancestor is ``{"checkpoint": path, "step": steps it ran, "data_differences": {field: its value}}``;
+    Each ancestor is ``{"checkpoint": path, "step": steps it ran, "data_differences": {field: its value}}``, with
+    ``"optimizer_carried": True`` when the run after it also took its optimiser state (``training.loop``);
     a description without a source comes back unchanged, and one already flat stays as it is. A source whose
     own description is already flat (a run started from an exported model, ``training.onnx_import``) has its
     listed ancestors appended, their differences restated against ``data``.
@@ -30,12 +31,12 @@ def flat_lineage(data: Mapping[str, Any]) -> dict[str, Any]:
     ancestors = []
     while isinstance(source, Mapping):
         fields = _fields(source["data"])
-        ancestors.append(_ancestor(source["checkpoint"], source["step"], fields, final))
+        ancestors.append(_ancestor(source, fields, final))
         source = source["data"].get(SOURCE_KEY)
     for listed in source or []:
         restored = {**fields, **listed["data_differences"]}
         listed_fields = {key: value for key, value in restored.items() if value is not None}
-        ancestors.append(_ancestor(listed["checkpoint"], listed["step"], listed_fields, final))
+        ancestors.append(_ancestor(listed, listed_fields, final))
     return {**final, SOURCE_KEY: ancestors}
 
 
@@ -43,8 +44,12 @@ def _fields(data: Mapping[str, Any]) -> dict[str, Any]:
     return {key: value for key, value in data.items() if key != SOURCE_KEY}
 
 
-def _ancestor(checkpoint: str, step: int, fields: Mapping[str, Any], final: Mapping[str, Any]) -> dict[str, Any]:
+def _ancestor(source: Mapping[str, Any], fields: Mapping[str, Any], final: Mapping[str, Any]) -> dict[str, Any]:
+    """The flat entry of ``source`` (a nested source or an already flat ancestor) with ``fields`` as its data."""
     differences = {
         key: fields.get(key) for key in sorted(final.keys() | fields.keys()) if fields.get(key) != final.get(key)
     }
-    return {"checkpoint": checkpoint, "step": step, "data_differences": differences}
+    ancestor = {"checkpoint": source["checkpoint"], "step": source["step"], "data_differences": differences}
+    if source.get("optimizer_carried"):
+        ancestor["optimizer_carried"] = True
+    return ancestor

@@ -10,7 +10,9 @@ Batches are drawn from ``np.random.default_rng((seed, first_batch + step))``, so
 the batches the uninterrupted one would have, without saving generator state. ``first_batch`` is 0 for a run
 from scratch; a run started from another's weights (``init_from``) begins where its source's batches ended
 (the source's ``first_batch`` plus its steps), so a fine-tune draws new batches instead of replaying the ones
-its source already learnt from.
+its source already learnt from. With ``carry_optimizer`` it also takes its source's AdamW moments, so that new
+data (which a resumed run cannot take: it keeps its checkpoint's description) does not cost a restart of the
+optimiser's statistics.
 """
 
 from __future__ import annotations
@@ -98,6 +100,7 @@ def train(
     progress: bool = True,
     init_from: Path | None = None,
     load_source: Callable[[Path], dict[str, Any]] | None = None,
+    carry_optimizer: bool = False,
 ) -> TrainingResult:
     """Train ``task`` to ``config.steps``, resuming from ``run_dir/checkpoint.pt`` when it exists.
 
@@ -106,6 +109,9 @@ def train(
     description and ignored once the run has its own. ``load_source`` reads it (default ``load_checkpoint``;
     any function returning a checkpoint's ``task``, ``model_config``, ``model``, ``step`` and ``data``, e.g.
     ``training.onnx_import`` for an exported model, whose ``name``, if any, is recorded instead of the path).
+    ``carry_optimizer`` also loads the source checkpoint's AdamW state (first and second moments, step counts)
+    under this run's learning rate, weight decay and schedule; a source without one (an exported model) is
+    refused, naming it.
     """
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
@@ -122,6 +128,9 @@ def train(
         first_batch = source.get("first_batch", 0) + source["step"]
         name = source.get("name", str(init_from))
         data = {**data, SOURCE_KEY: {"checkpoint": name, "step": source["step"], "data": source["data"]}}
+        if carry_optimizer:
+            _carry_optimizer(optimizer, source, config, init_from)
+            data[SOURCE_KEY]["optimizer_carried"] = True
         log.info(
             "initialising %s from %s (step %d); batches from %d on", task.name, init_from, source["step"], first_batch
         )
@@ -203,6 +212,19 @@ def _learning_rate_factor(step: int, config: LoopConfig) -> float:
         return (step + 1) / config.warmup_steps
     progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
     return 0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0)))
+
+
+def _carry_optimizer(optimizer: torch.optim.Optimizer, source: dict[str, Any], config: LoopConfig, path: Path) -> None:
+    """Load ``source``'s optimiser state into ``optimizer``, keeping ``config``'s hyperparameters and schedule."""
+    if "optimizer" not in source:
+        raise ValueError(f"{path}: holds no optimiser state to carry (an exported model?); start without it")
+    optimizer.load_state_dict(source["optimizer"])
+    for group in optimizer.param_groups:
+        group.update(
+            initial_lr=config.learning_rate,
+            lr=config.learning_rate * _learning_rate_factor(0, config),
+            weight_decay=config.weight_decay,
+        )
 
 
 def _check_resumable(checkpoint: dict[str, Any], task: TrainingTask, config: LoopConfig, path: Path) -> None:

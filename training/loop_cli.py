@@ -18,9 +18,15 @@ log = logging.getLogger(__name__)
 
 
 def add_loop_arguments(parser: argparse.ArgumentParser, defaults: LoopConfig) -> None:
-    """``--run-dir``, ``--init-from``, ``--threads``, ``--no-progress`` and one option per ``LoopConfig`` field."""
+    """``--run-dir``, ``--init-from``, ``--carry-optimizer``, ``--threads``, ``--no-progress`` and one option per
+    ``LoopConfig`` field."""
     parser.add_argument("--run-dir", type=Path, required=True, help="checkpoint folder, outside the repository")
     parser.add_argument("--init-from", type=Path, help="start a new run from this checkpoint's weights")
+    parser.add_argument(
+        "--carry-optimizer",
+        action="store_true",
+        help="with --init-from a run's checkpoint: take its AdamW moments too (new data without an optimiser restart)",
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     for field in dataclasses.fields(LoopConfig):
@@ -50,11 +56,19 @@ def train_from_arguments(
         parser.error(str(error))
     if args.init_from is not None and args.init_from.suffix == ".onnx" and load_source is None:
         parser.error(f"{args.init_from}: this trainer starts only from a run's checkpoint.pt, not an exported model")
+    if args.carry_optimizer and (args.init_from is None or args.init_from.suffix == ".onnx"):
+        parser.error(f"--carry-optimizer needs --init-from a run's checkpoint.pt (got {args.init_from})")
     if args.threads:
         torch.set_num_threads(args.threads)
     config = LoopConfig(**{field.name: getattr(args, field.name) for field in dataclasses.fields(LoopConfig)})
     result = train(
-        task, config, run_dir, progress=not args.no_progress, init_from=args.init_from, load_source=load_source
+        task,
+        config,
+        run_dir,
+        progress=not args.no_progress,
+        init_from=args.init_from,
+        load_source=load_source,
+        carry_optimizer=args.carry_optimizer,
     )
     log.info("done: step %d, %.0f s of training, final metrics %s", result.step, result.seconds, result.metrics)
     return result
