@@ -10,6 +10,7 @@ import torch
 
 from addon import cli
 from addon.core import kinematics, rotations
+from addon.core.assets import DETNET_MODEL, asset_path
 from addon.core.model_contract import IKNET_CONTRACT, ModelContractError, check_contract
 from training import loop
 from training.export import read_metadata
@@ -17,6 +18,7 @@ from training.export_model import export_iknet
 from training.loop import LoopConfig, load_checkpoint, train
 from training.models.iknet import IKNet, IKNetConfig
 from training.run_dirs import outside_repository
+from training.train_detnet import main as cli_train_detnet
 from training.train_iknet import IKNetTask
 from training.train_iknet import main as cli_train_iknet
 
@@ -116,8 +118,8 @@ def test_a_run_from_another_can_carry_its_optimiser_moments_under_its_own_schedu
     train(IKNetTask(TINY), tiny_loop(10), tmp_path / "source", progress=False)
     source = load_checkpoint(tmp_path / "source" / "checkpoint.pt")
     tuned_loop = dataclasses.replace(tiny_loop(5), learning_rate=2e-4, warmup_steps=2, weight_decay=0.0)
+    init_from = tmp_path / "source" / "checkpoint.pt"
     for run, carry in (("fresh", False), ("carried", True)):
-        init_from = tmp_path / "source" / "checkpoint.pt"
         train(IKNetTask(TINY), tuned_loop, tmp_path / run, progress=False, init_from=init_from, carry_optimizer=carry)
     fresh, carried = (load_checkpoint(tmp_path / run / "checkpoint.pt")["optimizer"] for run in ("fresh", "carried"))
 
@@ -126,16 +128,37 @@ def test_a_run_from_another_can_carry_its_optimiser_moments_under_its_own_schedu
     assert {float(state["step"]) for state in fresh["state"].values()} == {5.0}
     group = carried["param_groups"][0]
     assert (group["initial_lr"], group["weight_decay"]) == (2e-4, 0.0)
-    assert group["lr"] == pytest.approx(2e-4 * 0.01)  # the end of this run's own cosine, not the source's
+    assert group["lr"] == pytest.approx(2e-4 * 0.01)  # the end of this run's own cosine
     data = load_checkpoint(tmp_path / "carried" / "checkpoint.pt")["data"]
     assert data["initialised_from"]["optimizer_carried"] is True
     assert "optimizer_carried" not in load_checkpoint(tmp_path / "fresh" / "checkpoint.pt")["data"]["initialised_from"]
+
+
+def test_the_first_step_after_carrying_runs_at_this_runs_learning_rate(tmp_path):
+    train(IKNetTask(TINY), tiny_loop(10), tmp_path / "source", progress=False)  # ends at 1% of 3e-3
+    config = dataclasses.replace(tiny_loop(5), learning_rate=2e-4, weight_decay=0.0)
+    model = IKNet(TINY)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: loop._learning_rate_factor(step, config))
+    before = [{key: value for key, value in group.items() if key != "params"} for group in optimizer.param_groups]
+
+    loop._carry_optimizer(optimizer, load_checkpoint(tmp_path / "source" / "checkpoint.pt"), config, tmp_path)
+
+    assert [{key: value for key, value in group.items() if key != "params"} for group in optimizer.param_groups] == (
+        before
+    )
+    assert optimizer.param_groups[0]["lr"] == pytest.approx(2e-4 / 5)  # the first warm-up step's
+    assert {float(state["step"]) for state in optimizer.state.values()} == {10.0}
 
 
 def test_carrying_the_optimiser_needs_a_source_checkpoint_that_has_one(tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli_train_iknet(["--run-dir", str(tmp_path / "run"), "--carry-optimizer", "--steps", "1"])
     assert "--carry-optimizer needs --init-from a run's checkpoint.pt (got None)" in capsys.readouterr().err
+    shipped = asset_path(DETNET_MODEL)
+    with pytest.raises(SystemExit):
+        cli_train_detnet(["--run-dir", str(tmp_path / "run"), "--init-from", str(shipped), "--carry-optimizer"])
+    assert f"--carry-optimizer needs --init-from a run's checkpoint.pt (got {shipped})" in capsys.readouterr().err
 
     train(IKNetTask(TINY), tiny_loop(5), tmp_path / "source", progress=False)
     weights_only = tmp_path / "weights_only.pt"

@@ -113,6 +113,8 @@ def train(
     under this run's learning rate, weight decay and schedule; a source without one (an exported model) is
     refused, naming it.
     """
+    if carry_optimizer and init_from is None:
+        raise ValueError("carry_optimizer needs init_from, the checkpoint whose optimiser state it carries")
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     model = task.build_model()
@@ -215,16 +217,14 @@ def _learning_rate_factor(step: int, config: LoopConfig) -> float:
 
 
 def _carry_optimizer(optimizer: torch.optim.Optimizer, source: dict[str, Any], config: LoopConfig, path: Path) -> None:
-    """Load ``source``'s optimiser state into ``optimizer``, keeping ``config``'s hyperparameters and schedule."""
+    """Load ``source``'s optimiser state (moments, step counts) into ``optimizer``, keeping every hyperparameter
+    ``optimizer`` was built with (learning rate and schedule, weight decay, betas, eps)."""
     if "optimizer" not in source:
         raise ValueError(f"{path}: holds no optimiser state to carry (an exported model?); start without it")
+    own = [{key: value for key, value in group.items() if key != "params"} for group in optimizer.param_groups]
     optimizer.load_state_dict(source["optimizer"])
-    for group in optimizer.param_groups:
-        group.update(
-            initial_lr=config.learning_rate,
-            lr=config.learning_rate * _learning_rate_factor(0, config),
-            weight_decay=config.weight_decay,
-        )
+    for group, settings in zip(optimizer.param_groups, own, strict=True):
+        group.update(settings)
 
 
 def _check_resumable(checkpoint: dict[str, Any], task: TrainingTask, config: LoopConfig, path: Path) -> None:

@@ -18,8 +18,9 @@ log = logging.getLogger(__name__)
 
 
 def add_loop_arguments(parser: argparse.ArgumentParser, defaults: LoopConfig) -> None:
-    """``--run-dir``, ``--init-from``, ``--carry-optimizer``, ``--threads``, ``--no-progress`` and one option per
-    ``LoopConfig`` field."""
+    """``--run-dir``, ``--init-from``, ``--carry-optimizer``, ``--threads``, ``--no-progress``, and one option per
+    ``LoopConfig`` field.
+    """
     parser.add_argument("--run-dir", type=Path, required=True, help="checkpoint folder, outside the repository")
     parser.add_argument("--init-from", type=Path, help="start a new run from this checkpoint's weights")
     parser.add_argument(
