@@ -142,7 +142,7 @@ def test_the_first_step_after_carrying_runs_at_this_runs_learning_rate(tmp_path)
     torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: loop._learning_rate_factor(step, config))
     before = [{key: value for key, value in group.items() if key != "params"} for group in optimizer.param_groups]
 
-    loop._carry_optimizer(optimizer, load_checkpoint(tmp_path / "source" / "checkpoint.pt"), config, tmp_path)
+    loop._carry_optimizer(optimizer, load_checkpoint(tmp_path / "source" / "checkpoint.pt"), tmp_path)
 
     assert [{key: value for key, value in group.items() if key != "params"} for group in optimizer.param_groups] == (
         before

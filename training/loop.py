@@ -11,8 +11,8 @@ the batches the uninterrupted one would have, without saving generator state. ``
 from scratch; a run started from another's weights (``init_from``) begins where its source's batches ended
 (the source's ``first_batch`` plus its steps), so a fine-tune draws new batches instead of replaying the ones
 its source already learnt from. With ``carry_optimizer`` it also takes its source's AdamW moments, so that new
-data (which a resumed run cannot take: it keeps its checkpoint's description) does not cost a restart of the
-optimiser's statistics.
+data (which a resumed run would train on but record under its checkpoint's old description) does not cost a
+restart of the optimiser's statistics.
 """
 
 from __future__ import annotations
@@ -131,7 +131,7 @@ def train(
         name = source.get("name", str(init_from))
         data = {**data, SOURCE_KEY: {"checkpoint": name, "step": source["step"], "data": source["data"]}}
         if carry_optimizer:
-            _carry_optimizer(optimizer, source, config, init_from)
+            _carry_optimizer(optimizer, source, init_from)
             data[SOURCE_KEY]["optimizer_carried"] = True
         log.info(
             "initialising %s from %s (step %d); batches from %d on", task.name, init_from, source["step"], first_batch
@@ -216,7 +216,7 @@ def _learning_rate_factor(step: int, config: LoopConfig) -> float:
     return 0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0)))
 
 
-def _carry_optimizer(optimizer: torch.optim.Optimizer, source: dict[str, Any], config: LoopConfig, path: Path) -> None:
+def _carry_optimizer(optimizer: torch.optim.Optimizer, source: dict[str, Any], path: Path) -> None:
     """Load ``source``'s optimiser state (moments, step counts) into ``optimizer``, keeping every hyperparameter
     ``optimizer`` was built with (learning rate and schedule, weight decay, betas, eps)."""
     if "optimizer" not in source:
