@@ -134,19 +134,22 @@ def test_a_run_from_another_can_carry_its_optimiser_moments_under_its_own_schedu
     assert "optimizer_carried" not in load_checkpoint(tmp_path / "fresh" / "checkpoint.pt")["data"]["initialised_from"]
 
 
+def group_settings(optimizer):
+    """Every parameter group's hyperparameters (all but its parameters)."""
+    return [{key: value for key, value in group.items() if key != "params"} for group in optimizer.param_groups]
+
+
 def test_the_first_step_after_carrying_runs_at_this_runs_learning_rate(tmp_path):
     train(IKNetTask(TINY), tiny_loop(10), tmp_path / "source", progress=False)  # ends at 1% of 3e-3
     config = dataclasses.replace(tiny_loop(5), learning_rate=2e-4, weight_decay=0.0)
     model = IKNet(TINY)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: loop._learning_rate_factor(step, config))
-    before = [{key: value for key, value in group.items() if key != "params"} for group in optimizer.param_groups]
+    before = group_settings(optimizer)
 
     loop._carry_optimizer(optimizer, load_checkpoint(tmp_path / "source" / "checkpoint.pt"), tmp_path)
 
-    assert [{key: value for key, value in group.items() if key != "params"} for group in optimizer.param_groups] == (
-        before
-    )
+    assert group_settings(optimizer) == before
     assert optimizer.param_groups[0]["lr"] == pytest.approx(2e-4 / 5)  # the first warm-up step's
     assert {float(state["step"]) for state in optimizer.state.values()} == {10.0}
 
