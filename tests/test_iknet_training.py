@@ -179,6 +179,42 @@ def test_carrying_the_optimiser_needs_a_source_checkpoint_that_has_one(tmp_path,
         )
 
 
+def same_weights(one, other):
+    return all(torch.equal(one.state_dict()[name], other.state_dict()[name]) for name in one.state_dict())
+
+
+def test_loader_workers_build_the_same_batches_so_a_run_trains_the_same_weights(tmp_path):
+    alone, workers = (
+        train(IKNetTask(TINY), tiny_loop(12), tmp_path / run, progress=False, loader_workers=count)
+        for run, count in (("alone", 0), ("workers", 2))
+    )
+    assert same_weights(alone.model, workers.model)
+    assert read_losses(tmp_path / "workers") == read_losses(tmp_path / "alone")
+
+    resumed = {}
+    for count in (0, 1):  # the batches after the checkpoint's step, whoever builds them
+        train(IKNetTask(TINY), tiny_loop(6), tmp_path / f"resumed{count}", progress=False)
+        resumed[count] = train(
+            IKNetTask(TINY), tiny_loop(12), tmp_path / f"resumed{count}", progress=False, loader_workers=count
+        )
+    assert same_weights(resumed[0].model, resumed[1].model)
+    assert not same_weights(resumed[0].model, alone.model)  # a resume that stretches the schedule trains otherwise
+
+
+def test_a_device_this_machine_lacks_is_refused_before_the_run_starts(tmp_path, capsys):
+    missing = f"cuda:{torch.cuda.device_count()}"
+    with pytest.raises(ValueError, match=rf"device '{missing}': this machine has \d+ CUDA device\(s\)"):
+        train(IKNetTask(TINY), tiny_loop(1), tmp_path / "run", progress=False, device=missing)
+    assert not (tmp_path / "run").exists()
+    for device, problem in (("gpu", "not a torch device name"), ("meta", "training runs on 'cpu' or 'cuda[:N]'")):
+        with pytest.raises(SystemExit):
+            cli_train_iknet(["--run-dir", str(tmp_path / "run"), "--device", device, "--steps", "1"])
+        assert f"device '{device}': {problem}" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli_train_iknet(["--run-dir", str(tmp_path / "run"), "--loader-workers", "-1", "--steps", "1"])
+    assert "--loader-workers must be 0 or more (got -1)" in capsys.readouterr().err
+
+
 def test_run_folders_stay_outside_the_repository(tmp_path):
     assert outside_repository(tmp_path) == tmp_path.resolve()
     with pytest.raises(ValueError, match="inside the repository"):

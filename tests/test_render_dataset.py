@@ -366,6 +366,17 @@ def test_cli_trains_on_rendered_data(tmp_path, renders, backgrounds):
     assert data["dirs"][0]["path"] == str(renders)
 
 
+def test_loader_workers_train_on_rendered_data_as_the_training_process_does(tmp_path, renders, backgrounds):
+    torch.set_num_threads(1)
+    data_arguments = ["--data", "rendered", "--data-dir", str(renders), "--backgrounds", str(backgrounds)]
+    loop_arguments = ["--steps", "2", "--batch-size", "2", "--warmup-steps", "1", "--negative-fraction", "0.25"]
+    for workers in (0, 2):
+        run = ["--run-dir", str(tmp_path / f"workers{workers}"), "--loader-workers", str(workers), "--no-progress"]
+        main([*run, *data_arguments, *loop_arguments])
+    alone, with_workers = (load_checkpoint(tmp_path / f"workers{n}" / "checkpoint.pt")["model"] for n in (0, 2))
+    assert all(torch.equal(alone[name], with_workers[name]) for name in alone)
+
+
 def test_cli_names_a_missing_data_folder(tmp_path, backgrounds, capsys):
     missing = tmp_path / "nowhere"
     with pytest.raises(SystemExit):

@@ -13,6 +13,11 @@ from scratch; a run started from another's weights (``init_from``) begins where 
 its source already learnt from. With ``carry_optimizer`` it also takes its source's AdamW moments, so that new
 data (which a resumed run would train on but record under its checkpoint's old description) does not cost a
 restart of the optimiser's statistics.
+
+The model trains on ``device`` (the CPU, or a CUDA GPU); neither it nor ``loader_workers``, the processes that
+build batches ahead of the step, is a setting of the run, so a run started on one machine may resume on another.
+The workers build the same batches in the same order (each from its step's generator), so they change only
+the speed.
 """
 
 from __future__ import annotations
@@ -101,6 +106,8 @@ def train(
     init_from: Path | None = None,
     load_source: Callable[[Path], dict[str, Any]] | None = None,
     carry_optimizer: bool = False,
+    device: str = "cpu",
+    loader_workers: int = 0,
 ) -> TrainingResult:
     """Train ``task`` to ``config.steps``, resuming from ``run_dir/checkpoint.pt`` when it exists.
 
@@ -112,12 +119,17 @@ def train(
     ``carry_optimizer`` also loads the source checkpoint's AdamW state (first and second moments, step counts)
     under this run's learning rate, weight decay and schedule; a source without one (an exported model) is
     refused, naming it.
+
+    ``device`` is a torch device name (``"cpu"``, ``"cuda"``, ``"cuda:1"``); one this machine lacks is refused.
+    ``loader_workers`` > 0 builds batches in that many processes (``torch.utils.data.DataLoader``), 0 in this
+    one. The returned model is on the CPU.
     """
     if carry_optimizer and init_from is None:
         raise ValueError("carry_optimizer needs init_from, the checkpoint whose optimiser state it carries")
+    place = training_device(device)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
-    model = task.build_model()
+    model = task.build_model().to(place)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: _learning_rate_factor(step, config))
     checkpoint_path = run_dir / CHECKPOINT_NAME
@@ -167,7 +179,7 @@ def train(
         temporary.replace(checkpoint_path)
         loss_log.plot(run_dir / "losses.png", f"{task.name}: step {step}")
 
-    if config.bf16 and not bf16_is_native():
+    if config.bf16 and place.type == "cpu" and not bf16_is_native():
         log.warning(
             "bf16 autocast on a CPU without native bfloat16 (%s): emulated, it is many times slower than float32 "
             "(fewer than 10 steps in 7 min against 3 s a step for DetNet lite on an AVX2 EPYC); train without --bf16",
@@ -175,10 +187,17 @@ def train(
         )
     model.train()
     bar = tqdm(total=config.steps, initial=step, desc=task.name, disable=not progress, dynamic_ncols=True)
-    while step < config.steps:
-        started = time.perf_counter()
-        batch = task.batch(np.random.default_rng((config.seed, first_batch + step)), config.batch_size)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
+    batches = torch.utils.data.DataLoader(
+        RunBatches(task, config, first_batch),
+        batch_size=None,
+        sampler=range(step, config.steps),
+        num_workers=loader_workers,
+        pin_memory=place.type == "cuda",
+    )
+    started = time.perf_counter()
+    for host_batch in batches:
+        batch = {name: value.to(place, non_blocking=True) for name, value in host_batch.items()}
+        with torch.autocast(place.type, dtype=torch.bfloat16, enabled=config.bf16):
             terms = task.losses(model, batch)
         optimizer.zero_grad(set_to_none=True)
         terms["total"].backward()
@@ -194,9 +213,43 @@ def train(
         if step % config.checkpoint_every == 0 or step == config.steps:
             save()
         bar.update(1)
+        started = time.perf_counter()
     bar.close()
-    model.eval()
+    model.to("cpu").eval()
     return TrainingResult(model=model, step=step, metrics=metrics, seconds=seconds)
+
+
+class RunBatches(torch.utils.data.Dataset):
+    """Batch ``k`` of a run: ``task.batch`` on the generator seeded ``(seed, first_batch + k)``, ``k`` its step.
+
+    Indexed by step, so a ``DataLoader`` over the steps still to run gives the batches of an uninterrupted run in
+    order, from any number of worker processes.
+    """
+
+    def __init__(self, task: TrainingTask, config: LoopConfig, first_batch: int) -> None:
+        self.task, self.config, self.first_batch = task, config, first_batch
+
+    def __len__(self) -> int:
+        return self.config.steps
+
+    def __getitem__(self, step: int) -> dict[str, torch.Tensor]:
+        generator = np.random.default_rng((self.config.seed, self.first_batch + step))
+        return self.task.batch(generator, self.config.batch_size)
+
+
+def training_device(name: str) -> torch.device:
+    """The torch device ``name`` names, refused (``ValueError``, naming it) where this machine has no such device."""
+    try:
+        device = torch.device(name)
+    except RuntimeError as error:
+        raise ValueError(f"device {name!r}: not a torch device name ({error})") from None
+    if device.type == "cuda":
+        count = torch.cuda.device_count()
+        if count == 0 or (device.index or 0) >= count:
+            raise ValueError(f"device {name!r}: this machine has {count} CUDA device(s); train on 'cpu'")
+    elif device.type != "cpu":
+        raise ValueError(f"device {name!r}: training runs on 'cpu' or 'cuda[:N]'")
+    return device
 
 
 def bf16_is_native() -> bool:

@@ -11,15 +11,15 @@ from typing import Any
 
 import torch
 
-from .loop import LoopConfig, TrainingResult, TrainingTask, train
+from .loop import LoopConfig, TrainingResult, TrainingTask, train, training_device
 from .run_dirs import outside_repository
 
 log = logging.getLogger(__name__)
 
 
 def add_loop_arguments(parser: argparse.ArgumentParser, defaults: LoopConfig) -> None:
-    """``--run-dir``, ``--init-from``, ``--carry-optimizer``, ``--threads``, ``--no-progress``, and one option per
-    ``LoopConfig`` field.
+    """``--run-dir``, ``--init-from``, ``--carry-optimizer``, ``--device``, ``--loader-workers``, ``--threads``,
+    ``--no-progress``, and one option per ``LoopConfig`` field.
     """
     parser.add_argument("--run-dir", type=Path, required=True, help="checkpoint folder, outside the repository")
     parser.add_argument("--init-from", type=Path, help="start a new run from this checkpoint's weights")
@@ -27,6 +27,13 @@ def add_loop_arguments(parser: argparse.ArgumentParser, defaults: LoopConfig) ->
         "--carry-optimizer",
         action="store_true",
         help="with --init-from a run's checkpoint: take its AdamW moments too (new data without an optimiser restart)",
+    )
+    parser.add_argument("--device", default="cpu", help="where the model trains: cpu (default), cuda or cuda:N")
+    parser.add_argument(
+        "--loader-workers",
+        type=int,
+        default=0,
+        help="processes building batches ahead of the step (the same batches; 0: in the training process)",
     )
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -59,6 +66,12 @@ def train_from_arguments(
         parser.error(f"{args.init_from}: this trainer starts only from a run's checkpoint.pt, not an exported model")
     if args.carry_optimizer and (args.init_from is None or args.init_from.suffix == ".onnx"):
         parser.error(f"--carry-optimizer needs --init-from a run's checkpoint.pt (got {args.init_from})")
+    if args.loader_workers < 0:
+        parser.error(f"--loader-workers must be 0 or more (got {args.loader_workers})")
+    try:
+        training_device(args.device)
+    except ValueError as error:
+        parser.error(str(error))
     if args.threads:
         torch.set_num_threads(args.threads)
     config = LoopConfig(**{field.name: getattr(args, field.name) for field in dataclasses.fields(LoopConfig)})
@@ -70,6 +83,8 @@ def train_from_arguments(
         init_from=args.init_from,
         load_source=load_source,
         carry_optimizer=args.carry_optimizer,
+        device=args.device,
+        loader_workers=args.loader_workers,
     )
     log.info("done: step %d, %.0f s of training, final metrics %s", result.step, result.seconds, result.metrics)
     return result
