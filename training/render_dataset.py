@@ -44,6 +44,7 @@ from addon.core.skeleton import NUM_JOINTS
 
 from .backgrounds import BackgroundPool
 from .models.detnet import CROP_SIZE
+from .pack_renders import PACKED_SUFFIX
 
 log = logging.getLogger(__name__)
 
@@ -111,6 +112,8 @@ class _Shard:
         count = len(self.uv)
         if self.uv.shape != (count, NUM_JOINTS, 2) or self.xyz.shape != (count, NUM_JOINTS, 3):
             raise ValueError(f"{labels_path}: uv {self.uv.shape} / xyz {self.xyz.shape}, expected (n, 21, 2/3)")
+        packed = (folder / f"00000{PACKED_SUFFIX}").is_file()
+        self.suffix = PACKED_SUFFIX if packed else ".png"
         self._images: np.ndarray | None = None
         self._labels: dict[str, np.ndarray] | None = None
 
@@ -127,7 +130,8 @@ class _Shard:
     def images(self) -> np.ndarray:
         """``(n, H, W, 4)`` uint8 premultiplied RGBA, decoded on the first call."""
         if self._images is None:
-            self._images = np.stack([_read_render(self.folder / f"{k:05d}.png") for k in range(len(self))])
+            paths = [self.folder / f"{k:05d}{self.suffix}" for k in range(len(self))]
+            self._images = np.stack([_read_render(path) for path in paths])
         return self._images
 
 
@@ -151,7 +155,8 @@ class RenderedHandDataset:
     """Samples and batches in DetNet's batch format (``training.detnet_data``) from rendered shards.
 
     Args:
-        data_dirs: render folders (``DIR/shard_XXXXX/labels.npz``, ``…/<k:05d>.png``); each needs a complete shard.
+        data_dirs: render folders (``DIR/shard_XXXXX/labels.npz``, ``…/<k:05d>.png``, or ``.webp`` where
+            ``training.pack_renders`` packed them); each needs a complete shard.
         backgrounds: where the backgrounds come from.
         augment: training augmentation; ``None`` gives the evaluation crop (exact 1.3× joint box, no changes).
         fraction_2d_only: fraction of samples whose 3D labels are withheld (``has_3d`` false, ``xyz`` zeros).
