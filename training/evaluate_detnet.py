@@ -98,7 +98,8 @@ def pck(errors: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
 def auc(errors_mm: np.ndarray, thresholds_mm: np.ndarray = AUC_THRESHOLDS_MM) -> float:
     """Area under the PCK curve over evenly spaced ``thresholds_mm`` (trapezoids), divided by their range: [0, 1]."""
     curve = pck(errors_mm, thresholds_mm)
-    return float(np.trapz(curve, thresholds_mm) / (thresholds_mm[-1] - thresholds_mm[0]))
+    area = np.sum(0.5 * (curve[1:] + curve[:-1]) * np.diff(thresholds_mm))  # np.trapz, which NumPy 2 deprecates
+    return float(area / (thresholds_mm[-1] - thresholds_mm[0]))
 
 
 def errors_2d(uv_predicted: np.ndarray, uv_true: np.ndarray) -> np.ndarray:
