@@ -1,6 +1,7 @@
 import csv
 import dataclasses
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -183,13 +184,31 @@ def same_weights(one, other):
     return all(torch.equal(one.state_dict()[name], other.state_dict()[name]) for name in one.state_dict())
 
 
+class BuilderRecordingTask(IKNetTask):
+    """The real IKNet task; each batch carries the id of the process that built it, which ``losses`` records."""
+
+    def __init__(self, config):
+        super().__init__(config)
+        self.builders = set()
+
+    def batch(self, generator, batch_size):
+        return {**super().batch(generator, batch_size), "built_by": torch.tensor(os.getpid())}
+
+    def losses(self, model, batch):
+        self.builders.add(int(batch["built_by"]))
+        return super().losses(model, batch)
+
+
 def test_loader_workers_build_the_same_batches_so_a_run_trains_the_same_weights(tmp_path):
+    tasks = {count: BuilderRecordingTask(TINY) for count in (0, 2)}
     alone, workers = (
-        train(IKNetTask(TINY), tiny_loop(12), tmp_path / run, progress=False, loader_workers=count)
-        for run, count in (("alone", 0), ("workers", 2))
+        train(tasks[count], tiny_loop(12), tmp_path / f"workers{count}", progress=False, loader_workers=count)
+        for count in (0, 2)
     )
+    assert tasks[0].builders == {os.getpid()}
+    assert len(tasks[2].builders) == 2 and os.getpid() not in tasks[2].builders
     assert same_weights(alone.model, workers.model)
-    assert read_losses(tmp_path / "workers") == read_losses(tmp_path / "alone")
+    assert read_losses(tmp_path / "workers2") == read_losses(tmp_path / "workers0")
 
     resumed = {}
     for count in (0, 1):  # the batches after the checkpoint's step, whoever builds them
@@ -197,7 +216,7 @@ def test_loader_workers_build_the_same_batches_so_a_run_trains_the_same_weights(
         resumed[count] = train(
             IKNetTask(TINY), tiny_loop(12), tmp_path / f"resumed{count}", progress=False, loader_workers=count
         )
-    assert same_weights(resumed[0].model, resumed[1].model)
+    assert resumed[1].step == 12 and same_weights(resumed[0].model, resumed[1].model)
     assert not same_weights(resumed[0].model, alone.model)  # a resume that stretches the schedule trains otherwise
 
 

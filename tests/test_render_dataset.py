@@ -354,8 +354,16 @@ def test_studio_light_hdri_is_tone_mapped(tmp_path):
     assert 20 < crop.mean() < 235
 
 
-def test_cli_trains_on_rendered_data(tmp_path, renders, backgrounds):
+@pytest.fixture
+def one_thread():
+    """One intra-op thread for a test that trains (restored after it)."""
+    before = torch.get_num_threads()
     torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_cli_trains_on_rendered_data(tmp_path, renders, backgrounds, one_thread):
     run = tmp_path / "run"
     data_arguments = ["--data", "rendered", "--data-dir", str(renders), "--backgrounds", str(backgrounds)]
     loop_arguments = ["--steps", "2", "--batch-size", "2", "--warmup-steps", "1", "--log-every", "1"]
@@ -366,8 +374,7 @@ def test_cli_trains_on_rendered_data(tmp_path, renders, backgrounds):
     assert data["dirs"][0]["path"] == str(renders)
 
 
-def test_loader_workers_train_on_rendered_data_as_the_training_process_does(tmp_path, renders, backgrounds):
-    torch.set_num_threads(1)
+def test_loader_workers_train_on_rendered_data_as_the_training_process_does(tmp_path, renders, backgrounds, one_thread):
     data_arguments = ["--data", "rendered", "--data-dir", str(renders), "--backgrounds", str(backgrounds)]
     loop_arguments = ["--steps", "2", "--batch-size", "2", "--warmup-steps", "1", "--negative-fraction", "0.25"]
     for workers in (0, 2):

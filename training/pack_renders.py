@@ -15,7 +15,8 @@ packing's loss is of the same kind.
 ``training.render_dataset`` like the PNG ones, and a ``manifest.json``: the source's, listing only the packed
 shards, with ``packed`` (source folder, format, quality) among the settings each run's data description records.
 ``--max-images`` packs whole shards, in order, while their total stays within it. A stopped pack resumes: a shard
-whose ``labels.npz`` is already in ``OUT`` (copied after its images) is skipped; it must use the same quality.
+whose ``labels.npz`` is already in ``OUT`` (copied after its images) is skipped; the manifest, rewritten after each
+shard, makes a resume of another source or quality fail.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -46,34 +48,57 @@ def pack_renders(source: Path, out: Path, quality: int = 90, max_images: int | N
     """Copy ``source``'s complete shards into ``out`` with WebP images (``quality`` 1–100); see the module.
 
     Raises:
-        ValueError: ``source`` has no complete shard, or an image of one is missing or unreadable.
+        ValueError: ``source`` has no complete shard, or none within ``max_images``; an image or a ``labels.npz``
+            is missing or unreadable; ``out`` is ``source``, or holds a pack of another source or quality, or
+            shards beyond ``max_images``.
     """
     if not 1 <= quality <= 100:
         raise ValueError(f"WebP quality must be 1 to 100 (got {quality})")
+    if out.resolve() == source.resolve():
+        raise ValueError(f"{out}: the packed copy needs a folder of its own, not the render folder")
     shards = sorted(labels.parent for labels in source.glob("shard_*/labels.npz"))
     if not shards:
         raise ValueError(f"{source}: no complete shard (shard_*/labels.npz) to pack")
-    _check_same_quality(out, quality)
+    settings = {"from": str(source.resolve()), "format": PACKED_SUFFIX[1:], "quality": quality}
+    _check_same_packing(out, settings)
+    chosen, counts = _within(shards, max_images)
+    extra = sorted({labels.parent.name for labels in out.glob("shard_*/labels.npz")} - {s.name for s in chosen})
+    if extra:
+        raise ValueError(f"{out}: holds {extra[0]}, which this pack leaves out (--max-images); use another folder")
     out.mkdir(parents=True, exist_ok=True)
-    packed: list[str] = []
-    images = source_bytes = packed_bytes = 0
-    for shard in shards:
-        with np.load(shard / "labels.npz") as labels:
-            count = len(labels["uv"])
-        if max_images is not None and images + count > max_images:
-            break
+    source_bytes = packed_bytes = 0
+    for done, (shard, count) in enumerate(zip(chosen, counts, strict=True)):
         target = out / shard.name
         if not (target / "labels.npz").is_file():
             target.mkdir(exist_ok=True)
             for k in range(count):
                 _pack_image(shard / f"{k:05d}.png", target / f"{k:05d}{PACKED_SUFFIX}", quality)
             shutil.copyfile(shard / "labels.npz", target / "labels.npz")
+            _write_manifest(source, out, [s.name for s in chosen[: done + 1]], settings)
         source_bytes += sum((shard / f"{k:05d}.png").stat().st_size for k in range(count))
         packed_bytes += sum((target / f"{k:05d}{PACKED_SUFFIX}").stat().st_size for k in range(count))
-        packed.append(shard.name)
-        images += count
-    _write_manifest(source, out, packed, quality)
-    return PackReport(len(packed), images, source_bytes, packed_bytes)
+    _write_manifest(source, out, [shard.name for shard in chosen], settings)
+    return PackReport(len(chosen), sum(counts), source_bytes, packed_bytes)
+
+
+def _within(shards: list[Path], max_images: int | None) -> tuple[list[Path], list[int]]:
+    """The first ``shards`` whose images total at most ``max_images`` (all without one), and their image counts."""
+    chosen: list[Path] = []
+    counts: list[int] = []
+    for shard in shards:
+        path = shard / "labels.npz"
+        try:
+            with np.load(path) as labels:
+                count = len(labels["uv"])
+        except (OSError, ValueError, KeyError) as error:
+            raise ValueError(f"{path}: not a readable labels file ({error})") from None
+        if max_images is not None and sum(counts) + count > max_images:
+            break
+        chosen.append(shard)
+        counts.append(count)
+    if not chosen:
+        raise ValueError(f"{shards[0]}: its {count} images are more than --max-images {max_images}; nothing to pack")
+    return chosen, counts
 
 
 def _pack_image(path: Path, target: Path, quality: int) -> None:
@@ -86,23 +111,28 @@ def _pack_image(path: Path, target: Path, quality: int) -> None:
     target.write_bytes(data.tobytes())
 
 
-def _check_same_quality(out: Path, quality: int) -> None:
-    """Refuse to add shards of another ``quality`` to an earlier pack in ``out``."""
+def _check_same_packing(out: Path, settings: dict[str, Any]) -> None:
+    """Refuse to add to an earlier pack in ``out`` of another source or quality, naming what differs."""
     path = out / "manifest.json"
-    if path.is_file():
-        earlier = json.loads(path.read_text()).get("packed", {}).get("quality")
-        if earlier != quality:
-            problem = f"packed at quality {earlier}, now {quality}"
-            raise ValueError(f"{out}: {problem}; use the same quality or another folder")
+    if not path.is_file():
+        return
+    earlier = json.loads(path.read_text()).get("packed", {})
+    for key, value in settings.items():
+        if earlier.get(key) != value:
+            problem = f"packed with {key} {earlier.get(key)!r}, now {value!r}"
+            raise ValueError(f"{out}: {problem}; use the same source and quality or another folder")
 
 
-def _write_manifest(source: Path, out: Path, packed: list[str], quality: int) -> None:
-    """``source``'s manifest (if any) listing only the ``packed`` shards, with the packing among its settings."""
+def _write_manifest(source: Path, out: Path, packed: list[str], settings: dict[str, Any]) -> None:
+    """``source``'s manifest (if any) listing only the ``packed`` shards, with the packing among its settings.
+
+    Written after every packed shard too, so that a stopped pack's resume is checked against its settings.
+    """
     path = source / "manifest.json"
     manifest = json.loads(path.read_text()) if path.is_file() else {}
     listed = {entry["name"]: entry for entry in manifest.get("shards", [])}
     manifest["shards"] = [listed.get(name, {"name": name}) for name in packed]
-    manifest["packed"] = {"from": str(source), "format": "webp", "quality": quality}
+    manifest["packed"] = settings
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
 
 
