@@ -123,7 +123,8 @@ def build_dataset(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         parser.error(str(error))
 
 
-def main(argv: list[str] | None = None) -> None:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``main``: the data, the loss weights, and the loop options (``training.loop_cli``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", choices=("lite", "paper"), default=DetNetConfig.variant)
     parser.add_argument("--data", choices=DATASETS, default="toy", help="where the batches come from")
@@ -147,9 +148,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--heatmap-bce", action="store_true", help="cross-entropy heatmap term (DetNetLossWeights)")
     defaults = LoopConfig(steps=20_000, batch_size=32, learning_rate=1e-3, warmup_steps=500, checkpoint_every=500)
     add_loop_arguments(parser, defaults)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def build_task(args: argparse.Namespace, parser: argparse.ArgumentParser) -> DetNetTask:
+    """The task ``build_parser``'s ``args`` describe (a bad data folder ends the command, naming it)."""
     weights = DetNetLossWeights(heatmap=args.heatmap_weight, heatmap_bce=args.heatmap_bce)
-    task = DetNetTask(DetNetConfig(variant=args.variant), build_dataset(args, parser), weights)
+    return DetNetTask(DetNetConfig(variant=args.variant), build_dataset(args, parser), weights)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    task = build_task(args, parser)
     train_from_arguments(task, args, parser, load_source=lambda path: load_source(path, task))
 
 
