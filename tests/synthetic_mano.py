@@ -91,13 +91,22 @@ class Py2Pickler(pickle._Pickler):
     dispatch[str] = save_py2_str
 
     def save_global(self, obj: object, name: str | None = None) -> None:
-        """``GLOBAL module name``, with chumpy's module paths for the stand-in classes."""
+        """``GLOBAL module name``, with chumpy's module paths for the stand-in classes and NumPy 1's paths.
+
+        NumPy 2 moved ``numpy.core`` to ``numpy._core``; the released files, written by NumPy 1, name
+        ``numpy.core``, so a global from ``numpy._core`` is written under that path whichever NumPy runs.
+        """
         if obj in _CHUMPY_GLOBALS:
             module, qualname = _CHUMPY_GLOBALS[obj]
-            self.write(pickle.GLOBAL + f"{module}\n{qualname}\n".encode("ascii"))
-            self.memoize(obj)
-            return
-        super().save_global(obj, name)
+        else:
+            qualname = name or obj.__qualname__
+            module = pickle.whichmodule(obj, qualname)
+            if not module.startswith("numpy._core"):
+                super().save_global(obj, name)
+                return
+            module = "numpy.core" + module.removeprefix("numpy._core")
+        self.write(pickle.GLOBAL + f"{module}\n{qualname}\n".encode("ascii"))
+        self.memoize(obj)
 
 
 def write_synthetic_mano_pickle(path: str | os.PathLike[str], rng: np.random.Generator) -> dict[str, np.ndarray]:
