@@ -2,7 +2,6 @@ import csv
 import json
 
 import pytest
-import torch
 
 from tests.test_evaluate_detnet import hand_in_camera, write_backgrounds, write_render
 from training.budgeted_run import Calibration, affordable_steps, main, seconds_per_step
@@ -24,14 +23,6 @@ def test_the_budget_pays_for_steps_and_their_checkpoints():
     # 0.1 s a step and 5 s a checkpoint every 50 steps: 0.2 s a step; 95 % of 1,000 s buys 4,750 steps.
     assert affordable_steps(1000.0, calibration, checkpoint_every=50, margin=0.05) == 4750
     assert affordable_steps(-3.0, calibration, checkpoint_every=50, margin=0.0) == 0
-
-
-@pytest.fixture
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def test_a_budgeted_run_trains_exports_and_evaluates_then_resumes_to_its_length(tmp_path, one_thread):

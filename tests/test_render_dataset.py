@@ -354,15 +354,6 @@ def test_studio_light_hdri_is_tone_mapped(tmp_path):
     assert 20 < crop.mean() < 235
 
 
-@pytest.fixture
-def one_thread():
-    """One intra-op thread for a test that trains (restored after it)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def test_cli_trains_on_rendered_data(tmp_path, renders, backgrounds, one_thread):
     run = tmp_path / "run"
     data_arguments = ["--data", "rendered", "--data-dir", str(renders), "--backgrounds", str(backgrounds)]
