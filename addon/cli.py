@@ -89,14 +89,18 @@ def build_parser() -> argparse.ArgumentParser:
 def _box(text: str) -> tuple[int, int, int, int]:
     try:
         x, y, w, h = (round(float(part)) for part in text.split(","))
-    except ValueError:
+    except (ValueError, OverflowError):
         raise argparse.ArgumentTypeError(f"expected x,y,w,h in pixels, got {text!r}") from None
     return x, y, w, h
 
 
 def _add_capture_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hand", choices=("right", "left", "auto"), default="right", help="default: right")
-    parser.add_argument("--box", type=_box, help="x,y,w,h around the hand in the first frame (default: search)")
+    parser.add_argument(
+        "--box",
+        type=_box,
+        help="x,y,w,h around the hand in the first frame (default: search); a negative x or y as --box=-20,-10,200,200",
+    )
     parser.add_argument(
         "--crop", choices=("track", "full"), default="track", help="follow the hand, or use whole (pre-cropped) frames"
     )
@@ -266,7 +270,8 @@ def _capture(args: argparse.Namespace) -> int:
                 args.overlay.unlink(missing_ok=True)
             raise
     written = f"{args.output}" + (f" and {args.overlay}" if args.overlay else "")
-    summary = f"captured {result.num_frames} frames ({result.hand} hand) at {progress.fps():.1f} fps"
+    rate = f" at {progress.fps():.1f} fps" if progress.fps() > 0.0 else ""
+    summary = f"captured {result.num_frames} frames ({result.hand} hand){rate}"
     log.info("%s; wrote %s", summary, written)
     return 0
 
@@ -297,10 +302,16 @@ def _batch(args: argparse.Namespace) -> int:
         raise HandMocapError(f"--format {args.format} needs Blender's bpy module (bash scripts/setup.sh blender)")
     if not args.verbose:  # Dask's own notes (scheduler, nanny and worker start and stop) only with -v
         logging.getLogger("distributed").setLevel(logging.WARNING)
-    args.out_dir.mkdir(parents=True, exist_ok=True)
     # The settings are checked here, once, before the cluster starts; each job sets its own input and output.
     template = _capture_settings(args, Path(), None, None)
-    jobs = plan_jobs(collect_inputs(args.inputs), args.out_dir, args.format, template, args.root_motion)
+    inputs = collect_inputs(args.inputs)
+    created = _make_out_dir(args.out_dir)
+    try:
+        jobs = plan_jobs(inputs, args.out_dir, args.format, template, args.root_motion)
+    except BaseException:
+        for folder in created:  # a refused batch leaves no trace
+            folder.rmdir()
+        raise
     try:
         summary = run_batch(jobs, args.workers, args.scheduler, args.retries, on_result=ProgressLine(sys.stderr))
     except KeyboardInterrupt:
@@ -308,6 +319,18 @@ def _batch(args: argparse.Namespace) -> int:
         return 130
     sys.stdout.write(summary.text() + "\n")
     return 0 if summary.ok else 1
+
+
+def _make_out_dir(out_dir: Path) -> list[Path]:
+    """Create the batch's output folder and any missing parents; returns those it created, innermost first."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise HandMocapError(f"{out_dir}: is a file; --out-dir names a folder")
+    created = [folder for folder in (out_dir, *out_dir.parents) if not folder.exists()]
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise HandMocapError(f"{out_dir}: cannot be created ({error.strerror or error})") from None
+    return created
 
 
 def _bench(args: argparse.Namespace) -> int:

@@ -136,3 +136,65 @@ def test_unsupported_outputs_and_missing_folders_are_refused(tmp_path, caplog):
         caplog.clear()
         assert cli.main(["capture", str(folder), "-o", str(tmp_path / "missing" / name)]) == 1
         assert "does not exist" in caplog.text
+
+
+def test_outputs_that_would_overwrite_an_input_are_refused(tmp_path, caplog):
+    video = write_video(tmp_path / "take.mp4", synthetic_frames(3, size=(64, 48)))
+    footage = video.read_bytes()
+    hand_model = tmp_path / "hand_model.npz"
+    hand_model.write_bytes(asset_path("hand_model.npz").read_bytes())
+    cases = [
+        (["-o", str(tmp_path / "out.npz"), "--overlay", str(tmp_path / "." / "take.mp4")], "take.mp4"),
+        (["-o", str(hand_model), "--hand-model", str(hand_model)], "hand_model.npz"),
+    ]
+    for options, name in cases:
+        caplog.clear()
+        assert cli.main(["capture", str(video), *options, "--crop", "full"]) == 1
+        assert f"{name}: would overwrite the capture's input" in caplog.text
+    assert video.read_bytes() == footage and hand_model.read_bytes() == asset_path("hand_model.npz").read_bytes()
+    assert not (tmp_path / "out.npz").exists()
+
+
+def test_an_output_that_is_a_folder_is_refused_before_the_capture(tmp_path, caplog):
+    folder = write_image_folder(tmp_path / "shots", synthetic_frames(2, size=(64, 48)))
+    for name in ("take.npz", "take.fbx", "preview.mp4"):
+        (tmp_path / name).mkdir()
+    assert_refused(
+        run_cli(tmp_path, caplog, folder, "--overlay", str(tmp_path / "preview.mp4")), "preview.mp4: is a folder"
+    )
+    caplog.clear()
+    assert cli.main(["capture", str(folder), "-o", str(tmp_path / "take.fbx")]) == 1
+    assert "take.fbx: is a folder; name a file to write" in caplog.text
+
+
+@pytest.mark.parametrize(
+    ("options", "fragment"),
+    [
+        (["--focal", "inf"], "focal is inf"),
+        (["--box", "0,0,1000,1000"], "box (0, 0, 1000, 1000) is over 2 times the 64 x 48 frame"),
+    ],
+)
+def test_numbers_that_parse_but_cannot_be_used_are_refused(tmp_path, caplog, options, fragment):
+    folder = write_image_folder(tmp_path / "shots", synthetic_frames(2, size=(64, 48)))
+    assert_refused(run_cli(tmp_path, caplog, folder, *options), fragment)
+
+
+def test_a_box_that_is_not_a_number_is_an_argument_error(tmp_path, capsys):
+    for box in ("inf,0,50,50", "nan,0,50,50"):
+        with pytest.raises(SystemExit):
+            cli.main(["capture", str(tmp_path), "-o", str(tmp_path / "out.npz"), "--box", box])
+        assert f"expected x,y,w,h in pixels, got '{box}'" in capsys.readouterr().err
+
+
+def test_a_range_past_the_end_of_a_video_says_so(tmp_path, caplog):
+    video = write_video(tmp_path / "short.mp4", synthetic_frames(6, size=(64, 48)))
+    assert_refused(
+        run_cli(tmp_path, caplog, video, "--start", "40"), "short.mp4: no frame from frame 40 on", "6 frames"
+    )
+
+
+def test_footage_without_a_hand_is_captured_with_a_warning(tmp_path, caplog):
+    flat = [np.full((96, 128, 3), 128, dtype=np.uint8)] * 3
+    status, lines, written = run_cli(tmp_path, caplog, write_image_folder(tmp_path / "wall", flat))
+    assert status == 0 and written
+    assert any("wall: no hand found in 3 of 3 frames" in line for line in lines), lines

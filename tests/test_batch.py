@@ -144,7 +144,10 @@ def test_an_image_folder_hashes_its_images_only_and_folders_of_footage_expand(tm
 
     digest = source_hash(folder)
     (folder / "notes.txt").write_text("ignored")
+    (folder / "._frame0.png").write_bytes(b"\x00\x05\x16\x07 macOS metadata")
+    (tmp_path / "shots" / "._wave.mp4").write_bytes(b"\x00\x05\x16\x07 macOS metadata")
     assert source_hash(folder) == digest
+    assert collect_inputs([tmp_path / "shots"]) == [folder, video]
     write_image_folder(folder, [frames[1]], pattern="frame0.png")
     assert source_hash(folder) != digest
 
@@ -157,3 +160,21 @@ def test_an_image_folder_hashes_its_images_only_and_folders_of_footage_expand(tm
     ok = worker.run_job(job, {}).report
     assert ok.matches(job, source_hash(video))
     assert not JobReport.failure(job, "boom", source_hash(video)).matches(job, source_hash(video))
+
+
+def test_a_refused_batch_leaves_no_output_folder_and_a_file_is_no_output_folder(tmp_path, caplog):
+    frames = synthetic_frames(2, SIZE)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    clashing = [write_video(tmp_path / "a" / "take.mp4", frames), write_video(tmp_path / "b" / "take.mp4", frames)]
+    assert batch(clashing, tmp_path / "new" / "out") == 1
+    assert "would both write" in caplog.text and not (tmp_path / "new").exists()
+    (tmp_path / "taken").write_text("a file")
+    for out_dir, message in (
+        (tmp_path / "taken", "taken: is a file"),
+        (tmp_path / "taken" / "out", "cannot be created"),
+    ):
+        caplog.clear()
+        assert batch(clashing[:1], out_dir) == 1
+        assert message in caplog.text
+    assert (tmp_path / "taken").read_text() == "a file"

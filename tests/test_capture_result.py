@@ -71,6 +71,8 @@ def test_root_cam_is_optional(tmp_path):
         ({"frame_index": np.array([0, 1, 1, 2, 3])}, "not strictly increasing"),
         ({"hand": "both"}, "hand is 'both'"),
         ({"fps": 0.0}, "fps is 0.0"),
+        ({"focal": np.nan}, "focal is nan"),
+        ({"focal": -5.0}, "focal is -5.0"),
         ({"joint_names": tuple(reversed(JOINT_NAMES))}, "joint_names differ"),
     ],
 )
@@ -99,6 +101,7 @@ def test_failed_save_leaves_no_partial_file_and_keeps_the_old_one(tmp_path, monk
 def test_save_refuses_other_suffixes_and_missing_folders(tmp_path):
     with pytest.raises(CaptureResultError, match=re.escape("take.fbx: a capture result is saved as .npz")):
         make_result().save(tmp_path / "take.fbx")
+    assert CaptureResult.load(make_result().save(tmp_path / "TAKE.NPZ")).num_frames == 5
     with pytest.raises(CaptureResultError, match="does not exist"):
         make_result().save(tmp_path / "nowhere" / "take.npz")
 
@@ -109,6 +112,17 @@ def test_load_errors_name_the_file(tmp_path):
     (tmp_path / "text.npz").write_text("not an archive")
     with pytest.raises(CaptureResultError, match=re.escape("text.npz: not a readable .npz capture")):
         CaptureResult.load(tmp_path / "text.npz")
+    whole = make_result().save(tmp_path / "whole.npz").read_bytes()
+    (tmp_path / "cut.npz").write_bytes(whole[: len(whole) // 2])
+    (tmp_path / "empty.npz").write_bytes(b"")
+    for name in ("cut.npz", "empty.npz"):
+        with pytest.raises(CaptureResultError, match=re.escape(f"{name}: not a readable .npz capture")):
+            CaptureResult.load(tmp_path / name)
+    arrays = make_result().arrays()
+    arrays["fps"] = np.array([30.0, 30.0])
+    np.savez(tmp_path / "two_rates.npz", **arrays)
+    with pytest.raises(CaptureResultError, match=re.escape("two_rates.npz: fps holds float64 of shape (2,)")):
+        CaptureResult.load(tmp_path / "two_rates.npz")
     arrays = make_result().arrays()
     del arrays["beta"], arrays["fps"]
     np.savez(tmp_path / "partial.npz", **arrays)

@@ -1,4 +1,5 @@
 import types
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -99,6 +100,14 @@ def test_single_image_file(tmp_path):
 def test_natural_key_orders_numbers_by_value():
     names = ["f10.png", "f2.png", "F1.png", "f1a.png", "g0.png", "f02b.png"]
     assert sorted(names, key=natural_key) == ["F1.png", "f1a.png", "f2.png", "f02b.png", "f10.png", "g0.png"]
+
+
+def test_hidden_files_in_an_image_folder_are_not_frames(tmp_path):
+    folder = write_image_folder(tmp_path / "copied", flat_frames(3))
+    (folder / "._frame0.png").write_bytes(b"\x00\x05\x16\x07 macOS resource fork")
+    (folder / ".frame9.png").write_bytes((folder / "frame1.png").read_bytes())
+    source = open_frame_source(folder)
+    assert [Path(frame.name).name for frame in source.frames()] == ["frame0.png", "frame1.png", "frame2.png"]
 
 
 def test_a_range_that_selects_nothing_is_an_error(tmp_path):

@@ -90,7 +90,8 @@ def test_auto_hand_picks_a_view_and_equals_that_explicit_capture(tmp_path):
 def test_tracking_from_a_user_box_and_the_frame_range(tmp_path):
     video = write_video(tmp_path / "take.avi", synthetic_frames(9, size=(200, 150)), fps=30.0)
     result, messages = capture(video, box=(40, 40, 90, 70), frame_range=FrameRange(1, 9, 2))
-    assert result.frame_index.tolist() == [1, 3, 5, 7] and result.fps == 30.0 and not messages
+    assert result.frame_index.tolist() == [1, 3, 5, 7] and result.fps == 30.0
+    assert all("no hand found" in text for _, text in messages), messages  # synthetic frames hold no real hand
     assert np.allclose(result.times, [1 / 30, 3 / 30, 5 / 30, 7 / 30])
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 from ..core.assets import DETNET_MODEL, HAND_MODEL, IKNET_MODEL, asset_path
 from ..core.atomic import replacing
 from ..core.errors import HandMocapError
-from ..inference.frame_source import IMAGE_SUFFIXES, VIDEO_SUFFIXES
+from ..inference.frame_source import VIDEO_SUFFIXES, folder_images, is_hidden
 from ..inference.pipeline import CaptureSettings
 
 FORMATS: tuple[str, ...] = ("npz", "blend", "fbx", "bvh")
@@ -151,8 +151,8 @@ def collect_inputs(paths: Sequence[Path]) -> list[Path]:
     """The inputs named on the command line, folders of footage expanded one level.
 
     A folder that holds images is one input (an image sequence); any other folder stands for the videos and
-    image folders directly inside it, in name order. Files are taken as they are (a missing or unreadable one
-    fails as its own job).
+    image folders directly inside it, in name order (hidden ones, ``.name``, left out). Files are taken as they
+    are (a missing or unreadable one fails as its own job).
 
     Raises:
         BatchError: a folder holds neither images nor videos nor image folders.
@@ -162,11 +162,7 @@ def collect_inputs(paths: Sequence[Path]) -> list[Path]:
         if not path.is_dir() or _holds_images(path):
             inputs.append(path)
             continue
-        found = [
-            entry
-            for entry in sorted(path.iterdir())
-            if (entry.is_file() and entry.suffix.lower() in VIDEO_SUFFIXES) or (entry.is_dir() and _holds_images(entry))
-        ]
+        found = [entry for entry in sorted(path.iterdir()) if not is_hidden(entry) and _is_footage(entry)]
         if not found:
             raise BatchError(f"{path}: folder holds no images, videos ({', '.join(VIDEO_SUFFIXES)}) or image folders")
         inputs.extend(found)
@@ -234,7 +230,7 @@ def source_hash(path: Path) -> str:
     if not path.is_dir():
         return file_hash(path)
     digest = hashlib.sha256()
-    for image in sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()):
+    for image in sorted(folder_images(path)):
         digest.update(f"{image.name}\0{image.stat().st_size}\0".encode())
         for chunk in _chunks(image):
             digest.update(chunk)
@@ -255,5 +251,10 @@ def _chunks(path: Path) -> Iterator[bytes]:
             yield chunk
 
 
+def _is_footage(entry: Path) -> bool:
+    """A video file, or a folder that holds images."""
+    return (entry.is_file() and entry.suffix.lower() in VIDEO_SUFFIXES) or (entry.is_dir() and _holds_images(entry))
+
+
 def _holds_images(folder: Path) -> bool:
-    return any(entry.suffix.lower() in IMAGE_SUFFIXES and entry.is_file() for entry in folder.iterdir())
+    return bool(folder_images(folder))

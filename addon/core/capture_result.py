@@ -82,6 +82,8 @@ class CaptureResult:
             set_field(self, "root_cam", np.asarray(self.root_cam, dtype=np.float64))
         set_field(self, "frame_index", np.asarray(self.frame_index, dtype=np.int64))
         set_field(self, "fps", float(self.fps))
+        if self.focal is not None:
+            set_field(self, "focal", float(self.focal))
         set_field(self, "image_size", tuple(int(v) for v in np.asarray(self.image_size).reshape(-1)))
         set_field(self, "joint_names", tuple(str(name) for name in self.joint_names))
         set_field(self, "hand", str(self.hand))
@@ -113,6 +115,8 @@ class CaptureResult:
             raise CaptureResultError(f"{label}: frame_index is not strictly increasing")
         if not (np.isfinite(self.fps) and self.fps > 0.0):
             raise CaptureResultError(f"{label}: fps is {self.fps}, expected a positive number")
+        if self.focal is not None and not (np.isfinite(self.focal) and self.focal > 0.0):
+            raise CaptureResultError(f"{label}: focal is {self.focal}, expected a length in pixels > 0")
         if len(self.image_size) != 2 or min(self.image_size) <= 0:
             raise CaptureResultError(f"{label}: image_size is {self.image_size}, expected (width, height) > 0")
         if self.hand not in HANDS:
@@ -160,7 +164,7 @@ class CaptureResult:
             The path written.
         """
         path = Path(path)
-        if path.suffix != ".npz":
+        if path.suffix.lower() != ".npz":
             raise CaptureResultError(f"{path}: a capture result is saved as .npz")
         if not path.parent.is_dir():
             raise CaptureResultError(f"{path}: folder {path.parent} does not exist")
@@ -186,11 +190,19 @@ class CaptureResult:
             beta=arrays["beta"],
             confidence=arrays["confidence"],
             frame_index=arrays["frame_index"],
-            fps=float(arrays["fps"]),
+            fps=_scalar(arrays, "fps", path),
             image_size=tuple(arrays["image_size"]),
             hand=str(arrays["hand"]),
             root_cam=arrays.get("root_cam"),
             joint_names=tuple(arrays["joint_names"]),
             source=str(arrays.get("source", path)),
-            focal=float(arrays["focal"]) if "focal" in arrays else None,
+            focal=_scalar(arrays, "focal", path) if "focal" in arrays else None,
         )
+
+
+def _scalar(arrays: dict[str, np.ndarray], name: str, path: Path) -> float:
+    """The one number a ``.npz`` field holds, or an error naming the file and the field."""
+    value = arrays[name]
+    if value.size != 1 or value.dtype.kind not in "iuf":
+        raise CaptureResultError(f"{path}: {name} holds {value.dtype} of shape {value.shape}, expected one number")
+    return float(value.reshape(()))

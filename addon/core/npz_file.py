@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -21,5 +23,5 @@ def read_npz(path: Path, error: type[HandMocapError], what: str) -> dict[str, np
             return {name: data[name] for name in data.files}
     except FileNotFoundError:
         raise error(f"{path}: no such {what} file") from None
-    except (OSError, ValueError) as problem:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as problem:
         raise error(f"{path}: not a readable .npz {what} ({problem})") from None

@@ -191,7 +191,7 @@ def detect_sequence(
 
     Raises:
         CaptureCancelledError: ``should_cancel()`` returned ``True`` (checked before each frame).
-        HandMocapError: no selected frame could be read.
+        HandMocapError: the source ends before the range's first frame, or no selected frame could be read.
     """
     hands = ("right", "left") if hand == "auto" else (hand,)
     detect = partial(detect_views, detnet, views=crop_views)
@@ -235,6 +235,9 @@ def detect_sequence(
         progress(done, total)
     flush()
     view = views[0] if len(views) == 1 else _decide_hand(views, report)
+    if not done:
+        first, count = source.frame_range.start, source.frame_count
+        raise HandMocapError(f"{source.path}: no frame from frame {first} on (the file states {count} frames)")
     if not view.index:
         raise HandMocapError(f"{source.path}: none of the selected frames could be read")
     return _assemble(view, missing)

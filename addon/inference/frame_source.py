@@ -3,7 +3,8 @@
 - Videos: whatever OpenCV's FFmpeg backend decodes (mp4, mov, avi, mkv, webm where the codec exists);
   fps from the container unless given.
 - Image folders (or a single image): png, jpg/jpeg, tif/tiff; 8- or 16-bit (16-bit is scaled to 8-bit),
-  grey, RGB or RGBA (alpha dropped); numbered names in natural order (``frame2`` before ``frame10``).
+  grey, RGB or RGBA (alpha dropped); numbered names in natural order (``frame2`` before ``frame10``); hidden
+  files (``.name``, such as the ``._frame0001.png`` that macOS leaves on other drives) are not frames.
   Without an fps, a folder plays at ``DEFAULT_FPS``.
 
 Frames are numbered 0, 1, … in the source's order (a folder's sorted files); a ``FrameRange`` picks
@@ -116,6 +117,17 @@ def natural_key(name: str) -> tuple:
     return tuple((0, int(part), "") if part.isdigit() else (1, 0, part.lower()) for part in re.split(r"(\d+)", name))
 
 
+def is_hidden(path: Path) -> bool:
+    """Whether ``path``'s name starts with a dot (a hidden file, or macOS's ``._`` metadata beside a copied file)."""
+    return path.name.startswith(".")
+
+
+def folder_images(folder: Path) -> list[Path]:
+    """The image files directly in ``folder`` (``IMAGE_SUFFIXES``, hidden files left out), in natural order."""
+    images = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and not is_hidden(p) and p.is_file()]
+    return sorted(images, key=lambda p: natural_key(p.name))
+
+
 class FrameSource:
     """Base of the sources: the file's name, fps, frame size, and a stream of ``Frame``.
 
@@ -150,11 +162,10 @@ class ImageSequenceSource(FrameSource):
         self.path = path
         self.frame_range = frame_range
         if path.is_dir():
-            files = [p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()]
-            if not files:
+            self.files = folder_images(path)
+            if not self.files:
                 suffixes = ", ".join(IMAGE_SUFFIXES)
                 raise FrameSourceError(f"{path}: folder holds no images ({suffixes})")
-            self.files = sorted(files, key=lambda p: natural_key(p.name))
         else:
             self.files = [path]
         self.frame_count = len(self.files)

@@ -45,6 +45,9 @@ log = logging.getLogger(__name__)
 HAND_CHOICES: tuple[str, ...] = ("right", "left", "auto")
 CROP_CHOICES: tuple[str, ...] = ("track", "full")
 BLENDER_FORMATS: tuple[str, ...] = (".blend", ".fbx", ".bvh")
+MAX_BOX_TO_FRAME = 2.0
+"""Largest start box side, in frame sides (the longer one): twice the frame already crops all of it with a margin,
+and a larger box only costs memory (the first crop is cut at the box's size before it is scaled down)."""
 
 
 class CaptureSettingsError(HandMocapError, ValueError):
@@ -107,23 +110,35 @@ class CaptureSettings:
             raise CaptureSettingsError(f"box {self.box}: expected x, y, width, height with width and height > 0")
         if not 0.0 <= self.smooth <= 1.0:
             raise CaptureSettingsError(f"smooth is {self.smooth}; expected a strength in [0, 1]")
-        if self.focal is not None and not self.focal > 0.0:
+        if self.focal is not None and not (np.isfinite(self.focal) and self.focal > 0.0):
             raise CaptureSettingsError(f"focal is {self.focal}; expected a length in pixels > 0")
         if self.threads < 0 or self.batch_size < 1 or self.auto_hand_frames < 1:
             raise CaptureSettingsError("threads must be ≥ 0, batch_size and auto_hand_frames ≥ 1")
         if self.crop_views not in CROP_VIEW_COUNTS:
             counts = ", ".join(map(str, CROP_VIEW_COUNTS))
             raise CaptureSettingsError(f"crop_views is {self.crop_views}; expected one of {counts}")
-        if self.output is not None:
-            if Path(self.output).suffix.lower() not in (".npz", *BLENDER_FORMATS):
-                raise CaptureSettingsError(f"{self.output}: results are written as .npz, .blend, .fbx or .bvh")
-            if not Path(self.output).parent.is_dir():
-                raise CaptureSettingsError(f"{self.output}: folder {Path(self.output).parent} does not exist")
-        if self.overlay is not None:
-            if Path(self.overlay).suffix.lower() not in CODECS:
-                raise CaptureSettingsError(f"{self.overlay}: preview videos are {', '.join(CODECS)}")
-            if not Path(self.overlay).parent.is_dir():
-                raise CaptureSettingsError(f"{self.overlay}: folder {Path(self.overlay).parent} does not exist")
+        if self.output is not None and Path(self.output).suffix.lower() not in (".npz", *BLENDER_FORMATS):
+            raise CaptureSettingsError(f"{self.output}: results are written as .npz, .blend, .fbx or .bvh")
+        if self.overlay is not None and Path(self.overlay).suffix.lower() not in CODECS:
+            raise CaptureSettingsError(f"{self.overlay}: preview videos are {', '.join(CODECS)}")
+        self._check_outputs()
+
+    def _check_outputs(self) -> None:
+        """Each output goes into an existing folder, is not a folder, and overwrites none of the capture's inputs.
+
+        (The result and the preview cannot be one file: their suffixes differ.)
+        """
+        outputs = [Path(path) for path in (self.output, self.overlay) if path is not None]
+        for output in outputs:
+            if not output.parent.is_dir():
+                raise CaptureSettingsError(f"{output}: folder {output.parent} does not exist")
+            if output.is_dir():
+                raise CaptureSettingsError(f"{output}: is a folder; name a file to write")
+        inputs = [Path(path) for path in (self.input, self.detnet, self.iknet, self.hand_model) if path is not None]
+        for output in outputs:
+            overwritten = [path for path in inputs if path.resolve() == output.resolve()]
+            if overwritten:
+                raise CaptureSettingsError(f"{output}: would overwrite the capture's input {overwritten[0]}")
 
 
 @dataclass(frozen=True)
@@ -151,6 +166,10 @@ def _start_box(settings: CaptureSettings, image_size: tuple[int, int]) -> CropBo
     width, height = image_size
     if x >= width or y >= height or x + w <= 0 or y + h <= 0:
         raise CaptureSettingsError(f"box {settings.box} lies outside the {width} x {height} frame of {settings.input}")
+    if max(w, h) > MAX_BOX_TO_FRAME * max(width, height):
+        raise CaptureSettingsError(
+            f"box {settings.box} is over {MAX_BOX_TO_FRAME:g} times the {width} x {height} frame of {settings.input}"
+        )
     return CropBox.around(x + (w - 1) / 2, y + (h - 1) / 2, max(w, h))
 
 
@@ -198,6 +217,7 @@ def run_capture(
     )
     frame_index, uv, xyz, confidence = found.frame_index, found.uv, found.xyz, found.confidence
     mirrored = found.hand == "left"
+    _report_lost_hand(settings, confidence[found.readable], report)
 
     with times.stage("shape"):
         beta = fit_shape_to_sequence(model, xyz[found.readable], confidence[found.readable])
@@ -245,6 +265,18 @@ def run_capture(
                 Path(settings.output).unlink(missing_ok=True)
             raise
     return result
+
+
+def _report_lost_hand(settings: CaptureSettings, confidence: np.ndarray, report: Report) -> None:
+    """Warn how many of the readable frames' ``(T, 21)`` confidences say no hand (the tracker's threshold)."""
+    threshold = settings.tracker.min_confidence
+    lost = int(np.sum(confidence.mean(axis=1) < threshold))
+    if lost:
+        report(
+            "WARNING",
+            f"{settings.input}: no hand found in {lost} of {len(confidence)} frames (mean joint confidence "
+            f"below {threshold:g}); their joints are guesses",
+        )
 
 
 def _smooth(
