@@ -58,6 +58,18 @@ def test_a_budget_too_small_for_the_warm_up_is_refused(tmp_path, one_thread):
         budget = ["--seconds", "0", "--calibration-steps", "4"]
         main([*budget, "--out", str(tmp_path / "out"), "--", "--run-dir", str(run), *TOY_RUN])
     assert not run.exists()
+    # What was measured before the refusal is kept: the summary is rewritten after each phase.
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["calibration"]["steps"] == 4 and summary["seconds_left_after_calibration"] < 0.0
+    assert "steps" not in summary and summary["seconds"] > summary["calibration"]["seconds"]
+
+
+def test_a_device_this_machine_lacks_is_refused_before_anything_runs(tmp_path, capsys):
+    argv = ["--seconds", "9", "--out", str(tmp_path / "out"), "--", "--run-dir", str(tmp_path / "run"), *TOY_RUN]
+    with pytest.raises(SystemExit):
+        main([*argv, "--device", "cuda:7"])
+    assert "device 'cuda:7': this machine has" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "run").exists()
 
 
 @pytest.mark.parametrize(

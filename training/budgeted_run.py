@@ -13,7 +13,8 @@ length, without calibration and without a budget.
 Then OUT/detnet.onnx is exported (``training.export_model.export_detnet``, its parity checked), evaluated on
 the held-out renders when ``--test-dir`` is given (``training.evaluate_detnet``, report in OUT/evaluation/),
 the run's loss curve is copied to OUT, and OUT/summary.json records the device, the calibration, the steps,
-each phase's seconds and the model's sha256.
+each phase's seconds and the model's sha256. The summary is rewritten as each phase ends (calibration, training,
+export, evaluation), so a command stopped partway still leaves what it measured.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import torch
 
 from . import evaluate_detnet, train_detnet
 from .export_model import export_detnet
-from .loop import CHECKPOINT_NAME, LoopConfig, TrainingTask, load_checkpoint, train
+from .loop import CHECKPOINT_NAME, LoopConfig, TrainingTask, load_checkpoint, train, training_device
 from .loop_cli import train_from_arguments
 from .run_dirs import outside_repository
 
@@ -70,8 +71,10 @@ class StepClock:
         return self.task.batch(generator, batch_size)
 
     def losses(self, model: torch.nn.Module, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        if any(value.is_cuda for value in batch.values()):
-            torch.cuda.synchronize()
+        for value in batch.values():
+            if value.is_cuda:
+                torch.cuda.synchronize(value.device)
+                break
         self.step_starts.append(time.perf_counter())
         return self.task.losses(model, batch)
 
@@ -176,35 +179,57 @@ def main(argv: Sequence[str] | None = None) -> None:
         run_dir = outside_repository(training.run_dir)
     except ValueError as error:
         parser.error(str(error))
+    try:
+        training_device(training.device)
+    except ValueError as error:
+        parser.error(str(error))
     task = train_detnet.build_task(training, parser)
     if training.threads:
         torch.set_num_threads(training.threads)
 
-    summary: dict[str, Any] = {"device": device_description(training.device), "budget_seconds": args.seconds}
+    summary = Summary(args.out / "summary.json", started)
+    summary.update(device=device_description(training.device), budget_seconds=args.seconds)
     checkpoint_path = run_dir / CHECKPOINT_NAME
     if checkpoint_path.exists():
         training.steps = load_checkpoint(checkpoint_path)["loop_config"]["steps"]
         log.info("%s holds a run: resuming it to its own %d steps, without a budget", checkpoint_path, training.steps)
-        summary["resumed"] = True
+        summary.update(resumed=True)
     else:
-        summary.update(resumed=False, **_choose_steps(task, training, args, started))
+        summary.update(resumed=False)
+        _choose_steps(task, training, args, summary)
     result = train_from_arguments(task, training, parser, load_source=lambda path: train_detnet.load_source(path, task))
-    trained = time.perf_counter()
-    summary.update(steps=result.step, training_seconds=result.seconds, seconds_to_trained=trained - started)
-    summary.update(_export_and_evaluate(run_dir, training.variant, args))
-    summary["seconds"] = time.perf_counter() - started
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    log.info("wrote %s (%d steps, %.0f s in all)", args.out / "summary.json", result.step, summary["seconds"])
+    summary.update(steps=result.step, training_seconds=result.seconds, seconds_to_trained=summary.elapsed())
+    onnx = _export(run_dir, training.variant, args.out, summary)
+    if args.test_dir:
+        _evaluate(onnx, args, summary)
+    log.info("wrote %s (%d steps, %.0f s in all)", summary.path, result.step, summary.elapsed())
 
 
-def _choose_steps(
-    task: TrainingTask, training: argparse.Namespace, args: argparse.Namespace, started: float
-) -> dict[str, Any]:
-    """Calibrate, set ``training.steps`` to what the seconds left buy, and return the summary's record of it."""
+class Summary:
+    """``summary.json``'s record, written again (atomically) with ``seconds`` so far after every ``update``."""
+
+    def __init__(self, path: Path, started: float) -> None:
+        self.path, self.started, self.record = path, started, {}
+        path.parent.mkdir(parents=True, exist_ok=True)
+
+    def elapsed(self) -> float:
+        """Seconds since the command started."""
+        return time.perf_counter() - self.started
+
+    def update(self, **values: Any) -> None:
+        self.record.update(values, seconds=self.elapsed())
+        temporary = self.path.with_suffix(".tmp")
+        temporary.write_text(json.dumps(self.record, indent=2) + "\n")
+        temporary.replace(self.path)
+
+
+def _choose_steps(task: TrainingTask, training: argparse.Namespace, args: argparse.Namespace, summary: Summary) -> None:
+    """Calibrate, set ``training.steps`` to what the seconds left buy, and record both in the summary."""
     loop = LoopConfig(**{field.name: getattr(training, field.name) for field in dataclasses.fields(LoopConfig)})
     calibration = calibrate(task, loop, args.calibration_steps, training.device, training.loader_workers)
-    seconds_left = args.seconds - (time.perf_counter() - started)
+    seconds_left = args.seconds - summary.elapsed()
     training.steps = affordable_steps(seconds_left, calibration, loop.checkpoint_every, args.margin)
+    summary.update(calibration=dataclasses.asdict(calibration), seconds_left_after_calibration=seconds_left)
     log.info(
         "%.3f s a step, %.2f s a checkpoint: %.0f s left buy %d steps",
         calibration.seconds_per_step,
@@ -218,31 +243,33 @@ def _choose_steps(
             f"({calibration.seconds_per_step:.3f} s a step), no more than the {loop.warmup_steps} warm-up steps; "
             "give more --seconds or fewer --warmup-steps"
         )
-    return {"calibration": dataclasses.asdict(calibration), "seconds_left_after_calibration": seconds_left}
 
 
-def _export_and_evaluate(run_dir: Path, variant: str, args: argparse.Namespace) -> dict[str, Any]:
-    """Export the run to ``args.out``, copy its loss curve there and evaluate the export on ``args.test_dir``."""
+def _export(run_dir: Path, variant: str, out: Path, summary: Summary) -> Path:
+    """Export the run to ``out/detnet.onnx`` and copy its loss curve there; returns the ONNX file."""
     began = time.perf_counter()
-    args.out.mkdir(parents=True, exist_ok=True)
-    onnx = args.out / "detnet.onnx"
-    record: dict[str, Any] = {"export_parity": export_detnet(run_dir / CHECKPOINT_NAME, variant, onnx)}
-    record["onnx_sha256"] = evaluate_detnet.sha256(onnx)
+    onnx = out / "detnet.onnx"
+    parity = export_detnet(run_dir / CHECKPOINT_NAME, variant, onnx)
     for name in ("losses.csv", "losses.png"):
         if (run_dir / name).exists():
-            shutil.copy2(run_dir / name, args.out / name)
-    exported = time.perf_counter()
-    record["export_seconds"] = exported - began
-    if args.test_dir:
-        evaluation = args.out / "evaluation"
-        argv = ["--onnx", str(onnx), "--backgrounds", str(args.test_backgrounds), "--out", str(evaluation)]
-        argv += [argument for folder in args.test_dir for argument in ("--data-dir", str(folder))]
-        argv += ["--crop-views", str(args.crop_views)]
-        argv += ["--samples", str(args.test_samples)] if args.test_samples else []
-        evaluate_detnet.main(argv)
-        record["metrics"] = json.loads((evaluation / "metrics.json").read_text())["metrics"]
-        record["evaluation_seconds"] = time.perf_counter() - exported
-    return record
+            shutil.copy2(run_dir / name, out / name)
+    summary.update(
+        export_parity=parity, onnx_sha256=evaluate_detnet.sha256(onnx), export_seconds=time.perf_counter() - began
+    )
+    return onnx
+
+
+def _evaluate(onnx: Path, args: argparse.Namespace, summary: Summary) -> None:
+    """Evaluate ``onnx`` on ``args.test_dir`` into ``args.out/evaluation`` and add its metrics to the summary."""
+    began = time.perf_counter()
+    evaluation = args.out / "evaluation"
+    argv = ["--onnx", str(onnx), "--backgrounds", str(args.test_backgrounds), "--out", str(evaluation)]
+    argv += [argument for folder in args.test_dir for argument in ("--data-dir", str(folder))]
+    argv += ["--crop-views", str(args.crop_views)]
+    argv += ["--samples", str(args.test_samples)] if args.test_samples else []
+    evaluate_detnet.main(argv)
+    metrics = json.loads((evaluation / "metrics.json").read_text())["metrics"]
+    summary.update(metrics=metrics, evaluation_seconds=time.perf_counter() - began)
 
 
 if __name__ == "__main__":

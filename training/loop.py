@@ -127,6 +127,8 @@ def train(
     if carry_optimizer and init_from is None:
         raise ValueError("carry_optimizer needs init_from, the checkpoint whose optimiser state it carries")
     place = training_device(device)
+    if place.type == "cuda":  # every batch has one shape: cuDNN may time its convolution kernels once and keep the best
+        torch.backends.cudnn.benchmark = True
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     model = task.build_model().to(place)

@@ -7,12 +7,18 @@ order); the tables are the core's. ``tests/test_torch_kinematics.py`` checks eac
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
 from addon.core.skeleton import JOINT_INDEX, JOINTS, NUM_JOINTS, PARENTS, REFERENCE_BONE
 
-_PARENTS = torch.as_tensor(PARENTS.clip(min=0))
-_CONJUGATE = torch.tensor([1.0, -1.0, -1.0, -1.0])
+
+@functools.cache
+def _parents_on(device: torch.device) -> torch.Tensor:
+    """``(21,)`` parent index of each joint (the wrist its own), made once per device: a copy to a GPU every step
+    would make the host wait for the GPU's queued work."""
+    return torch.as_tensor(PARENTS.clip(min=0), device=device)
 
 
 def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -32,7 +38,7 @@ def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 def quat_conjugate(quat: torch.Tensor) -> torch.Tensor:
     """``(w, −x, −y, −z)``: the inverse of a unit quaternion."""
-    return quat * _CONJUGATE.to(quat)
+    return torch.cat((quat[..., :1], -quat[..., 1:]), dim=-1)
 
 
 def quat_rotate(quat: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
@@ -114,7 +120,7 @@ def hand_frame_axes(joints: torch.Tensor) -> torch.Tensor:
 
 def bone_vectors(joints: torch.Tensor) -> torch.Tensor:
     """``(..., 21, 3)`` → ``joint[b] − joint[parent(b)]``, entry 0 zero."""
-    return joints - joints[..., _PARENTS.to(joints.device), :]
+    return joints - joints[..., _parents_on(joints.device), :]
 
 
 def forward_kinematics(quat_global: torch.Tensor, rest_joints: torch.Tensor) -> torch.Tensor:

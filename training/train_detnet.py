@@ -84,9 +84,16 @@ class DetNetTask:
             visible, has_3d = batch["visible"], batch["has_3d"]
             uv_error = (uv - batch["uv"]).norm(dim=-1)
             xyz_error = (xyz - batch["xyz"]).norm(dim=-1)
-            terms["uv_px"] = uv_error[visible].mean() if visible.any() else uv_error.new_zeros(())
-            terms["xyz"] = xyz_error[has_3d].mean() if has_3d.any() else xyz_error.new_zeros(())
+            terms["uv_px"] = _masked_mean(uv_error, visible)
+            terms["xyz"] = _masked_mean(xyz_error, has_3d)
         return terms
+
+
+def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``values`` where ``mask`` holds (its leading dimensions: ``(N, 21)`` or ``(N,)`` for ``(N, 21)``
+    values), 0 where it never does; no host-device sync."""
+    weights = mask.reshape(mask.shape + (1,) * (values.dim() - mask.dim())).to(values.dtype).expand_as(values)
+    return (values * weights).sum() / weights.sum().clamp_min(1.0)
 
 
 CALIBRATION_CROPS = 64
