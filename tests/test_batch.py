@@ -40,7 +40,7 @@ def test_batch_of_four_clips_one_corrupt_on_two_workers_then_a_rerun_skips_the_d
     valid, corrupt = write_clips(tmp_path / "in")
     out = tmp_path / "out"
     assert batch([tmp_path / "in"], out, "--workers", "2", "--fps", "20") == 1
-    summary = capsys.readouterr().out
+    summary, progress = capsys.readouterr()
     assert "4 files" in summary and "on 2 Dask workers: 3 converted, 0 skipped, 1 failed" in summary
     assert f"failed: {corrupt}: not a readable video" in summary
 
@@ -55,7 +55,14 @@ def test_batch_of_four_clips_one_corrupt_on_two_workers_then_a_rerun_skips_the_d
         assert report["status"] == "ok" and report["error"] == "" and report["input"] == str(clip)
         assert report["frames"] == result.num_frames == 8 and report["fps"] == result.fps == 20.0
         assert report["mean_confidence"] == pytest.approx(result.confidence.mean())
-        assert report["lost_track_frames"] == int(np.sum(mean < 0.3))
+        lost = report["lost_track_frames"]
+        assert lost == int(np.sum(mean < 0.3))
+        warned = [warning for warning in report["warnings"] if "no hand found" in warning]
+        assert [warning.startswith(f"{clip}: no hand found in {lost} of 8 frames") for warning in warned] == (
+            [True] if lost else []
+        )
+        [line] = [line for line in progress.splitlines() if f"] {clip}: converted (8 frames" in line]
+        assert line.endswith(f"; no hand found in {lost})") == bool(lost)
         assert report["source_hash"] == source_hash(clip) and report["settings"]["fps"] == 20.0
         assert report["seconds"] > 0.0 and report["worker"].startswith("tcp://127.0.0.1:")
     error = json.loads((out / "broken.report.json").read_text())

@@ -166,7 +166,7 @@ def _record_failure(job: BatchJob, error: str) -> JobReport:
 
 class ProgressLine:
     """Progress over files on ``stream``: a rewritten ``[####....] done/total`` line on a terminal, with failed
-    files above it; elsewhere (a log) one line per finished file."""
+    files and files with frames where no hand was found above it; elsewhere (a log) one line per finished file."""
 
     def __init__(self, stream: TextIO = sys.stderr) -> None:
         self.stream = stream
@@ -177,15 +177,19 @@ class ProgressLine:
         report = result.report
         state = "skipped" if result.skipped else "converted" if report.ok else "failed"
         self.counts[state] += 1
+        lost = report.ok and not result.skipped and report.lost_track_frames > 0
         if result.skipped:
             detail = "unchanged since its report"
+        elif report.ok:
+            detail = f"{report.frames} frames, {report.seconds:.1f} s"
+            detail += f"; no hand found in {report.lost_track_frames}" if lost else ""
         else:
-            detail = f"{report.frames} frames, {report.seconds:.1f} s" if report.ok else report.error
+            detail = report.error
         line = f"[{done}/{total}] {report.input}: {state} ({detail})"
         if not self.terminal:
             self.stream.write(line + "\n")
         else:
-            if not report.ok:
+            if not report.ok or lost:
                 self.stream.write(f"\r\033[K{line}\n")
             filled = round(30 * done / total)
             tally = ", ".join(f"{self.counts[name]} {name}" for name in ("converted", "skipped", "failed"))
