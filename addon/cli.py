@@ -277,9 +277,10 @@ def _capture(args: argparse.Namespace) -> int:
 
 
 def _blender_writer(output: Path) -> Callable[..., Path]:
-    """``addon.blender.output.save_capture_output``, or a one-line error when ``bpy`` cannot be imported."""
+    """``addon.blender.output.save_capture_output``, once ``output`` is known to take its file (before the capture);
+    a one-line error when ``bpy`` cannot be imported or ``output`` cannot be written."""
     try:
-        from .blender.output import save_capture_output
+        from .blender.output import check_output_path, save_capture_output
     except ModuleNotFoundError as error:
         if error.name != "bpy":
             raise
@@ -287,6 +288,7 @@ def _blender_writer(output: Path) -> Callable[..., Path]:
             f"{output}: writing {output.suffix} needs Blender's bpy module (bash scripts/setup.sh blender), "
             "or write .npz and convert it inside Blender (python -m addon.blender.output)"
         ) from None
+    check_output_path(output)
     return save_capture_output
 
 

@@ -241,6 +241,34 @@ def test_a_failed_capture_leaves_the_scene_as_it_was(registered, clip, tmp_path)
     assert scene_state() == before
 
 
+def test_a_rig_in_nla_tweak_mode_is_refused_before_the_capture_runs(registered, clip, monkeypatch):
+    settings = registered
+    bpy.ops.handmocap.build_rig(hand="RIGHT")
+    rig = bpy.context.view_layer.objects.active
+    rig.pose.bones["index.02.R"].keyframe_insert("rotation_quaternion", frame=1)
+    animation = rig.animation_data
+    animation.nla_tracks.new().strips.new("take", 1, animation.action)
+    animation.action = None
+    animation.use_tweak_mode = True  # the user is editing the strip: the rig's action is read-only
+    settings.filepath, settings.target, settings.target_rig = str(clip), "EXISTING", rig
+    before = scene_state()
+    runs = []
+    monkeypatch.setattr(worker.CaptureJob, "run", lambda job: runs.append(job))
+    for call in (bpy.ops.handmocap.capture, lambda: bpy.ops.handmocap.capture("INVOKE_DEFAULT")):
+        result, error = reports_of(call)
+        assert result == {"CANCELLED"} and "HandRig.R: its NLA is in tweak mode" in error
+    assert runs == [] and scene_state() == before and animation.use_tweak_mode
+
+
+def test_frame_offset_cannot_go_below_the_first_frame_a_scene_can_have(registered):
+    settings = registered
+    settings.frame_offset = -3  # Blender clamps a scene's start at 0, so keys on −3 … would outrun its range
+    assert settings.frame_offset == 0
+    assert (
+        settings.bl_rna.properties["frame_offset"].hard_min == bpy.types.Scene.bl_rna.properties["frame_start"].hard_min
+    )
+
+
 def test_capture_job_runs_in_a_thread_and_stops_when_cancelled(clip):
     finished = worker.CaptureJob(CaptureSettings(input=clip, threads=2))
     finished.start()

@@ -279,3 +279,89 @@ def test_writer_refuses_what_it_cannot_write():
     with pytest.raises(KeyframeError, match="needs root_cam"):
         write_capture_action(rig, without_root, "take", root_motion=True)
     assert len(bpy.data.actions) == 0 and rig.animation_data is None
+
+
+def push_to_nla_and_tweak(rig, action):
+    """The user editing ``action`` as an NLA strip of ``rig``: its ``animation_data.action`` is read-only then."""
+    animation = rig.animation_data
+    animation.nla_tracks.new().strips.new("take", 1, action)
+    animation.action = None
+    animation.use_tweak_mode = True
+
+
+def test_a_target_in_nla_tweak_mode_is_refused_before_any_change():
+    _, rig = user_scene()
+    push_to_nla_and_tweak(rig, rig.animation_data.action)
+    before = scene_state()
+    result, _, _ = fk_capture("right")
+    with pytest.raises(KeyframeError, match="HandRig: its NLA is in tweak mode"):
+        apply_capture(bpy.context.scene, result, target=rig)
+    assert_same_state(before, scene_state())
+    with pytest.raises(KeyframeError, match="tweak mode"):
+        write_capture_action(rig, result, "take")
+    assert_same_state(before, scene_state())
+    assert rig.animation_data.use_tweak_mode
+
+
+def test_rollback_tries_every_step_when_one_fails_and_raises_the_first_failure():
+    _, rig = user_scene()
+    scene = bpy.context.scene
+    before = scene_state()
+    undo = apply._Undo.record(scene, rig)
+    result, _, _ = fk_capture("right")
+    new = write_capture_action(rig, result, "wave")  # gives the user's action, now unassigned, a fake user
+    scene.frame_start, scene.frame_end, scene.render.fps = 40, 50, 12
+    # Tweak mode on a strip of the new action: setting the rig's action back, the first step, fails.
+    push_to_nla_and_tweak(rig, new)
+    try:
+        with pytest.raises(AttributeError, match="read-only"):
+            undo.restore()
+        after = scene_state()
+    finally:
+        rig.animation_data.use_tweak_mode = False  # Blender crashes resetting a file in tweak mode on a removed action
+    # The later steps ran: the new action is gone, the fake user and the scene's range and rate are back.
+    assert "wave" not in bpy.data.actions and after["actions"] == before["actions"]
+    assert after["fake_users"] == before["fake_users"] and after["scene"] == before["scene"]
+    assert after["modes"] == before["modes"] and after["objects"] == before["objects"]
+
+
+def test_frame_offsets_outside_a_scenes_range_are_refused_before_any_change():
+    scene = bpy.context.scene
+    user_scene()
+    before = scene_state()
+    result, _, _ = fk_capture("right")
+    # Blender clamps scene.frame_start at 0 silently: −3 would have keyed −3 … 19 over a scene range 0 … 19.
+    with pytest.raises(KeyframeError, match="frame offset -3: Blender's scene range cannot start before frame 0"):
+        apply_capture(scene, result, frame_offset=-3)
+    assert_same_state(before, scene_state())
+    last = bpy.types.Scene.bl_rna.properties["frame_end"].hard_max
+    with pytest.raises(KeyframeError, match=f"after Blender's last \\({last}\\)"):
+        apply_capture(scene, result, frame_offset=last - 2 * (result.num_frames - 1) + 1)
+    assert_same_state(before, scene_state())
+    rig = apply_capture(scene, result, frame_offset=0)
+    span = 2 * (result.num_frames - 1)
+    assert (scene.frame_start, scene.frame_end) == (0, span)
+    assert tuple(rig.animation_data.action.frame_range) == (0.0, float(span))
+
+
+@pytest.mark.parametrize("mode", ["POSE", "EDIT"])
+def test_apply_leaves_the_users_mode_and_active_object_as_they_were(mode):
+    scene = bpy.context.scene
+    view_layer = bpy.context.view_layer
+    _, rig = user_scene()
+    rig.select_set(True)
+    view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode=mode)
+    if mode == "EDIT":
+        rig.data.edit_bones.new("prop").tail = (0.0, 0.0, 0.1)  # an edit of the user's, not yet written to bones
+    user_mode = bpy.context.mode
+    result, _, _ = fk_capture("right")
+    new_rig = apply_capture(scene, result)
+    assert new_rig != rig and (bpy.context.mode, view_layer.objects.active) == (user_mode, rig)
+    broken, _, _ = fk_capture("right")
+    broken.quat_global[2, 3, 0] = np.nan
+    with pytest.raises(KeyframeError, match="non-finite"):
+        apply_capture(scene, broken)
+    assert (bpy.context.mode, view_layer.objects.active) == (user_mode, rig)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    assert len(rig.data.bones) == 16 + (mode == "EDIT") and rig.mode == "OBJECT"

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from addon import cli
-from addon.blender.keyframes import capture_frames, rest_axes, rotation_path
-from addon.blender.output import OutputError, main, save_capture_output
+from addon.blender import output
+from addon.blender.keyframes import KeyframeError, capture_frames, rest_axes, rotation_path
+from addon.blender.output import OutputError, check_output_path, main, save_capture_output
 from addon.core import bone_space, kinematics, rotations
 from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import default_hand_model
@@ -148,6 +149,58 @@ def test_output_is_whole_or_absent(tmp_path, capture):
         save_capture_output(result, tmp_path / "missing" / "grab.blend")
     save_capture_output(result, target)
     assert target.read_bytes()[:18] == b"Kaydara FBX Binary" and no_leftovers(tmp_path)
+
+
+def test_paths_that_cannot_take_output_are_refused_before_any_work(tmp_path, capture):
+    result, _ = capture
+    folder = tmp_path / "grab.fbx"
+    folder.mkdir()
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("not a folder")
+    assert check_output_path(tmp_path / "grab.bvh") == tmp_path / "grab.bvh"
+    refusals = [
+        (folder, "grab.fbx is a folder"),
+        (a_file / "grab.blend", "notes.txt is not a folder"),
+        (tmp_path / "missing" / "grab.bvh", "folder .*missing does not exist"),
+        (tmp_path / "grab.obj", "Blender output is one of .blend, .fbx, .bvh"),
+    ]
+    for path, message in refusals:
+        with pytest.raises(OutputError, match=message):
+            check_output_path(path)
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        with pytest.raises(OutputError, match=message):
+            save_capture_output(result, path)
+        assert not bpy.data.objects  # refused before the scene was built
+    assert folder.is_dir() and not any(folder.iterdir()) and no_leftovers(tmp_path)
+
+
+def test_a_failed_write_is_an_output_error_naming_the_file(tmp_path, capture, monkeypatch):
+    result, _ = capture
+    target = tmp_path / "grab.bvh"
+    export_bvh = output.export_bvh
+
+    def export_then_a_folder_appears(rig, temporary):
+        export_bvh(rig, temporary)
+        target.mkdir()  # after the checks, before the rename: os.replace cannot put a file over a folder
+
+    monkeypatch.setattr(output, "export_bvh", export_then_a_folder_appears)
+    with pytest.raises(OutputError, match=r"grab\.bvh: could not write \(Is a directory\)"):
+        save_capture_output(result, target)
+    assert target.is_dir() and no_leftovers(tmp_path)
+
+
+def test_negative_frame_offsets_are_refused(tmp_path, capture, caplog):
+    result, _ = capture
+    path = tmp_path / "grab.bvh"
+    # Blender clamps scene.frame_start at 0 silently: −5 would have baked 10 of the 15 frames.
+    with pytest.raises(KeyframeError, match="frame offset -5: Blender's scene range cannot start before frame 0"):
+        save_capture_output(result, path, frame_offset=-5)
+    npz = result.save(tmp_path / "grab.npz")
+    assert main([str(npz), str(path), "--frame-offset=-5"]) == 1
+    assert "frame offset -5" in caplog.text and not path.exists()
+    assert main([str(npz), str(path), "--frame-offset=0"]) == 0
+    assert f"Frames: {FRAMES}\n" in path.read_text()
+    assert (bpy.context.scene.frame_start, bpy.context.scene.frame_end) == (0, FRAMES - 1)
 
 
 def test_module_entry_point(tmp_path, capture, caplog):

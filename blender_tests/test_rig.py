@@ -157,3 +157,16 @@ def test_beta_beyond_the_slider_range_is_clipped_for_bones_and_mesh(caplog):
     assert (
         np.max(np.abs(np.array([bone.head_local for bone in rig.data.bones]) - rest[list(ARTICULATED_JOINTS)])) < 1e-5
     )
+
+
+def test_build_leaves_the_users_mode_and_active_object_as_they_were():
+    view_layer = bpy.context.view_layer
+    assert build("right").name == "HandRig" and view_layer.objects.active is None
+    user_rig = bpy.data.objects["HandRig"]
+    view_layer.objects.active = user_rig
+    bpy.ops.object.mode_set(mode="POSE")
+    assert build("left").name == "HandRig.001"
+    assert (bpy.context.mode, view_layer.objects.active) == ("POSE", user_rig)
+    with pytest.raises(RigError, match="not in view layer"):
+        build_hand_rig(bpy.data.collections.new("not linked to the scene"), default_hand_model(), BETA)
+    assert (bpy.context.mode, view_layer.objects.active) == ("POSE", user_rig)

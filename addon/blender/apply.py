@@ -2,13 +2,17 @@
 
 All or nothing: when any step fails, every datablock the call created is removed and what it changed (the
 target's animation assignment and rotation modes, the scene's frame range, rate, resolution and camera) is set
-back, so the user's scene, objects, actions and keys are as before; the error goes on to the caller.
+back, so the user's scene, objects, actions and keys are as before; the error goes on to the caller. What can be
+checked beforehand is, before anything changes: a target whose NLA is in tweak mode (its action cannot be set, or
+set back) and a frame offset that puts the capture outside the frames a scene can hold.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,8 +22,9 @@ from ..core.capture_result import CaptureResult
 from ..core.hand_model import HandModel, default_hand_model
 from ..core.skeleton import blender_bone_names
 from ..inference.placement import focal_from_fov
-from .keyframes import capture_frames, write_capture_action
+from .keyframes import KeyframeError, capture_frames, write_capture_action
 from .rig import build_hand_rig
+from .tweak_mode import refuse_tweak_mode
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +35,25 @@ _DATA_KINDS: tuple[str, ...] = ("objects", "meshes", "armatures", "cameras", "ac
 def capture_name(result: CaptureResult) -> str:
     """The name a capture's collection and Action take: the source file's stem, or ``HandCapture``."""
     return Path(result.source).stem or "HandCapture"
+
+
+def check_frame_offset(result: CaptureResult, frame_offset: int) -> None:
+    """Raise ``KeyframeError`` when ``frame_offset`` puts ``result``'s frames outside a scene's possible range.
+
+    A scene's range lies within frames 0 … 1 048 574 (the hard limits of ``Scene.frame_start``/``frame_end``), and
+    Blender clamps a value beyond them without a word: a negative offset would leave the keys where they are but
+    shorten the scene's range, and with it the frames a ``.bvh`` or ``.fbx`` bakes.
+    """
+    frames = capture_frames(result, frame_offset)
+    limits = bpy.types.Scene.bl_rna.properties
+    lowest, highest = limits["frame_start"].hard_min, limits["frame_end"].hard_max
+    if frames[0] < lowest:
+        raise KeyframeError(f"frame offset {frame_offset}: Blender's scene range cannot start before frame {lowest}")
+    if frames[-1] > highest:
+        end = int(frames[-1])
+        raise KeyframeError(
+            f"frame offset {frame_offset}: the capture would end on frame {end}, after Blender's last ({highest})"
+        )
 
 
 def apply_capture(
@@ -50,7 +74,7 @@ def apply_capture(
         target: a rig with the capture's 16 bones (one ``build_hand_rig`` made); ``None`` builds one at the
             capture's β into a new collection named after the source.
         hand_model: the model the new rig is built from (the bundled one by default).
-        frame_offset: the Blender frame of the capture's first entry.
+        frame_offset: the Blender frame of the capture's first entry, 0 or later (``check_frame_offset``).
         root_motion: key the wrist position from ``root_cam`` and add a camera, parented to the rig, that sees
             the rig as the capture's camera did (scene resolution set to the capture's image size).
         action_name: the new Action's name (the source's stem by default).
@@ -59,7 +83,14 @@ def apply_capture(
 
     Returns:
         The animated rig.
+
+    Raises:
+        KeyframeError: before any change, for a target in NLA tweak mode or a frame offset out of range; later,
+            for a target without the capture's bones (after which the scene is set back, as for any failure).
     """
+    if target is not None:
+        refuse_tweak_mode(target, KeyframeError)
+    check_frame_offset(result, frame_offset)
     name = capture_name(result)
     undo = _Undo.record(scene, target)
     try:
@@ -129,19 +160,50 @@ class _Undo:
         return undo
 
     def restore(self) -> None:
+        """Set back what ``record`` saw and remove every datablock created since, one step at a time.
+
+        Every step is tried even when one before it fails, so that a target whose action cannot be set back
+        still loses the new datablocks and the scene still gets its range back. Each failure is logged with its
+        traceback and the first is raised once all were tried (with the error that started the rollback as its
+        context), rather than only logged: a rollback that fell short leaves part of the capture in the scene, and a
+        caller given only the original error would report the scene as unchanged, so the user might save over their
+        work what the rollback left behind.
+        """
+        failures: list[Exception] = []
+        for label, step in self._steps():
+            try:
+                step()
+            except Exception as error:
+                log.exception("rollback: could not %s", label)
+                failures.append(error)
+        if failures:
+            raise failures[0]
+
+    def _steps(self) -> Iterator[tuple[str, Callable[[], None]]]:
+        """``(what it does, the step)`` in the order ``restore`` takes them: the new datablocks go last."""
         if self.target is not None:
-            if self.animation is None:
-                self.target.animation_data_clear()
-            else:
-                action, slot = self.animation
-                self.target.animation_data.action = action
-                if action is not None:
-                    self.target.animation_data.action_slot = slot
+            yield f"set back the action of {self.target.name}", self._restore_animation
         for action in bpy.data.actions:
             if action.session_uid in self.fake_users:
-                action.use_fake_user = self.fake_users[action.session_uid]
+                fake_user = self.fake_users[action.session_uid]
+                yield (
+                    f"set back {action!r}.use_fake_user",
+                    functools.partial(setattr, action, "use_fake_user", fake_user),
+                )
         for owner, name, value in self.settings:
-            setattr(owner, name, value)
+            yield f"set back {owner!r}.{name}", functools.partial(setattr, owner, name, value)
+        yield "remove the new datablocks", self._remove_created
+
+    def _restore_animation(self) -> None:
+        if self.animation is None:
+            self.target.animation_data_clear()
+        else:
+            action, slot = self.animation
+            self.target.animation_data.action = action
+            if action is not None:
+                self.target.animation_data.action_slot = slot
+
+    def _remove_created(self) -> None:
         created = [
             item
             for kind in _DATA_KINDS

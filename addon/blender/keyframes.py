@@ -23,6 +23,7 @@ from ..core import bone_space
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.skeleton import blender_bone_names
+from .tweak_mode import refuse_tweak_mode
 
 log = logging.getLogger(__name__)
 
@@ -31,7 +32,8 @@ LINEAR = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEA
 
 
 class KeyframeError(HandMocapError, ValueError):
-    """A capture cannot be written onto a rig: missing bones, non-finite values, or no root positions."""
+    """A capture cannot be written onto a rig: missing bones, non-finite values, no root positions, an NLA in tweak
+    mode, or frames outside a scene's range."""
 
 
 def rotation_path(bone_name: str) -> str:
@@ -59,7 +61,7 @@ def write_capture_action(
 
     Args:
         rig: an armature with the 16 bones of ``result.hand`` (``rig.build_hand_rig``'s, or any with those
-            names and the armature axes of ``core.bone_space``).
+            names and the armature axes of ``core.bone_space``), its NLA not in tweak mode.
         result: the capture; ``root_cam`` is needed for ``root_motion``.
         name: the Action's name (Blender adds ``.001`` … when taken).
         frame_offset: the Blender frame of the first entry.
@@ -133,6 +135,7 @@ def _check(rig: bpy.types.Object, result: CaptureResult, bone_names: tuple[str, 
     missing = [bone for bone in bone_names if bone not in rig.data.bones]
     if missing:
         raise KeyframeError(f"{rig.name} lacks the {result.hand}-hand bones {', '.join(missing)}")
+    refuse_tweak_mode(rig, KeyframeError)
     # A CaptureResult is checked when built; its arrays can still be changed in place afterwards.
     if not np.all(np.isfinite(result.quat_global)):
         raise KeyframeError(f"{label}: quat_global has non-finite values")

@@ -3,7 +3,8 @@
 ``save_capture_output`` starts from an empty factory scene, builds the rig, writes the Action
 (``apply.apply_capture``) and saves or exports; it is for headless use (the command line, ``blender -b``),
 since it discards whatever the session held. Every file appears complete or not at all: it is written under
-a temporary name in the target folder and renamed over the target.
+a temporary name in the target folder and renamed over the target. ``check_output_path`` says cheaply, without
+touching Blender data, whether a path can take the output at all, so that a caller can refuse it before a capture.
 
 From the ``bpy`` module (``bash scripts/setup.sh blender``)::
 
@@ -34,7 +35,7 @@ from ..core.atomic import replacing
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel
-from .apply import apply_capture
+from .apply import apply_capture, check_frame_offset
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +43,35 @@ FORMATS: tuple[str, ...] = (".blend", ".fbx", ".bvh")
 
 
 class OutputError(HandMocapError, ValueError):
-    """A Blender output cannot be written: unknown suffix, missing folder, or an exporter that failed."""
+    """A Blender output cannot be written: unknown suffix, missing or read-only folder, a folder in the file's place,
+    a failed write, or an exporter that failed."""
+
+
+def check_output_path(path: str | os.PathLike) -> Path:
+    """Raise ``OutputError`` unless ``path`` can take Blender output; cheap: no Blender data touched, no file written.
+
+    For callers that should refuse before a long capture what ``save_capture_output`` would refuse after it (it
+    checks the same first): the suffix is one of ``FORMATS``, the folder exists, is a folder and is writable
+    (``os.access``, which sees a read-only mount even as root, but not a folder a chmod made read-only to root),
+    and ``path`` is not itself a folder. A write can still fail later (a full disk); that is an ``OutputError``
+    too.
+
+    Returns:
+        ``path`` as a ``Path``.
+    """
+    path = Path(path)
+    folder = path.parent
+    if path.suffix.lower() not in FORMATS:
+        raise OutputError(f"{path}: Blender output is one of {', '.join(FORMATS)}")
+    if not folder.exists():
+        raise OutputError(f"{path}: folder {folder} does not exist")
+    if not folder.is_dir():
+        raise OutputError(f"{path}: {folder} is not a folder")
+    if path.is_dir():
+        raise OutputError(f"{path} is a folder; name a file to write")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputError(f"{path}: folder {folder} is not writable")
+    return path
 
 
 def save_capture_output(
@@ -60,22 +89,27 @@ def save_capture_output(
         path: ``.blend`` (the whole scene: rig, mesh, Action, camera with root motion), ``.fbx`` (armature and
             mesh with shape keys, the animation baked per frame) or ``.bvh`` (the armature's animation).
         hand_model: the model the rig is built from (the bundled one by default).
-        frame_offset, root_motion, focal: as for ``apply.apply_capture``.
+        frame_offset, root_motion, focal: as for ``apply.apply_capture`` (``frame_offset`` 0 or later).
 
     Returns:
         The path written.
+
+    Raises:
+        OutputError: before any work for what ``check_output_path`` refuses; for a write that fails (an
+            ``OSError`` such as a full disk) or an exporter that fails, with ``path`` left as it was.
+        KeyframeError: before any work for a frame offset below 0 or that ends past Blender's last frame
+            (``apply.check_frame_offset``).
     """
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in FORMATS:
-        raise OutputError(f"{path}: Blender output is one of {', '.join(FORMATS)}")
-    if not path.parent.is_dir():
-        raise OutputError(f"{path}: folder {path.parent} does not exist")
+    path = check_output_path(path)
+    check_frame_offset(result, frame_offset)
     bpy.ops.wm.read_factory_settings(use_empty=True)
     rig = apply_capture(bpy.context.scene, result, None, hand_model, frame_offset, root_motion, focal=focal)
-    writer = {".blend": write_blend, ".fbx": export_fbx, ".bvh": export_bvh}[suffix]
-    with replacing(path) as temporary:
-        writer(rig, temporary)
+    writer = {".blend": write_blend, ".fbx": export_fbx, ".bvh": export_bvh}[path.suffix.lower()]
+    try:
+        with replacing(path) as temporary:
+            writer(rig, temporary)
+    except OSError as error:
+        raise OutputError(f"{path}: could not write ({error.strerror or error})") from None
     log.info("wrote %s (%d frames, %s hand)", path, result.num_frames, result.hand)
     return path
 
@@ -162,7 +196,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("capture", type=Path, help="a CaptureResult .npz (handmocap capture -o take.npz)")
     parser.add_argument("output", type=Path, help="the file to write: .blend, .fbx or .bvh")
     parser.add_argument("--hand-model", type=Path, help="a hand model .npz or MANO .pkl instead of the bundled one")
-    parser.add_argument("--frame-offset", type=int, default=1, help="Blender frame of the first capture frame")
+    parser.add_argument(
+        "--frame-offset", type=int, default=1, help="Blender frame of the first capture frame (0 or later)"
+    )
     parser.add_argument("--root-motion", action="store_true", help="key the wrist position from root_cam")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")

@@ -16,7 +16,9 @@ other way.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import bpy
@@ -102,8 +104,8 @@ def build_hand_rig(
         name: the armature object's name (Blender adds ``.001`` … when taken); the mesh is ``<name>_mesh``.
 
     Returns:
-        The armature object, in object mode (the active object is left as it was). On failure nothing it
-        created is left in ``bpy.data``.
+        The armature object, in object mode. The active object and the user's mode are left as they were
+        (``_edit_mode``), after a failure too; on failure nothing it created is left in ``bpy.data``.
     """
     beta = np.asarray(beta, dtype=np.float64)
     if np.any(np.abs(beta) > SHAPE_KEY_RANGE):
@@ -131,17 +133,7 @@ def build_hand_rig(
 
 def _build_bones(rig: bpy.types.Object, geometry: RigGeometry, names: tuple[str, ...]) -> list[str]:
     """One edit-mode pass: bones with head, tail and roll, then parents. Returns the names Blender gave."""
-    view_layer = bpy.context.view_layer
-    if bpy.context.mode != "OBJECT":
-        bpy.ops.object.mode_set(mode="OBJECT")
-    previous_active = view_layer.objects.active
-    try:
-        view_layer.objects.active = rig
-    except RuntimeError:
-        raise RigError(f"{rig.name}: its collection is not in view layer {view_layer.name!r}") from None
-    bpy.ops.object.mode_set(mode="EDIT")
-    try:
-        edit_bones = rig.data.edit_bones
+    with _edit_mode(rig) as edit_bones:
         heads = geometry.rest_joints[list(ARTICULATED_JOINTS)]
         tails = geometry.rest_joints[ARTICULATED_TAIL]
         bones = []
@@ -155,11 +147,45 @@ def _build_bones(rig: bpy.types.Object, geometry: RigGeometry, names: tuple[str,
                 bone.parent = bones[parent]
                 # A finger's second and third bones start where the previous one ends.
                 bone.use_connect = JOINTS[joint].segment >= 2
-        given = [bone.name for bone in bones]
-    finally:
+        return [bone.name for bone in bones]
+
+
+@contextlib.contextmanager
+def _edit_mode(rig: bpy.types.Object) -> Iterator[bpy.types.ArmatureEditBones]:
+    """``rig``'s edit bones in edit mode for the block; then the user's active object and mode again, after a
+    failure too.
+
+    Blender edits one object's data at a time, so a user in Pose or Edit mode (on another object) leaves it for
+    the block and re-enters it on the object that was active; with multi-object editing Blender re-enters the
+    selected objects of its kind, so one that shared the mode without being selected stays in Object mode.
+    """
+    view_layer = bpy.context.view_layer
+    previous_active = view_layer.objects.active
+    previous_mode = "OBJECT" if previous_active is None else previous_active.mode
+    if bpy.context.mode != "OBJECT":
         bpy.ops.object.mode_set(mode="OBJECT")
-        view_layer.objects.active = previous_active or rig
-    return given
+    try:
+        try:
+            view_layer.objects.active = rig
+        except RuntimeError:
+            raise RigError(f"{rig.name}: its collection is not in view layer {view_layer.name!r}") from None
+        bpy.ops.object.mode_set(mode="EDIT")
+        yield rig.data.edit_bones
+    finally:
+        if bpy.context.mode != "OBJECT":
+            bpy.ops.object.mode_set(mode="OBJECT")
+        view_layer.objects.active = previous_active
+        if previous_mode != "OBJECT":
+            _reenter(previous_active, previous_mode)
+
+
+def _reenter(obj: bpy.types.Object, mode: str) -> None:
+    """Put the active ``obj`` back in ``mode`` (an ``Object.mode``); a refusal is logged, not raised, so that it
+    neither fails a finished build nor hides the error of a failed one."""
+    try:
+        bpy.ops.object.mode_set(mode=mode)
+    except RuntimeError as error:
+        log.warning("%s: could not return to %s mode, left in Object mode (%s)", obj.name, mode.title(), error)
 
 
 def _build_mesh(

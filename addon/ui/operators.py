@@ -4,7 +4,8 @@ Both are thin: Capture hands a frozen ``CaptureSettings`` to a ``worker.CaptureJ
 gives the job's result to ``blender.apply.apply_capture``; Build Rig calls ``blender.rig.build_hand_rig``. Errors a
 user can act on become ``self.report({'ERROR'}, ...)`` and ``{'CANCELLED'}``. A capture that is cancelled or
 fails leaves the scene as it was: nothing touches Blender data before the capture succeeded, and
-``apply_capture`` removes what it created when it fails.
+``apply_capture`` removes what it created when it fails. What would make ``apply_capture`` refuse whatever the
+capture gives (an existing rig whose NLA is in tweak mode) is refused before the capture starts.
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ import bpy
 import numpy as np
 
 from ..blender.apply import apply_capture
+from ..blender.keyframes import KeyframeError
 from ..blender.rig import build_hand_rig
+from ..blender.tweak_mode import refuse_tweak_mode
 from ..core.hand_model import HandModel, default_hand_model
 from ..inference.pipeline import CaptureSettings
 from ..inference.report import CaptureCancelledError
@@ -111,10 +114,14 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
         self._end_modal(context)
 
     def _new_job(self, context: bpy.types.Context) -> CaptureJob | None:
-        """A job for the scene's settings, or ``None`` after reporting why the settings are unusable."""
+        """A job for the scene's settings, or ``None`` after reporting why the settings are unusable (a target rig
+        in NLA tweak mode among them, which ``apply_capture`` would refuse only after the whole capture)."""
         scene = context.scene
         settings = scene.handmocap
         try:
+            target = settings.target_object()
+            if target is not None:
+                refuse_tweak_mode(target, KeyframeError)
             options = preferences.model_options(context)
             capture_settings = CaptureSettings(
                 input=settings.source_path(),

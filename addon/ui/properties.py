@@ -77,7 +77,10 @@ class HANDMOCAP_PG_settings(bpy.types.PropertyGroup):  # noqa: N801  (Blender's 
         name="Root Motion", description="Move the rig along the wrist's path in the camera (else it stays put)"
     )
     frame_offset: bpy.props.IntProperty(
-        name="Frame Offset", description="Scene frame of the first captured frame", default=1
+        name="Frame Offset",
+        description="Scene frame of the first captured frame (0 or later: a scene cannot start before frame 0)",
+        default=1,
+        min=0,
     )
 
     def source_problem(self) -> str:
