@@ -1,13 +1,17 @@
-"""Retargeting in real Blender: a capture on our rig baked onto a Rigify human metarig, a Mixamo-named and an
-Unreal-named rig (rest rolls, proportions and finger curl unlike ours): each mapped bone points where ours does on
-every frame, the user's actions and other bones are untouched, and detection finds each rig's preset."""
+"""Retargeting in real Blender: a capture on our rig baked onto a Rigify human metarig, a generated Rigify rig, a
+Mixamo-named and an Unreal-named rig (rest rolls, proportions and finger curl unlike ours): each mapped bone points
+where ours does on every frame, the user's actions and other bones are untouched, detection finds each rig's preset,
+and the rigs and states that cannot take a capture are refused before anything is created."""
 
 from __future__ import annotations
+
+from collections.abc import Iterator
 
 import bpy
 import numpy as np
 import pytest
 
+from addon.blender import retarget
 from addon.blender.keyframes import write_capture_action
 from addon.blender.retarget import detect_bone_map, load_bone_map, retarget_capture, save_bone_map
 from addon.blender.rig import build_hand_rig
@@ -169,7 +173,7 @@ def worst_angle(source, target, pairs) -> float:
 
 
 CASES = {
-    "rigify": (rigify_metarig, "left", ["spine", "upper_arm.L", "palm.01.L"], False),
+    "rigify_metarig": (rigify_metarig, "left", ["spine", "upper_arm.L", "palm.01.L"], False),
     "mixamo": (lambda: build_named_rig(MIXAMO, 1, 0.01, (np.pi / 2, 0.0, 0.0)), "right",
                ["mixamorig:Spine", "mixamorig:RightArm"], True),
     "unreal": (lambda: build_named_rig(UNREAL, 2, 1.0, (0.0, 0.0, np.pi / 2)), "left",
@@ -266,3 +270,151 @@ def test_operators_detect_save_load_and_retarget(tmp_path):
             bpy.ops.handmocap.retarget()
     finally:
         retarget_ui.unregister()
+
+
+@pytest.fixture
+def generated_rigify_rig(monkeypatch: pytest.MonkeyPatch) -> Iterator[bpy.types.Object]:
+    """The rig Rigify generates from its human metarig (``hand_fk.R``/``hand_ik.R``, no ``hand.R``), turned and
+    scaled; the metarig is removed. The rig's UI script registers operator and panel classes, unregistered again
+    afterwards (bpy 4.5 hangs at exit while a Python operator class is registered)."""
+    metarig = rigify_metarig()
+    registered = []
+    register_class = bpy.utils.register_class
+
+    def register_and_record(cls: type) -> None:
+        register_class(cls)
+        registered.append(cls)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(bpy.utils, "register_class", register_and_record)
+        bpy.ops.pose.rigify_generate()
+    rig = bpy.data.objects["rig"]
+    bpy.data.objects.remove(metarig)
+    rig.location, rig.rotation_euler, rig.scale = (0.2, -0.5, 0.1), (0.0, 0.3, -0.6), (0.8, 0.8, 0.8)
+    yield rig
+    for cls in reversed(registered):
+        bpy.utils.unregister_class(cls)
+
+
+def layer(pairs: dict[str, str], prefix: str) -> dict[str, str]:
+    """``pairs`` onto a generated Rigify rig's controls moved to its ``ORG-`` or ``DEF-`` bones."""
+    return {ours: prefix + theirs.replace("hand_fk", "hand") for ours, theirs in pairs.items()}
+
+
+def test_a_generated_rigify_rig_is_keyed_on_its_fk_controls_and_its_deform_bones_follow(generated_rigify_rig):
+    target = generated_rigify_rig
+    assert "hand.R" not in target.data.bones and "hand_fk.R" in target.data.bones
+    source = captured_rig("right")
+    bone_map = detect_bone_map(target, "right")
+    assert bone_map.name == "rigify"
+    pairs = bone_map.for_hand("right")
+    assert pairs["hand.R"] == "hand_fk.R" and pairs["index.01.R"] == "f_index.01.R" and len(pairs) == 16
+
+    # The arm in IK (as generated): the fingers follow the capture, the hand follows hand_ik.R.
+    ik = retarget_capture(source, target, "rigify", action_name="ik")
+    assert ik.name == "ik" and {path for path, _ in keys_of(ik)} == {
+        f'pose.bones["{name}"].rotation_quaternion' for name in pairs.values()
+    }
+    fingers = {ours: theirs for ours, theirs in pairs.items() if ours != "hand.R"}
+    for prefix in ("", "ORG-", "DEF-"):
+        assert worst_angle(source, target, layer(fingers, prefix) if prefix else fingers) < 2.0
+
+    # The arm in FK: hand_fk.R turns the hand, and the fingers, which hang below DEF-hand.R, still follow.
+    target.pose.bones["upper_arm_parent.R"]["IK_FK"] = 1.0
+    fk = retarget_capture(source, target, action_name="fk")
+    assert target.animation_data.action == fk and len(keys_of(fk)) == 16 * 4
+    for prefix in ("", "ORG-", "DEF-"):
+        assert worst_angle(source, target, layer(pairs, prefix) if prefix else pairs) < 2.0
+
+
+def nla_in_tweak_mode(target: bpy.types.Object) -> None:
+    """The user editing an NLA strip: its action pushed down, the object in tweak mode."""
+    action = key_user_action(target, ["mixamorig:Spine"])
+    animation = target.animation_data
+    animation.nla_tracks.new().strips.new("walk", 1, action)
+    animation.action = None
+    animation.use_tweak_mode = True
+
+
+def test_a_target_in_nla_tweak_mode_is_refused_before_anything_is_created():
+    from addon.ui import retarget_ui
+
+    target = build_named_rig(MIXAMO, 5, 0.01, (np.pi / 2, 0.0, 0.0))
+    source = captured_rig("right")
+    nla_in_tweak_mode(target)
+    actions = sorted(action.name for action in bpy.data.actions)
+    with pytest.raises(RetargetError, match=r"^Hips_rig: its NLA is in tweak mode"):
+        retarget_capture(source, target)
+    assert sorted(action.name for action in bpy.data.actions) == actions
+    retarget_ui.register()
+    try:
+        bpy.context.scene.handmocap_retarget.target_rig = target
+        bpy.context.view_layer.objects.active = source
+        with pytest.raises(RuntimeError, match=r"Hips_rig: its NLA is in tweak mode"):
+            bpy.ops.handmocap.retarget()
+    finally:
+        retarget_ui.unregister()
+    assert sorted(action.name for action in bpy.data.actions) == actions
+    assert target.animation_data.use_tweak_mode
+
+
+def test_a_failed_bake_removes_its_action_even_when_the_assignment_cannot_be_restored(monkeypatch):
+    target = build_named_rig(MIXAMO, 6, 0.01, (np.pi / 2, 0.0, 0.0))
+    source = captured_rig("right")
+    user_action = key_user_action(target, ["mixamorig:Spine"])
+    target.animation_data.nla_tracks.new().strips.new("walk", 1, user_action)
+    modes = {bone.name: bone.rotation_mode for bone in target.pose.bones}
+
+    def fail(*_args: object) -> None:
+        target.animation_data.use_tweak_mode = True  # the action assignment is read-only from here on
+        raise RuntimeError("out of memory")
+
+    monkeypatch.setattr(retarget, "_write_rotations", fail)
+    with pytest.raises(AttributeError) as error:
+        retarget_capture(source, target, action_name="lost")
+    assert "out of memory" in str(error.value.__context__)
+    assert "lost" not in bpy.data.actions
+    assert {bone.name: bone.rotation_mode for bone in target.pose.bones} == modes
+
+
+def test_mixamo_bones_without_a_namespace_are_detected_and_keyed():
+    target = build_named_rig(MIXAMO, 7, 0.01, (np.pi / 2, 0.0, 0.0))
+    for bone in target.data.bones:
+        bone.name = bone.name.removeprefix("mixamorig:")
+    source = captured_rig("left")
+    bone_map = detect_bone_map(target)
+    assert bone_map.name == "mixamo" and bone_map.bones["index.01.L"] == "LeftHandIndex1"
+    action = retarget_capture(source, target)
+    assert len(keys_of(action)) == 16 * 4
+    assert worst_angle(source, target, bone_map.for_hand("left")) < 2.0
+
+
+def test_target_bone_names_with_quotes_and_backslashes_get_curves_that_resolve():
+    target = build_named_rig(MIXAMO, 8, 0.01, (np.pi / 2, 0.0, 0.0))
+    source = captured_rig("right")
+    pairs = {}
+    for ours, theirs in detect_bone_map(target, "right").for_hand("right").items():
+        target.data.bones[theirs].name = pairs[ours] = theirs.replace("mixamorig:", 'Rig"A"\\')
+    action = retarget_capture(source, target, BoneMap("quoted", "Quoted", pairs))
+    fcurves = [fcurve for strip in action.layers[0].strips for bag in strip.channelbags for fcurve in bag.fcurves]
+    assert len(fcurves) == 16 * 4
+    bpy.context.scene.frame_set(3)
+    for fcurve in fcurves:
+        value = target.path_resolve(fcurve.data_path)[fcurve.array_index]
+        assert value == pytest.approx(fcurve.evaluate(3), abs=1e-6)
+    assert worst_angle(source, target, pairs) < 2.0
+
+
+def test_a_source_rig_whose_action_has_no_slot_is_refused():
+    source = captured_rig("right")
+    other = build_hand_rig(bpy.context.scene.collection, default_hand_model(), BETA, "right")
+    target = build_named_rig(MIXAMO, 9, 0.01, (np.pi / 2, 0.0, 0.0))
+    other.animation_data_create().action = source.animation_data.action
+    assert other.animation_data.action_slot is None  # the slot belongs to the rig the capture was made on
+    actions = len(bpy.data.actions)
+    with pytest.raises(RetargetError, match=r"its action grab has no slot assigned"):
+        retarget_capture(other, target)
+    other.animation_data.action_slot = source.animation_data.action.slots.new(id_type="OBJECT", name="spare")
+    with pytest.raises(RetargetError, match=r"its action grab holds no keys for its slot spare"):
+        retarget_capture(other, target)
+    assert len(bpy.data.actions) == actions and target.animation_data is None

@@ -31,10 +31,11 @@ Y = np.array([0.0, 1.0, 0.0])
 
 
 def test_presets_name_every_bone_of_both_hands_after_their_family():
-    assert list(PRESETS) == ["rigify", "rigify_org", "rigify_def", "mixamo", "unreal", "vrm"]
+    assert list(PRESETS) == ["rigify", "rigify_metarig", "rigify_org", "rigify_def", "mixamo", "unreal", "vrm"]
     expected = {
-        "rigify": {"hand.R": "hand.R", "thumb.01.R": "thumb.01.R", "index.01.L": "f_index.01.L",
+        "rigify": {"hand.R": "hand_fk.R", "thumb.01.R": "thumb.01.R", "index.01.L": "f_index.01.L",
                    "little.03.R": "f_pinky.03.R"},
+        "rigify_metarig": {"hand.L": "hand.L", "thumb.01.R": "thumb.01.R", "little.03.R": "f_pinky.03.R"},
         "rigify_org": {"hand.L": "ORG-hand.L", "middle.02.L": "ORG-f_middle.02.L"},
         "rigify_def": {"ring.03.R": "DEF-f_ring.03.R", "thumb.01.L": "DEF-thumb.01.L"},
         "mixamo": {"hand.L": "mixamorig:LeftHand", "index.01.L": "mixamorig:LeftHandIndex1",
@@ -61,13 +62,25 @@ def test_detection_picks_the_preset_whose_names_a_rig_has(name):
 
 
 def test_detection_prefers_rigify_controls_and_follows_a_mixamo_namespace():
-    generated = [prefix + bone for prefix in ("", "ORG-", "DEF-") for bone in PRESETS["rigify"].bones.values()]
-    assert detect_bone_map(generated).name == "rigify"
-    assert detect_bone_map(generated[32:]).name == "rigify_org"
+    # A generated Rigify rig: FK controls (hand_fk.R, no hand.R), ORG- and DEF- layers, all 16 bones a side.
+    generated = [bone for key in ("rigify_def", "rigify_org", "rigify") for bone in PRESETS[key].bones.values()]
+    assert "hand.R" not in generated
+    found = detect_bone_map(generated)
+    assert found.name == "rigify" and found.bones["hand.R"] == "hand_fk.R" and len(found.bones) == 32
+    assert detect_bone_map(generated[:64]).name == "rigify_org"  # the controls deleted: ORG before DEF
+    assert detect_bone_map([*PRESETS["rigify_metarig"].bones.values(), "palm.01.L"]).name == "rigify_metarig"
     namespaced = [name.replace("mixamorig:", "mixamorig7:") for name in PRESETS["mixamo"].bones.values()]
     found = detect_bone_map(namespaced[:-3])  # a few bones missing
     assert found.name == "mixamo"
     assert found.bones["index.01.L"] == "mixamorig7:LeftHandIndex1" and len(found.bones) == 29
+
+
+def test_detection_finds_mixamo_bones_without_a_namespace():
+    bare = [name.removeprefix("mixamorig:") for name in PRESETS["mixamo"].bones.values()]
+    found = detect_bone_map([*bare, "Hips", "Spine"], "Ch36", hand="right")
+    assert found.name == "mixamo"
+    assert found.bones == {ours: theirs.removeprefix("mixamorig:") for ours, theirs in PRESETS["mixamo"].bones.items()}
+    assert found.bones["index.01.R"] == "RightHandIndex1"
 
 
 def test_an_unmapped_rig_gets_a_message_that_says_what_was_looked_for():
@@ -77,7 +90,8 @@ def test_an_unmapped_rig_gets_a_message_that_says_what_was_looked_for():
     assert message.startswith("Robot: no bone map fits its 4 bones")
     for example in ("f_index.01.L", "mixamorig:LeftHandIndex1", "index_01_l", "J_Bip_L_Index1"):
         assert example in message
-    assert "Rigify (metarig, FK controls): f_index.01.L … (2 of 16 found)" in message
+    assert "Rigify metarig: f_index.01.L … (2 of 16 found)" in message
+    assert "Rigify FK controls: f_index.01.L … (1 of 16 found)" in message
 
 
 def test_bone_map_json_round_trip(tmp_path):

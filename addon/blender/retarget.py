@@ -11,7 +11,12 @@ the active action left as it was; either way the FBX exporter bakes it like any 
 Bones the map leaves out keep their own motion: those above the mapped ones (the arm) are evaluated per frame when
 the target has NLA tracks or drivers, or under the active action when it stays active (``push_to_nla``); those
 below a mapped bone (Rigify's palm bones) keep their pose rotation. Constraints on mapped bones override the keys
-(a generated Rigify rig's ``ORG-``/``DEF-`` bones follow its controls, which the ``rigify`` preset maps).
+(a generated Rigify rig's ``ORG-``/``DEF-`` bones follow its FK controls, which the ``rigify`` preset maps). When
+constraints make the unmapped bones above a mapped one follow other mapped bones (a generated Rigify rig's fingers
+hang below ``DEF-hand.R``, which follows ``hand_fk.R``), the solve is repeated with the keys in place until those
+bones stop moving. The keys on ``hand_fk.R`` turn the hand only while the arm's IK-FK switch
+(``upper_arm_parent.R["IK_FK"]``) is at 1 (FK); a generated rig starts at 0 (IK), where the fingers follow the capture
+and the hand follows ``hand_ik.R``.
 
 Bone maps are saved as JSON in the extension's user folder (``bone_map_folder``) or at any given path.
 """
@@ -28,12 +33,17 @@ import numpy as np
 from ..core import retarget, rotations
 from ..core.retarget import BoneMap, RetargetError
 from ..core.skeleton import blender_bone_names
-from .keyframes import assign_action, rest_axes, rotation_path, write_fcurve
+from .keyframes import LINEAR, assign_action, rest_axes, rotation_path, write_fcurve
+from .tweak_mode import refuse_tweak_mode
 
 log = logging.getLogger(__name__)
 
 ADDON_PACKAGE = __package__.rpartition(".")[0]
 BONE_MAP_FOLDER = "bone_maps"
+MAX_SOLVES = 4
+"""How many times the solve may run when constraints make the target's bones depend on the new keys."""
+SETTLED = 1e-5
+"""The largest change of an evaluated rotation-matrix entry between two solves that counts as none."""
 
 
 def bone_map_folder() -> Path:
@@ -91,7 +101,8 @@ def retarget_capture(
     """Bake the active action of our hand rig ``source_rig`` onto ``target_rig`` as a new Action (module docstring).
 
     Args:
-        source_rig: one of our hand rigs (``rig.build_hand_rig``'s) with a capture as its active action.
+        source_rig: one of our hand rigs (``rig.build_hand_rig``'s) with a capture as its active action and the
+            action's slot for it assigned.
         target_rig: the user's armature.
         bone_map: a ``BoneMap``, a preset key or saved map name (``load_bone_map``), or ``None`` to detect one.
         include_wrist: key the hand bone too; without it the fingers get the keys of the whole-hand bake, so they
@@ -102,14 +113,19 @@ def retarget_capture(
         push_to_nla: put the Action in a new NLA track named after it instead of making it the active action.
 
     Returns:
-        The new Action. On failure it is removed and the target's animation assignment and rotation modes are as
-        before.
+        The new Action. On failure it is removed (even when putting the rest back fails) and the target's animation
+        assignment and rotation modes are as before.
+
+    Raises:
+        RetargetError: before anything is created, when the source is not one of our rigs, its action or slot is
+        missing, the target's NLA is in tweak mode, or the map does not fit the target.
     """
     hand = source_hand(source_rig)
     if target_rig is None or target_rig.type != "ARMATURE" or target_rig == source_rig:
         raise RetargetError(
             f"{getattr(target_rig, 'name', 'nothing')} cannot take the capture: choose another armature"
         )
+    refuse_tweak_mode(target_rig, RetargetError)
     if bone_map is None:
         bone_map = detect_bone_map(target_rig, hand)
     elif isinstance(bone_map, str):
@@ -119,6 +135,10 @@ def retarget_capture(
     source_action = source_rig.animation_data.action if source_rig.animation_data else None
     if source_action is None:
         raise RetargetError(f"{source_rig.name} has no active action to retarget")
+    if source_rig.animation_data.action_slot is None:
+        raise RetargetError(
+            f"{source_rig.name}: its action {source_action.name} has no slot assigned; pick one in the Action editor"
+        )
     start, end = frame_range or (round(source_action.frame_range[0]), round(source_action.frame_range[1]))
     frames = np.arange(int(start), int(end) + 1, dtype=np.float64)
     if len(frames) == 0:
@@ -144,33 +164,43 @@ def retarget_capture(
         if not push_to_nla:
             assign_action(target_rig, action, slot)  # before evaluating: the user's action stops driving the arm
         target_posed, target_basis = _target_pose(target_rig, target_names, mapped, frames, action)
-        quats = retarget.retarget_rotations(
-            source_posed,
-            _world_rotation(source_rig),
-            rest_axes(source_rig, tuple(pairs)),
-            rest_axes(target_rig, tuple(target_names)),
-            target_parents,
-            _world_rotation(target_rig),
-            mapped,
-            target_posed,
-            target_basis,
-            angle_limits,
+        rests = (rest_axes(source_rig, tuple(pairs)), rest_axes(target_rig, tuple(target_names)))
+        worlds = (_world_rotation(source_rig), _world_rotation(target_rig))
+        columns = [list(pairs).index(ours) for ours in keyed]
+
+        def solve(posed: np.ndarray, basis: np.ndarray) -> np.ndarray:
+            """``(T, K, 4)`` the keyed bones' pose rotations, given ``_target_pose``'s evaluation."""
+            quats = retarget.retarget_rotations(
+                source_posed, worlds[0], rests[0], rests[1], target_parents, worlds[1], mapped, posed, basis,
+                angle_limits,
+            )  # fmt: skip
+            return quats[:, columns]
+
+        fcurves = _write_rotations(
+            channelbag, [pairs[ours] for ours in keyed], frames, solve(target_posed, target_basis)
         )
-        for column, ours in enumerate(pairs):
-            if ours not in keyed:
-                continue
-            group = channelbag.groups.new(pairs[ours])
-            for component in range(4):
-                path = rotation_path(pairs[ours])
-                write_fcurve(channelbag, path, component, frames, quats[:, column, component]).group = group
+        for ours in keyed:
             target_rig.pose.bones[pairs[ours]].rotation_mode = "QUATERNION"
         if push_to_nla:
             track = (target_rig.animation_data or target_rig.animation_data_create()).nla_tracks.new()
             track.name = action.name
             track.strips.new(action.name, int(frames[0]), action).action_slot = slot
+        if _has_constraints(target_rig):
+            for _ in range(MAX_SOLVES - 1):
+                posed, basis = _target_pose(target_rig, target_names, mapped, frames, action, every_frame=True)
+                if _settled(posed, target_posed) and _settled(basis, target_basis):
+                    break
+                target_posed, target_basis = posed, basis
+                _overwrite_rotations(fcurves, frames, solve(posed, basis))
+            else:
+                log.warning(
+                    "%s: the bones above the mapped ones still move after %d solves", target_rig.name, MAX_SOLVES
+                )
     except BaseException:
-        _undo(target_rig, previous, fake_user, track, modes, pairs)
-        bpy.data.actions.remove(action)
+        try:
+            _undo(target_rig, previous, fake_user, track, modes, pairs)
+        finally:
+            bpy.data.actions.remove(action)
         raise
     log.info(
         "%s → %s: %d bones, frames %d–%d, map %s",
@@ -218,18 +248,23 @@ def _channelbag(action: bpy.types.Action, slot: bpy.types.ActionSlot) -> bpy.typ
 
 
 def _source_posed(rig: bpy.types.Object, hand: str, frames: np.ndarray) -> np.ndarray:
-    """``(T, 16, 3, 3)`` our bones' posed frames (armature space) from the active action's F-curves at ``frames``;
-    a channel without a curve keeps the bone's current value."""
+    """``(T, 16, 3, 3)`` our bones' posed frames (armature space) from the F-curves of the active action's assigned
+    slot at ``frames``; a channel without a curve keeps the bone's current value."""
     names = blender_bone_names(hand)
     animation = rig.animation_data
-    bag = _channelbag(animation.action, animation.action_slot) if animation.action_slot else None
+    bag = _channelbag(animation.action, animation.action_slot)
+    if bag is None:
+        raise RetargetError(
+            f"{rig.name}: its action {animation.action.name} holds no keys for its slot "
+            f"{animation.action_slot.name_display}"
+        )
     local = np.empty((len(frames), len(names), 4))
     for column, name in enumerate(names):
         pose_bone = rig.pose.bones[name]
         if pose_bone.rotation_mode != "QUATERNION":
             raise RetargetError(f"{rig.name}: bone {name} rotates in {pose_bone.rotation_mode}, not quaternions")
         for component in range(4):
-            fcurve = None if bag is None else bag.fcurves.find(rotation_path(name), index=component)
+            fcurve = bag.fcurves.find(_rotation_path(name), index=component)
             if fcurve is None:
                 local[:, column, component] = pose_bone.rotation_quaternion[component]
             else:
@@ -239,19 +274,72 @@ def _source_posed(rig: bpy.types.Object, hand: str, frames: np.ndarray) -> np.nd
     return retarget.posed_rotations(rest, parents, rotations.normalize(local))
 
 
+def _rotation_path(bone_name: str) -> str:
+    """The ``rotation_quaternion`` data path of a pose bone, its name escaped (``"`` and ``\\`` are legal in names)."""
+    return rotation_path(bpy.utils.escape_identifier(bone_name))
+
+
+def _write_rotations(
+    channelbag: bpy.types.ActionChannelbag, bones: list[str], frames: np.ndarray, quats: np.ndarray
+) -> list[bpy.types.FCurve]:
+    """Four ``rotation_quaternion`` F-curves (w, x, y, z) per bone, grouped by bone, in ``bones`` order.
+
+    Args:
+        bones: ``(K,)`` target bone names.
+        frames: ``(T,)`` Blender frames.
+        quats: ``(T, K, 4)`` pose rotations (w, x, y, z).
+    """
+    fcurves = []
+    for column, bone in enumerate(bones):
+        group = channelbag.groups.new(bone)
+        for component in range(4):
+            fcurve = write_fcurve(channelbag, _rotation_path(bone), component, frames, quats[:, column, component])
+            fcurve.group = group
+            fcurves.append(fcurve)
+    return fcurves
+
+
+def _overwrite_rotations(fcurves: list[bpy.types.FCurve], frames: np.ndarray, quats: np.ndarray) -> None:
+    """New values for ``_write_rotations``' curves: ``quats`` ``(T, K, 4)`` in the same bone order."""
+    co = np.empty(2 * len(frames), dtype=np.float32)
+    co[0::2] = frames
+    for position, fcurve in enumerate(fcurves):
+        co[1::2] = quats[:, position // 4, position % 4]
+        fcurve.keyframe_points.foreach_set("co", co)
+        fcurve.keyframe_points.foreach_set("interpolation", np.full(len(frames), LINEAR, dtype=np.int32))
+        fcurve.update()
+
+
+def _has_constraints(target: bpy.types.Object) -> bool:
+    """Whether any pose bone has a constraint: then unmapped bones above mapped ones may follow the new keys."""
+    return any(len(pose_bone.constraints) for pose_bone in target.pose.bones)
+
+
+def _settled(now: np.ndarray, before: np.ndarray) -> bool:
+    """Whether two evaluations (``(T, M, …)`` and ``(T or 1, M, …)``) agree within ``SETTLED``."""
+    return bool(np.max(np.abs(now - before), initial=0.0) <= SETTLED)
+
+
 def _target_pose(
-    target: bpy.types.Object, names: list[str], mapped: list[int], frames: np.ndarray, action: bpy.types.Action
+    target: bpy.types.Object,
+    names: list[str],
+    mapped: list[int],
+    frames: np.ndarray,
+    action: bpy.types.Action,
+    every_frame: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The target's evaluated posed frames ``(T or 1, M, 3, 3)`` and pose rotations ``(T or 1, M, 4)``, read for the
-    unmapped bones above or between mapped ones: per frame when its animation (NLA tracks, drivers, an active action
-    other than the new ``action``) can move them, once otherwise; the other rows hold identities."""
+    unmapped bones above or between mapped ones: per frame when ``every_frame`` or when its animation (NLA tracks,
+    drivers, an active action other than the new ``action``) can move them, once otherwise; the other rows hold
+    identities."""
     index = {name: position for position, name in enumerate(names)}
     bones = target.data.bones
     needed = {ancestor.name for position in mapped for ancestor in bones[names[position]].parent_recursive}
     needed -= {names[position] for position in mapped}
     animation = target.animation_data
-    moving = animation is not None and (
-        len(animation.nla_tracks) > 0 or len(animation.drivers) > 0 or animation.action not in (None, action)
+    moving = every_frame or (
+        animation is not None
+        and (len(animation.nla_tracks) > 0 or len(animation.drivers) > 0 or animation.action not in (None, action))
     )
     scene = bpy.context.scene
     current = (scene.frame_current, scene.frame_subframe)
@@ -280,6 +368,10 @@ def _undo(
     modes: dict[str, str],
     pairs: dict[str, str],
 ) -> None:
+    """Put back the target's rotation modes, NLA tracks and action assignment, in that order (the later steps touch
+    the animation data, which is what can refuse)."""
+    for ours, mode in modes.items():
+        target.pose.bones[pairs[ours]].rotation_mode = mode
     if track is not None:
         target.animation_data.nla_tracks.remove(track)
     if previous is None:
@@ -289,5 +381,3 @@ def _undo(
         if previous[0] is not None:
             target.animation_data.action_slot = previous[1]
             previous[0].use_fake_user = fake_user
-    for ours, mode in modes.items():
-        target.pose.bones[pairs[ours]].rotation_mode = mode

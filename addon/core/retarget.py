@@ -2,10 +2,11 @@
 
 A **bone map** pairs our 16 bones (``skeleton.blender_bone_names``, both sides: ``hand.R``, ``index.01.L`` …) with a
 target rig's bone names. The presets are derived from each rig family's naming pattern (finger × segment × side):
-Rigify (its metarig, and the generated rig's FK controls, which keep the metarig's names; ``ORG-`` and ``DEF-``
-layers too), Mixamo (``mixamorig:LeftHandIndex1``), the Unreal Mannequin (``index_01_l``) and VRM / VRoid
-(``J_Bip_L_Index1``). Segment 1 is the bone that starts at a finger's first articulated joint: the thumb's CMC
-(the thumb metacarpal, every family's ``thumb 1``) and the proximal phalanx of the others.
+Rigify (the generated rig's FK controls, ``hand_fk.R`` and the metarig's finger names; the metarig itself, with
+``hand.R``; the ``ORG-`` and ``DEF-`` layers), Mixamo (``mixamorig:LeftHandIndex1``, any namespace or none), the
+Unreal Mannequin (``index_01_l``) and VRM / VRoid (``J_Bip_L_Index1``). Segment 1 is the bone that starts at a
+finger's first articulated joint: the thumb's CMC (the thumb metacarpal, every family's ``thumb 1``) and the
+proximal phalanx of the others.
 
 **Transfer.** Rotations are ``(3, 3)`` matrices acting on column vectors or (w, x, y, z) quaternions; a bone's
 frame has its local Y running head → tail (Blender's rule). See ``retarget_rotations`` for the derivation.
@@ -104,7 +105,10 @@ _RIGIFY_FINGERS = _fingers("thumb", "f_index", "f_middle", "f_ring", "f_pinky")
 _DOT_SIDES = {"right": "R", "left": "L"}
 _NAMINGS: dict[str, _Naming] = {
     "rigify": _Naming(
-        "Rigify (metarig, FK controls)", "hand.{side}", "{finger}.{segment:02d}.{side}", _RIGIFY_FINGERS, _DOT_SIDES
+        "Rigify FK controls", "hand_fk.{side}", "{finger}.{segment:02d}.{side}", _RIGIFY_FINGERS, _DOT_SIDES
+    ),
+    "rigify_metarig": _Naming(
+        "Rigify metarig", "hand.{side}", "{finger}.{segment:02d}.{side}", _RIGIFY_FINGERS, _DOT_SIDES
     ),
     "rigify_org": _Naming(
         "Rigify ORG bones", "ORG-hand.{side}", "ORG-{finger}.{segment:02d}.{side}", _RIGIFY_FINGERS, _DOT_SIDES
@@ -135,8 +139,9 @@ _NAMINGS: dict[str, _Naming] = {
     ),
 }
 PRESETS: dict[str, BoneMap] = {name: naming.bone_map(name) for name, naming in _NAMINGS.items()}
-"""The preset maps by key, in the order detection prefers on a tie (a generated Rigify rig holds all three layers;
-its FK controls, which carry the metarig's names, are the ones to animate)."""
+"""The preset maps by key, in the order detection prefers on a tie: a generated Rigify rig holds its FK controls
+(``hand_fk.R``, ``f_index.01.R`` …), which are the ones to animate, and the ``ORG-`` and ``DEF-`` bones that follow
+them through constraints, all with 16 bones a side; its metarig has ``hand.R`` and no ``hand_fk.R``."""
 
 
 def detect_bone_map(
@@ -144,8 +149,9 @@ def detect_bone_map(
 ) -> BoneMap:
     """The preset that fits a rig's bone names best, restricted to the bones the rig has.
 
-    Each preset is tried in every namespace the names use (``mixamorig1:`` …) and scored by the share of one side's
-    16 bones it finds (the better side, or ``hand``'s).
+    A preset whose names carry a namespace (Mixamo's ``mixamorig:``) is tried in every namespace the names use
+    (``mixamorig1:`` …) and in none (``RightHandIndex1``). Each is scored by the share of one side's 16 bones it
+    finds (the better side, or ``hand``'s); on a tie the earlier preset in ``PRESETS`` wins.
 
     Raises:
         RetargetError: when no preset reaches ``threshold``; the message names the rig and lists, for each preset,
@@ -158,7 +164,7 @@ def detect_bone_map(
     found: dict[str, int] = {}
     for preset in PRESETS.values():
         for namespace in namespaces if ":" in preset.bones["hand.R"] else [""]:
-            candidate = preset.in_namespace(namespace) if namespace else preset
+            candidate = preset.in_namespace(namespace)
             count = max(sum(theirs in names for theirs in candidate.for_hand(side).values()) for side in sides)
             found[preset.name] = max(found.get(preset.name, 0), count)
             score = count / len(ARTICULATED_JOINTS)
