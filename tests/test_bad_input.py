@@ -108,7 +108,7 @@ def test_a_model_that_breaks_its_contract(tmp_path, caplog):
 @pytest.mark.parametrize(
     ("options", "fragment"),
     [
-        (["--box", "500,500,40,40"], "box (500, 500, 40, 40) lies outside the 64 x 48 frame"),
+        (["--box", "500,500,40,40", "--crop", "track"], "box (500, 500, 40, 40) lies outside the 64 x 48 frame"),
         (["--smooth", "1.5"], "smooth is 1.5"),
         (["--start", "5", "--end", "2"], "need 0 ≤ start < end"),
         (["--overlay", "preview.gif"], "preview.gif: preview videos are"),
@@ -171,7 +171,8 @@ def test_an_output_that_is_a_folder_is_refused_before_the_capture(tmp_path, capl
     ("options", "fragment"),
     [
         (["--focal", "inf"], "focal is inf"),
-        (["--box", "0,0,1000,1000"], "box (0, 0, 1000, 1000) is over 2 times the 64 x 48 frame"),
+        (["--box", "0,0,1000,1000", "--crop", "track"], "box (0, 0, 1000, 1000) is over 2 times the 64 x 48 frame"),
+        (["--box", "0,0,30,30"], "box (0, 0, 30, 30): a start box is for crop 'track'"),
     ],
 )
 def test_numbers_that_parse_but_cannot_be_used_are_refused(tmp_path, caplog, options, fragment):

@@ -108,6 +108,8 @@ class CaptureSettings:
             raise CaptureSettingsError(f"crop is {self.crop!r}; expected one of {', '.join(CROP_CHOICES)}")
         if self.box is not None and (len(self.box) != 4 or self.box[2] <= 0 or self.box[3] <= 0):
             raise CaptureSettingsError(f"box {self.box}: expected x, y, width, height with width and height > 0")
+        if self.box is not None and self.crop == "full":
+            raise CaptureSettingsError(f"box {self.box}: a start box is for crop 'track'; 'full' reads whole frames")
         if not 0.0 <= self.smooth <= 1.0:
             raise CaptureSettingsError(f"smooth is {self.smooth}; expected a strength in [0, 1]")
         if self.focal is not None and not (np.isfinite(self.focal) and self.focal > 0.0):
