@@ -19,6 +19,7 @@ Errors are one line naming the file, with exit status 1 (130 when interrupted); 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import sys
@@ -307,12 +308,14 @@ def _batch(args: argparse.Namespace) -> int:
     # The settings are checked here, once, before the cluster starts; each job sets its own input and output.
     template = _capture_settings(args, Path(), None, None)
     inputs = collect_inputs(args.inputs)
-    created = _make_out_dir(args.out_dir)
+    out_dir = Path(os.path.abspath(args.out_dir))  # "new/../out" names out, and new need not exist
+    created = _make_out_dir(out_dir)
     try:
-        jobs = plan_jobs(inputs, args.out_dir, args.format, template, args.root_motion)
+        jobs = plan_jobs(inputs, out_dir, args.format, template, args.root_motion)
     except BaseException:
         for folder in created:  # a refused batch leaves no trace
-            folder.rmdir()
+            with contextlib.suppress(OSError):
+                folder.rmdir()
         raise
     try:
         summary = run_batch(jobs, args.workers, args.scheduler, args.retries, on_result=ProgressLine(sys.stderr))
@@ -324,7 +327,8 @@ def _batch(args: argparse.Namespace) -> int:
 
 
 def _make_out_dir(out_dir: Path) -> list[Path]:
-    """Create the batch's output folder and any missing parents; returns those it created, innermost first."""
+    """Create the batch's output folder (an absolute path) and any missing parents; returns those it created,
+    innermost first."""
     if out_dir.exists() and not out_dir.is_dir():
         raise HandMocapError(f"{out_dir}: is a file; --out-dir names a folder")
     created = [folder for folder in (out_dir, *out_dir.parents) if not folder.exists()]

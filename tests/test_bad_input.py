@@ -143,8 +143,9 @@ def test_outputs_that_would_overwrite_an_input_are_refused(tmp_path, caplog):
     footage = video.read_bytes()
     hand_model = tmp_path / "hand_model.npz"
     hand_model.write_bytes(asset_path("hand_model.npz").read_bytes())
+    (tmp_path / "preview.mp4").symlink_to(video)
     cases = [
-        (["-o", str(tmp_path / "out.npz"), "--overlay", str(tmp_path / "." / "take.mp4")], "take.mp4"),
+        (["-o", str(tmp_path / "out.npz"), "--overlay", str(tmp_path / "preview.mp4")], "preview.mp4"),
         (["-o", str(hand_model), "--hand-model", str(hand_model)], "hand_model.npz"),
     ]
     for options, name in cases:
@@ -153,6 +154,8 @@ def test_outputs_that_would_overwrite_an_input_are_refused(tmp_path, caplog):
         assert f"{name}: would overwrite the capture's input" in caplog.text
     assert video.read_bytes() == footage and hand_model.read_bytes() == asset_path("hand_model.npz").read_bytes()
     assert not (tmp_path / "out.npz").exists()
+    with pytest.raises(CaptureSettingsError, match=r"hand_model\.npz: would overwrite the capture.s input"):
+        CaptureSettings(input=video, output=asset_path("hand_model.npz"))  # the bundled model, used by default
 
 
 def test_an_output_that_is_a_folder_is_refused_before_the_capture(tmp_path, caplog):
@@ -189,9 +192,9 @@ def test_a_box_that_is_not_a_number_is_an_argument_error(tmp_path, capsys):
 
 def test_a_range_past_the_end_of_a_video_says_so(tmp_path, caplog):
     video = write_video(tmp_path / "short.mp4", synthetic_frames(6, size=(64, 48)))
-    assert_refused(
-        run_cli(tmp_path, caplog, video, "--start", "40"), "short.mp4: no frame from frame 40 on", "6 frames"
-    )
+    outcome = run_cli(tmp_path, caplog, video, "--start", "40", "--hand", "auto")
+    assert_refused(outcome, "short.mp4: no frame from frame 40 on", "6 frames")
+    assert not any("hand auto" in line for line in outcome[1])  # no choice of hand is made over no frames
 
 
 def test_footage_without_a_hand_is_captured_with_a_warning(tmp_path, caplog):

@@ -176,6 +176,8 @@ def test_a_refused_batch_leaves_no_output_folder_and_a_file_is_no_output_folder(
     clashing = [write_video(tmp_path / "a" / "take.mp4", frames), write_video(tmp_path / "b" / "take.mp4", frames)]
     assert batch(clashing, tmp_path / "new" / "out") == 1
     assert "would both write" in caplog.text and not (tmp_path / "new").exists()
+    assert batch(clashing, tmp_path / "new" / ".." / "out") == 1  # names tmp/out: "new" need not exist
+    assert not (tmp_path / "new").exists() and not (tmp_path / "out").exists()
     (tmp_path / "taken").write_text("a file")
     for out_dir, message in (
         (tmp_path / "taken", "taken: is a file"),

@@ -111,7 +111,6 @@ def run_job(job: BatchJob, slots: Mapping[str, int]) -> JobResult:
         seconds = time.perf_counter() - start
         outcome = JobReport.failure(job, str(error), source, warnings=tuple(warnings), seconds=seconds, worker=worker)
     else:
-        mean = result.confidence.mean(axis=1)
         outcome = JobReport(
             input=str(job.input),
             output=str(job.output),
@@ -122,8 +121,8 @@ def run_job(job: BatchJob, slots: Mapping[str, int]) -> JobResult:
             frames=result.num_frames,
             fps=result.fps,
             hand=result.hand,
-            mean_confidence=float(np.mean(mean)),
-            lost_track_frames=int(np.sum(mean < job.settings.tracker.min_confidence)),
+            mean_confidence=float(np.mean(result.confidence)),
+            lost_track_frames=int(np.sum(~job.settings.tracker.found_hand(result.confidence))),
             warnings=tuple(warnings),
             seconds=time.perf_counter() - start,
             worker=worker,

@@ -234,10 +234,10 @@ def detect_sequence(
         done += 1
         progress(done, total)
     flush()
-    view = views[0] if len(views) == 1 else _decide_hand(views, report)
     if not done:
         first, count = source.frame_range.start, source.frame_count
         raise HandMocapError(f"{source.path}: no frame from frame {first} on (the file states {count} frames)")
+    view = views[0] if len(views) == 1 else _decide_hand(views, report)
     if not view.index:
         raise HandMocapError(f"{source.path}: none of the selected frames could be read")
     return _assemble(view, missing)

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import filters, kinematics, rotations
+from ..core.assets import DETNET_MODEL, HAND_MODEL, IKNET_MODEL, asset_path
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel, default_hand_model
@@ -126,7 +127,8 @@ class CaptureSettings:
         self._check_outputs()
 
     def _check_outputs(self) -> None:
-        """Each output goes into an existing folder, is not a folder, and overwrites none of the capture's inputs.
+        """Each output goes into an existing folder, is not a folder, and is none of the capture's inputs (the footage
+        and the model files, bundled ones included) under any name: a link, or another case on such file systems.
 
         (The result and the preview cannot be one file: their suffixes differ.)
         """
@@ -136,11 +138,20 @@ class CaptureSettings:
                 raise CaptureSettingsError(f"{output}: folder {output.parent} does not exist")
             if output.is_dir():
                 raise CaptureSettingsError(f"{output}: is a folder; name a file to write")
-        inputs = [Path(path) for path in (self.input, self.detnet, self.iknet, self.hand_model) if path is not None]
-        for output in outputs:
-            overwritten = [path for path in inputs if path.resolve() == output.resolve()]
+        models = ((self.detnet, DETNET_MODEL), (self.iknet, IKNET_MODEL), (self.hand_model, HAND_MODEL))
+        inputs = [Path(self.input), *(Path(named) if named else _bundled(asset) for named, asset in models)]
+        for output in filter(Path.exists, outputs):
+            overwritten = [path for path in inputs if path is not None and path.exists() and output.samefile(path)]
             if overwritten:
                 raise CaptureSettingsError(f"{output}: would overwrite the capture's input {overwritten[0]}")
+
+
+def _bundled(asset: str) -> Path | None:
+    """A bundled asset's path (``assets.DETNET_MODEL`` …), ``None`` where it is missing."""
+    try:
+        return asset_path(asset)
+    except FileNotFoundError:
+        return None
 
 
 @dataclass(frozen=True)
@@ -219,7 +230,7 @@ def run_capture(
     )
     frame_index, uv, xyz, confidence = found.frame_index, found.uv, found.xyz, found.confidence
     mirrored = found.hand == "left"
-    _report_lost_hand(settings, confidence[found.readable], report)
+    _report_lost_hand(settings, confidence, report)
 
     with times.stage("shape"):
         beta = fit_shape_to_sequence(model, xyz[found.readable], confidence[found.readable])
@@ -270,14 +281,14 @@ def run_capture(
 
 
 def _report_lost_hand(settings: CaptureSettings, confidence: np.ndarray, report: Report) -> None:
-    """Warn how many of the readable frames' ``(T, 21)`` confidences say no hand (the tracker's threshold)."""
-    threshold = settings.tracker.min_confidence
-    lost = int(np.sum(confidence.mean(axis=1) < threshold))
+    """Warn how many frames' ``(T, 21)`` confidences say no hand (``TrackerSettings.found_hand``; unreadable frames,
+    whose confidence is zero, among them)."""
+    lost = int(np.sum(~settings.tracker.found_hand(confidence)))
     if lost:
         report(
             "WARNING",
             f"{settings.input}: no hand found in {lost} of {len(confidence)} frames (mean joint confidence "
-            f"below {threshold:g}); their joints are guesses",
+            f"below {settings.tracker.min_confidence:g}); their joints are guesses",
         )
 
 

@@ -164,6 +164,11 @@ class TrackerSettings:
         if not self.search_scales:
             raise ValueError("TrackerSettings.search_scales: a search needs at least one scale")
 
+    def found_hand(self, confidence: np.ndarray) -> np.ndarray:
+        """Whether DetNet's ``(..., 21)`` confidence (its mean over the joints ≥ ``min_confidence``) says a hand is
+        there: ``(...)`` bool."""
+        return np.mean(confidence, axis=-1) >= self.min_confidence
+
 
 class HandTracker:
     """The crop box of each frame, from the joints DetNet found in the previous one.
@@ -207,7 +212,7 @@ class HandTracker:
 
     def is_confident(self, confidence: np.ndarray) -> bool:
         """Whether ``(21,)`` DetNet confidence (mean ≥ ``min_confidence``) counts as the hand found."""
-        return float(np.mean(confidence)) >= self.settings.min_confidence
+        return bool(self.settings.found_hand(confidence))
 
     def joint_crop(self, uv: np.ndarray) -> CropBox:
         """The unsmoothed box around ``(21, 2)`` joints in original-frame pixels: ``box_scale`` × their 2D box
