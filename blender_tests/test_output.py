@@ -83,6 +83,7 @@ def test_blend_reopens_with_the_action(tmp_path, capture):
     assert path.is_file() and no_leftovers(tmp_path)
     bpy.ops.wm.open_mainfile(filepath=str(path))
     rig = bpy.data.objects["grab_rig"]
+    assert bpy.context.view_layer.objects.active == rig and rig.select_get()
     action = rig.animation_data.action
     assert action.name == "grab" and rig.animation_data.action_slot is not None
     assert len(curves(action)) == 16 * 4 + 3

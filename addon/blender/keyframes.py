@@ -37,11 +37,13 @@ class KeyframeError(HandMocapError, ValueError):
 
 
 def rotation_path(bone_name: str) -> str:
-    return f'pose.bones["{bone_name}"].rotation_quaternion'
+    """The data path of a pose bone's ``rotation_quaternion`` (the name escaped: ``"`` and ``\\`` are legal in it)."""
+    return f'pose.bones["{bpy.utils.escape_identifier(bone_name)}"].rotation_quaternion'
 
 
 def location_path(bone_name: str) -> str:
-    return f'pose.bones["{bone_name}"].location'
+    """The data path of a pose bone's ``location`` (the name escaped, as in ``rotation_path``)."""
+    return f'pose.bones["{bpy.utils.escape_identifier(bone_name)}"].location'
 
 
 def capture_frames(result: CaptureResult, frame_offset: int = 1) -> np.ndarray:
@@ -118,14 +120,18 @@ def write_fcurve(
         values: ``(T,)`` the property's values.
     """
     fcurve = channelbag.fcurves.new(data_path, index=index)
-    points = fcurve.keyframe_points
-    points.add(len(frames))
+    fcurve.keyframe_points.add(len(frames))
+    fcurve.keyframe_points.foreach_set("interpolation", np.full(len(frames), LINEAR, dtype=np.int32))
+    set_keys(fcurve, frames, values)
+    return fcurve
+
+
+def set_keys(fcurve: bpy.types.FCurve, frames: np.ndarray, values: np.ndarray) -> None:
+    """Move the ``(T,)`` keys of ``fcurve`` to ``frames`` and ``values`` (``(T,)`` each), in bulk."""
     co = np.empty(2 * len(frames), dtype=np.float32)
     co[0::2], co[1::2] = frames, values
-    points.foreach_set("co", co)
-    points.foreach_set("interpolation", np.full(len(frames), LINEAR, dtype=np.int32))
+    fcurve.keyframe_points.foreach_set("co", co)
     fcurve.update()
-    return fcurve
 
 
 def _check(rig: bpy.types.Object, result: CaptureResult, bone_names: tuple[str, ...], root_motion: bool) -> None:

@@ -104,6 +104,8 @@ def save_capture_output(
     check_frame_offset(result, frame_offset)
     bpy.ops.wm.read_factory_settings(use_empty=True)
     rig = apply_capture(bpy.context.scene, result, None, hand_model, frame_offset, root_motion, focal=focal)
+    bpy.context.view_layer.objects.active = rig  # a saved .blend opens with the rig active and selected
+    rig.select_set(True)
     writer = {".blend": write_blend, ".fbx": export_fbx, ".bvh": export_bvh}[path.suffix.lower()]
     try:
         with replacing(path) as temporary:

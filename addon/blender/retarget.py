@@ -33,14 +33,14 @@ import numpy as np
 from ..core import retarget, rotations
 from ..core.retarget import BoneMap, RetargetError
 from ..core.skeleton import blender_bone_names
-from .keyframes import LINEAR, assign_action, rest_axes, rotation_path, write_fcurve
+from .keyframes import assign_action, rest_axes, rotation_path, set_keys, write_fcurve
 from .tweak_mode import refuse_tweak_mode
 
 log = logging.getLogger(__name__)
 
 ADDON_PACKAGE = __package__.rpartition(".")[0]
 BONE_MAP_FOLDER = "bone_maps"
-MAX_SOLVES = 4
+MAX_SOLVES = 6
 """How many times the solve may run when constraints make the target's bones depend on the new keys."""
 SETTLED = 1e-5
 """The largest change of an evaluated rotation-matrix entry between two solves that counts as none."""
@@ -186,16 +186,17 @@ def retarget_capture(
             track.name = action.name
             track.strips.new(action.name, int(frames[0]), action).action_slot = slot
         if _has_constraints(target_rig):
-            for _ in range(MAX_SOLVES - 1):
+            for solves in range(2, MAX_SOLVES + 2):  # the number the next solve would be; the first is done
                 posed, basis = _target_pose(target_rig, target_names, mapped, frames, action, every_frame=True)
                 if _settled(posed, target_posed) and _settled(basis, target_basis):
                     break
+                if solves > MAX_SOLVES:
+                    log.warning(
+                        "%s: the bones above the mapped ones still move after %d solves", target_rig.name, MAX_SOLVES
+                    )
+                    break
                 target_posed, target_basis = posed, basis
                 _overwrite_rotations(fcurves, frames, solve(posed, basis))
-            else:
-                log.warning(
-                    "%s: the bones above the mapped ones still move after %d solves", target_rig.name, MAX_SOLVES
-                )
     except BaseException:
         try:
             _undo(target_rig, previous, fake_user, track, modes, pairs)
@@ -264,7 +265,7 @@ def _source_posed(rig: bpy.types.Object, hand: str, frames: np.ndarray) -> np.nd
         if pose_bone.rotation_mode != "QUATERNION":
             raise RetargetError(f"{rig.name}: bone {name} rotates in {pose_bone.rotation_mode}, not quaternions")
         for component in range(4):
-            fcurve = bag.fcurves.find(_rotation_path(name), index=component)
+            fcurve = bag.fcurves.find(rotation_path(name), index=component)
             if fcurve is None:
                 local[:, column, component] = pose_bone.rotation_quaternion[component]
             else:
@@ -272,11 +273,6 @@ def _source_posed(rig: bpy.types.Object, hand: str, frames: np.ndarray) -> np.nd
     rest = rest_axes(rig, names)
     parents = [names.index(rig.data.bones[name].parent.name) if rig.data.bones[name].parent else -1 for name in names]
     return retarget.posed_rotations(rest, parents, rotations.normalize(local))
-
-
-def _rotation_path(bone_name: str) -> str:
-    """The ``rotation_quaternion`` data path of a pose bone, its name escaped (``"`` and ``\\`` are legal in names)."""
-    return rotation_path(bpy.utils.escape_identifier(bone_name))
 
 
 def _write_rotations(
@@ -293,7 +289,7 @@ def _write_rotations(
     for column, bone in enumerate(bones):
         group = channelbag.groups.new(bone)
         for component in range(4):
-            fcurve = write_fcurve(channelbag, _rotation_path(bone), component, frames, quats[:, column, component])
+            fcurve = write_fcurve(channelbag, rotation_path(bone), component, frames, quats[:, column, component])
             fcurve.group = group
             fcurves.append(fcurve)
     return fcurves
@@ -301,13 +297,8 @@ def _write_rotations(
 
 def _overwrite_rotations(fcurves: list[bpy.types.FCurve], frames: np.ndarray, quats: np.ndarray) -> None:
     """New values for ``_write_rotations``' curves: ``quats`` ``(T, K, 4)`` in the same bone order."""
-    co = np.empty(2 * len(frames), dtype=np.float32)
-    co[0::2] = frames
     for position, fcurve in enumerate(fcurves):
-        co[1::2] = quats[:, position // 4, position % 4]
-        fcurve.keyframe_points.foreach_set("co", co)
-        fcurve.keyframe_points.foreach_set("interpolation", np.full(len(frames), LINEAR, dtype=np.int32))
-        fcurve.update()
+        set_keys(fcurve, frames, quats[:, position // 4, position % 4])
 
 
 def _has_constraints(target: bpy.types.Object) -> bool:
