@@ -271,6 +271,26 @@ def test_2d_only_samples_and_missing_joints_get_no_3d_loss(toy_batch):
     assert math.isclose(float(losses["delta"].detach()), 0.5 * float(alone["delta"]), rel_tol=1e-5)
 
 
+def test_the_logged_errors_count_only_visible_joints_and_samples_with_3d(toy_batch):
+    batch = {key: value.clone() for key, value in toy_batch.items()}
+    batch["has_3d"][1] = False
+    batch["xyz"][1] = float("nan")  # 2D-only samples may carry NaN xyz
+    batch["visible"][0, :10] = False
+    noisy = DetNetMaps(*(m + 0.05 * torch.randn_like(m) for m in perfect_maps(toy_batch)))
+
+    def model(images: torch.Tensor) -> DetNetMaps:
+        return noisy
+
+    terms = DetNetTask().losses(model, batch)
+    uv, xyz, _ = readout(noisy)
+    uv_error = (uv - batch["uv"]).norm(dim=-1)[batch["visible"]]
+    xyz_error = (xyz - batch["xyz"]).norm(dim=-1)[batch["has_3d"]]
+    assert float(terms["uv_px"]) == pytest.approx(float(uv_error.mean()), rel=1e-6)
+    assert float(terms["xyz"]) == pytest.approx(float(xyz_error.mean()), rel=1e-6)
+    batch["has_3d"][:] = False
+    assert float(DetNetTask().losses(model, batch)["xyz"]) == 0.0
+
+
 def test_toy_batches_are_deterministic_and_labelled_in_detnet_frame():
     dataset = ToyHandDataset()
     batch = dataset.batch(np.random.default_rng(7), 8)

@@ -38,6 +38,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from addon.core.atomic import replacing
+
 from . import evaluate_detnet, train_detnet
 from .export_model import export_detnet
 from .loop import CHECKPOINT_NAME, LoopConfig, TrainingTask, load_checkpoint, train, training_device
@@ -209,7 +211,8 @@ class Summary:
     """``summary.json``'s record, written again (atomically) with ``seconds`` so far after every ``update``."""
 
     def __init__(self, path: Path, started: float) -> None:
-        self.path, self.started, self.record = path, started, {}
+        self.path, self.started = path, started
+        self.record: dict[str, Any] = {}
         path.parent.mkdir(parents=True, exist_ok=True)
 
     def elapsed(self) -> float:
@@ -218,9 +221,8 @@ class Summary:
 
     def update(self, **values: Any) -> None:
         self.record.update(values, seconds=self.elapsed())
-        temporary = self.path.with_suffix(".tmp")
-        temporary.write_text(json.dumps(self.record, indent=2) + "\n")
-        temporary.replace(self.path)
+        with replacing(self.path) as temporary:
+            temporary.write_text(json.dumps(self.record, indent=2) + "\n")
 
 
 def _choose_steps(task: TrainingTask, training: argparse.Namespace, args: argparse.Namespace, summary: Summary) -> None:

@@ -22,11 +22,12 @@ the speed.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -127,8 +128,6 @@ def train(
     if carry_optimizer and init_from is None:
         raise ValueError("carry_optimizer needs init_from, the checkpoint whose optimiser state it carries")
     place = training_device(device)
-    if place.type == "cuda":  # every batch has one shape: cuDNN may time its convolution kernels once and keep the best
-        torch.backends.cudnn.benchmark = True
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     model = task.build_model().to(place)
@@ -196,29 +195,45 @@ def train(
         num_workers=loader_workers,
         pin_memory=place.type == "cuda",
     )
-    started = time.perf_counter()
-    for host_batch in batches:
-        batch = {name: value.to(place, non_blocking=True) for name, value in host_batch.items()}
-        with torch.autocast(place.type, dtype=torch.bfloat16, enabled=config.bf16):
-            terms = task.losses(model, batch)
-        optimizer.zero_grad(set_to_none=True)
-        terms["total"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-        optimizer.step()
-        scheduler.step()
-        step += 1
-        seconds += time.perf_counter() - started
-        if step % config.log_every == 0 or step == config.steps:
-            metrics = {name: float(value.detach()) for name, value in terms.items()}
-            loss_log.append(step, metrics)
-            bar.set_postfix(loss=f"{metrics['total']:.4g}")
-        if step % config.checkpoint_every == 0 or step == config.steps:
-            save()
-        bar.update(1)
+    with _cudnn_autotuning(place):
         started = time.perf_counter()
+        for host_batch in batches:
+            batch = {name: value.to(place, non_blocking=True) for name, value in host_batch.items()}
+            with torch.autocast(place.type, dtype=torch.bfloat16, enabled=config.bf16):
+                terms = task.losses(model, batch)
+            optimizer.zero_grad(set_to_none=True)
+            terms["total"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+            optimizer.step()
+            scheduler.step()
+            step += 1
+            seconds += time.perf_counter() - started
+            if step % config.log_every == 0 or step == config.steps:
+                metrics = {name: float(value.detach()) for name, value in terms.items()}
+                loss_log.append(step, metrics)
+                bar.set_postfix(loss=f"{metrics['total']:.4g}")
+            if step % config.checkpoint_every == 0 or step == config.steps:
+                save()
+            bar.update(1)
+            started = time.perf_counter()
     bar.close()
     model.to("cpu").eval()
     return TrainingResult(model=model, step=step, metrics=metrics, seconds=seconds)
+
+
+@contextlib.contextmanager
+def _cudnn_autotuning(place: torch.device) -> Iterator[None]:
+    """On a GPU, let cuDNN time its convolution kernels once and keep the fastest for the block (every batch has
+    one shape), then set the process's choice back."""
+    if place.type != "cuda":
+        yield
+        return
+    before = torch.backends.cudnn.benchmark
+    torch.backends.cudnn.benchmark = True
+    try:
+        yield
+    finally:
+        torch.backends.cudnn.benchmark = before
 
 
 class RunBatches(torch.utils.data.Dataset):

@@ -91,9 +91,9 @@ class DetNetTask:
 
 def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean of ``values`` where ``mask`` holds (its leading dimensions: ``(N, 21)`` or ``(N,)`` for ``(N, 21)``
-    values), 0 where it never does; no host-device sync."""
-    weights = mask.reshape(mask.shape + (1,) * (values.dim() - mask.dim())).to(values.dtype).expand_as(values)
-    return (values * weights).sum() / weights.sum().clamp_min(1.0)
+    values), 0 where it never does; values outside the mask may be NaN (2D-only samples' xyz). No host-device sync."""
+    inside = mask.reshape(mask.shape + (1,) * (values.dim() - mask.dim())).expand_as(values)
+    return torch.where(inside, values, 0.0).sum() / inside.sum().clamp_min(1)
 
 
 CALIBRATION_CROPS = 64
