@@ -112,6 +112,8 @@ def test_a_worker_killed_mid_task_has_its_task_retried_elsewhere(tmp_path, capsy
 def test_batch_writes_a_bvh_with_one_frame_per_captured_frame(tmp_path, capsys):
     clip = write_video(tmp_path / "take.mp4", synthetic_frames(6, SIZE, seed=3))
     assert batch([clip], tmp_path / "out", "--workers", "1", "--format", "bvh") == 0
+    summary = capsys.readouterr().out
+    assert "batch: 1 file in " in summary and " on 1 Dask worker: 1 converted" in summary
     text = (tmp_path / "out" / "take.bvh").read_text()
     assert text.startswith("HIERARCHY") and "Frames: 6" in text
     assert JobReport.load(tmp_path / "out" / "take.report.json").settings["format"] == "bvh"

@@ -64,12 +64,18 @@ class BatchSummary:
 
     def text(self) -> str:
         """The summary the command line prints: counts, then one line per failed file."""
+        files, workers = _count(len(self.results), "file"), _count(self.workers, "Dask worker")
         lines = [
-            f"batch: {len(self.results)} files in {self.seconds:.1f} s on {self.workers} Dask workers: "
+            f"batch: {files} in {self.seconds:.1f} s on {workers}: "
             f"{len(self.converted)} converted, {len(self.skipped)} skipped, {len(self.failed)} failed"
         ]
         lines += [f"  failed: {report.error}" for report in self.failed]
         return "\n".join(lines)
+
+
+def _count(number: int, noun: str) -> str:
+    """``"1 file"``, ``"2 files"``."""
+    return f"{number} {noun}{'' if number == 1 else 's'}"
 
 
 def run_batch(
