@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .core.assets import SAMPLE_CLIP, asset_path
 from .core.errors import HandMocapError
 from .core.filters import DEFAULT_SMOOTH
 from .core.hand_model import HandModel, default_hand_model
@@ -342,8 +343,9 @@ def _make_out_dir(out_dir: Path) -> list[Path]:
 def _bench(args: argparse.Namespace) -> int:
     from .inference.bench import run_bench
 
-    settings = _capture_settings(args, args.input, None, None)
-    result = run_bench(args.input, settings, report=lambda level, message: log.debug("%s: %s", level, message))
+    footage = args.input or asset_path(SAMPLE_CLIP)
+    settings = _capture_settings(args, footage, None, None)
+    result = run_bench(footage, settings, report=lambda level, message: log.debug("%s: %s", level, message))
     sys.stdout.write(result.table() + "\n")
     return 0
 
