@@ -16,7 +16,6 @@ import addon_utils
 import bpy
 import numpy as np
 import pytest
-from bpy_extras import anim_utils
 
 import addon
 import addon.ui
@@ -24,8 +23,19 @@ import build_addon
 from addon.core.skeleton import blender_bone_names
 from addon.inference.pipeline import CaptureSettings
 from addon.inference.report import CaptureCancelledError
-from addon.ui import operators, panels, retarget_ui, worker
-from tests.media import synthetic_frames, write_image_folder, write_video
+from addon.ui import panels, retarget_ui, worker
+from blender_tests.capture_harness import (
+    FRAMES,
+    assert_animated_rig,
+    event,
+    fcurve_keys,
+    modal_capture,
+    reports_of,
+    run_timers,
+    scene_state,
+    user_animation,
+)
+from tests.media import synthetic_frames, write_image_folder
 
 CLASS_NAMES = (
     "HandMocapPreferences",
@@ -37,7 +47,6 @@ CLASS_NAMES = (
     "VIEW3D_PT_handmocap_retarget",
 )
 INSTALLED = "bl_ext.user_default.handmocap"
-FRAMES = 5
 
 
 def registered_classes(package="addon"):
@@ -47,73 +56,6 @@ def registered_classes(package="addon"):
 
 def has_scene_settings():
     return "handmocap" in bpy.types.Scene.bl_rna.properties
-
-
-@pytest.fixture
-def registered():
-    """The checkout's ``addon`` package registered directly, as Blender would on enabling it."""
-    addon.register()
-    yield bpy.context.scene.handmocap
-    addon.unregister()
-
-
-@pytest.fixture(scope="module")
-def clip(tmp_path_factory):
-    return write_video(tmp_path_factory.mktemp("footage") / "wave.mp4", synthetic_frames(FRAMES), fps=25.0)
-
-
-def fcurve_keys(action):
-    """``{(slot, data_path, index): [(frame, value), ...]}`` of every F-curve of ``action``."""
-    keys = {}
-    for slot in action.slots:
-        channelbag = anim_utils.action_get_channelbag_for_slot(action, slot)
-        for fcurve in channelbag.fcurves if channelbag else ():
-            co = np.empty(2 * len(fcurve.keyframe_points), dtype=np.float32)
-            fcurve.keyframe_points.foreach_get("co", co)
-            keys[slot.identifier, fcurve.data_path, fcurve.array_index] = co.reshape(-1, 2).tolist()
-    return keys
-
-
-def scene_state():
-    """What a failed or cancelled capture must leave as it was."""
-    scene = bpy.context.scene
-    return {
-        "objects": sorted((obj.name, obj.type) for obj in bpy.data.objects),
-        "collections": sorted(collection.name for collection in bpy.data.collections),
-        "armatures": sorted(armature.name for armature in bpy.data.armatures),
-        "actions": {action.name: fcurve_keys(action) for action in bpy.data.actions},
-        "assigned": {obj.name: obj.animation_data.action.name for obj in bpy.data.objects if obj.animation_data},
-        "scene": (scene.frame_start, scene.frame_end, scene.render.fps, scene.render.fps_base),
-    }
-
-
-def user_animation():
-    """An object with keys of the user's own, so that "unchanged" has something to compare."""
-    cube = bpy.data.objects.new("Cube", None)
-    bpy.context.scene.collection.objects.link(cube)
-    for frame, x in ((1, 0.0), (12, 2.5)):
-        cube.location.x = x
-        cube.keyframe_insert("location", index=0, frame=frame)
-    return cube
-
-
-def reports_of(operator_call):
-    """Run an operator call and return ``(result, error text)``; Blender raises on an ERROR report."""
-    try:
-        return operator_call(), ""
-    except RuntimeError as error:
-        return {"CANCELLED"}, str(error)
-
-
-def assert_animated_rig(rig, frames, hand="right", first_frame=1):
-    assert rig.type == "ARMATURE"
-    action = rig.animation_data.action
-    keys = fcurve_keys(action)
-    rotations = {path: values for (_, path, _), values in keys.items() if path.endswith("rotation_quaternion")}
-    assert {path.split('"')[1] for path in rotations} == set(blender_bone_names(hand))
-    for values in rotations.values():
-        assert [frame for frame, _ in values] == list(range(first_frame, first_frame + frames))
-    return action
 
 
 def test_register_and_unregister_twice():
@@ -348,50 +290,8 @@ def test_retarget_panel_draws_every_setting_and_operator(registered):
     assert set(drawn) - operators == set(retarget.bl_rna.properties.keys()) - {"rna_type", "name", "map_name"}
 
 
-class Recorder:
-    """Records every method call made on it: a stand-in for the window manager and the workspace."""
-
-    def __init__(self):
-        self.calls = []
-
-    def __getattr__(self, name):
-        return lambda *args: self.calls.append((name, *args))
-
-
-def modal_capture(clip):
-    """``HANDMOCAP_OT_capture``'s modal methods bound to a plain object with a new job, as ``invoke()`` leaves them:
-    Blender without a window never calls them, so the test steps them through timer and key events."""
-    operator = types.SimpleNamespace(reports=[], _timer="timer", _workspace=Recorder())
-    for name in ("modal", "cancel", "_show_progress", "_end_modal", "_finish"):
-        setattr(operator, name, types.MethodType(vars(operators.HANDMOCAP_OT_capture)[name], operator))
-    operator.report = lambda level, message: operator.reports.append((*level, message))
-    operator._job = worker.CaptureJob(CaptureSettings(input=clip, threads=2))
-    return operator
-
-
-def event(event_type, value="NOTHING"):
-    return types.SimpleNamespace(type=event_type, value=value)
-
-
-def run_timers(operator, context):
-    while (outcome := operator.modal(context, event("TIMER"))) == {"RUNNING_MODAL"}:
-        operator._job.wait(0.05)
-    return outcome
-
-
-@pytest.fixture
-def window_context():
-    """What the modal capture reads of its context: the real scene, a recording window manager."""
-    context = bpy.context
-    return types.SimpleNamespace(
-        scene=context.scene, view_layer=context.view_layer, selected_objects=[], window_manager=Recorder()
-    )
-
-
-def test_modal_capture_follows_timer_events_to_the_end(registered, clip, window_context):
-    registered.filepath = str(clip)
-    operator = modal_capture(clip)
-    operator._job.start()
+def test_modal_capture_follows_timer_events_to_the_end(window_context):
+    operator = modal_capture(window_context)
     assert operator.modal(window_context, event("MIDDLEMOUSE", "PRESS")) == {"PASS_THROUGH"}
     assert operator.modal(window_context, event("A", "PRESS")) == {"RUNNING_MODAL"}
 
@@ -400,23 +300,20 @@ def test_modal_capture_follows_timer_events_to_the_end(registered, clip, window_
     calls = window_context.window_manager.calls
     assert [call[0] for call in calls[-2:]] == ["event_timer_remove", "progress_end"]
     assert all(0.0 <= call[1] <= 1.0 for call in calls if call[0] == "progress_update")
-    assert operator._workspace.calls[-1] == ("status_text_set", None)
+    assert window_context.workspace.calls[-1] == ("status_text_set", None)
     assert_animated_rig(bpy.context.view_layer.objects.active, FRAMES)
 
 
-def test_modal_capture_stops_on_esc_or_when_blender_cancels_it(registered, clip, window_context):
-    registered.filepath = str(clip)
+def test_modal_capture_stops_on_esc_or_when_blender_cancels_it(window_context):
     user_animation()
     before = scene_state()
 
-    pressed = modal_capture(clip)
-    pressed._job.start()
+    pressed = modal_capture(window_context)
     assert pressed.modal(window_context, event("ESC", "PRESS")) == {"RUNNING_MODAL"}
     assert run_timers(pressed, window_context) == {"CANCELLED"}
     assert pressed.reports[-1] == ("WARNING", "Capture cancelled; the scene is unchanged")
 
-    closed = modal_capture(clip)  # a file is loaded or the window closes
-    closed._job.start()
+    closed = modal_capture(window_context)  # a file is loaded or the window closes
     closed.cancel(window_context)
     assert not closed._job.running and isinstance(closed._job.error, CaptureCancelledError)
     assert window_context.window_manager.calls[-2:] == [("event_timer_remove", "timer"), ("progress_end",)]

@@ -12,6 +12,7 @@ from addon.inference.frame_source import (
     natural_key,
     open_frame_source,
 )
+from addon.inference.report import CaptureCancelledError
 from tests.media import write_image_folder, write_video
 
 
@@ -50,6 +51,20 @@ def test_video_range_step_and_fps_override(tmp_path):
     assert [round(f.image[40:, 40:].mean() / 20) for f in frames] == [2, 5, 8]
     past_the_end = open_frame_source(path, FrameRange(start=9, end=40, step=2))
     assert [f.index for f in past_the_end.frames()] == [9, 11]
+
+
+def test_passing_over_frames_before_a_late_start_can_be_cancelled(tmp_path):
+    path = write_video(tmp_path / "long.avi", flat_frames(60))
+    checks = []
+
+    def cancel_on_the_second_check():
+        checks.append(True)
+        return len(checks) >= 2
+
+    with pytest.raises(CaptureCancelledError, match=r"long\.avi: capture cancelled"):
+        next(open_frame_source(path, FrameRange(start=50)).frames(cancel_on_the_second_check))
+    assert len(checks) == 2  # checked while frames 0 … 49 were passed over, before any was yielded
+    assert next(open_frame_source(path, FrameRange(start=50)).frames()).index == 50
 
 
 def test_image_folder_natural_order_and_pixel_formats(tmp_path):

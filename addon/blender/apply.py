@@ -24,7 +24,7 @@ from ..core.skeleton import blender_bone_names
 from ..inference.placement import focal_from_fov
 from .keyframes import KeyframeError, capture_frames, write_capture_action
 from .rig import build_hand_rig
-from .tweak_mode import refuse_tweak_mode
+from .writable import refuse_unwritable
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +89,7 @@ def apply_capture(
             for a target without the capture's bones (after which the scene is set back, as for any failure).
     """
     if target is not None:
-        refuse_tweak_mode(target, KeyframeError)
+        refuse_unwritable(target, KeyframeError)
     check_frame_offset(result, frame_offset)
     name = capture_name(result)
     undo = _Undo.record(scene, target)

@@ -23,7 +23,7 @@ from ..core import bone_space
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.skeleton import blender_bone_names
-from .tweak_mode import refuse_tweak_mode
+from .writable import refuse_unwritable
 
 log = logging.getLogger(__name__)
 
@@ -141,7 +141,7 @@ def _check(rig: bpy.types.Object, result: CaptureResult, bone_names: tuple[str, 
     missing = [bone for bone in bone_names if bone not in rig.data.bones]
     if missing:
         raise KeyframeError(f"{rig.name} lacks the {result.hand}-hand bones {', '.join(missing)}")
-    refuse_tweak_mode(rig, KeyframeError)
+    refuse_unwritable(rig, KeyframeError)
     # A CaptureResult is checked when built; its arrays can still be changed in place afterwards.
     if not np.all(np.isfinite(result.quat_global)):
         raise KeyframeError(f"{label}: quat_global has non-finite values")

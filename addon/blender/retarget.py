@@ -34,7 +34,7 @@ from ..core import retarget, rotations
 from ..core.retarget import BoneMap, RetargetError
 from ..core.skeleton import blender_bone_names
 from .keyframes import assign_action, rest_axes, rotation_path, set_keys, write_fcurve
-from .tweak_mode import refuse_tweak_mode
+from .writable import refuse_unwritable
 
 log = logging.getLogger(__name__)
 
@@ -125,7 +125,7 @@ def retarget_capture(
         raise RetargetError(
             f"{getattr(target_rig, 'name', 'nothing')} cannot take the capture: choose another armature"
         )
-    refuse_tweak_mode(target_rig, RetargetError)
+    refuse_unwritable(target_rig, RetargetError)
     if bone_map is None:
         bone_map = detect_bone_map(target_rig, hand)
     elif isinstance(bone_map, str):

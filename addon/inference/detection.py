@@ -216,7 +216,7 @@ def detect_sequence(
         if len(views) > 1 and len(views[0].index) >= auto_hand_frames:
             views = [_decide_hand(views, report)]
 
-    frames = source.frames()
+    frames = source.frames(should_cancel)
     while True:
         if should_cancel():
             raise CaptureCancelledError(f"{source.path}: capture cancelled")

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from ..core.errors import HandMocapError
-from .report import Report, log_report
+from .report import CaptureCancelledError, Report, ShouldCancel, log_report, never_cancel
 
 IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv")
@@ -37,6 +37,9 @@ DEFAULT_FPS = 30.0
 MAX_PIXELS = 40_000_000
 """Largest frame accepted, width × height (8K UHD, 7680 × 4320, is 33 MP). Larger frames are declined:
 a hand crop is 128 × 128, and one such frame alone would take over 100 MB as RGB."""
+
+SKIPPED_PER_CANCEL_CHECK = 16
+"""How many passed-over video frames (grabbed, not decoded: a few ms each at 720p) go between two cancel checks."""
 
 MAX_UNREADABLE_RUN = 8
 """A video that fails this many consecutive reads is taken to have ended (a truncated file)."""
@@ -150,9 +153,17 @@ class FrameSource:
         """Frames the range selects, as far as the source's header knows."""
         return self.frame_range.count(self.frame_count)
 
-    def frames(self) -> Iterator[Frame]:
-        """Yield the selected frames in order, decoding one at a time."""
+    def frames(self, should_cancel: ShouldCancel = never_cancel) -> Iterator[Frame]:
+        """Yield the selected frames in order, decoding one at a time.
+
+        ``should_cancel`` is also checked while frames before and between the selected ones are passed over (a
+        late start in a long video takes many of them); ``True`` raises ``CaptureCancelledError``.
+        """
         raise NotImplementedError
+
+    def _check_cancel(self, should_cancel: ShouldCancel) -> None:
+        if should_cancel():
+            raise CaptureCancelledError(f"{self.path}: capture cancelled")
 
 
 class ImageSequenceSource(FrameSource):
@@ -188,10 +199,11 @@ class ImageSequenceSource(FrameSource):
         _check_size(image.shape[1], image.shape[0], str(file))
         return to_rgb8(image, str(file))
 
-    def frames(self) -> Iterator[Frame]:
+    def frames(self, should_cancel: ShouldCancel = never_cancel) -> Iterator[Frame]:
         for index, file in enumerate(self.files):
             if not self.frame_range.selects(index):
                 continue
+            self._check_cancel(should_cancel)
             image = self._read(file)
             if image is None:
                 yield Frame(index, None, str(file), f"{file}: not a readable image")
@@ -242,7 +254,7 @@ class VideoSource(FrameSource):
             raise FrameSourceError(f"{self.path}: not a readable video or image (unsupported format or truncated file)")
         return capture
 
-    def frames(self) -> Iterator[Frame]:
+    def frames(self, should_cancel: ShouldCancel = never_cancel) -> Iterator[Frame]:
         capture = self._open()
         name = str(self.path)
         try:
@@ -250,6 +262,8 @@ class VideoSource(FrameSource):
             failures: list[int] = []
             while self.frame_range.end is None or index < self.frame_range.end:
                 wanted = self.frame_range.selects(index)
+                if not wanted and index % SKIPPED_PER_CANCEL_CHECK == 0:
+                    self._check_cancel(should_cancel)
                 ok, image = capture.read() if wanted else (capture.grab(), None)
                 if not ok:
                     failures.append(index)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import bpy
 
 from . import retarget_ui
-from .operators import HANDMOCAP_OT_build_rig, HANDMOCAP_OT_capture
+from .operators import HANDMOCAP_OT_build_rig, HANDMOCAP_OT_capture, stop_running_captures
 from .panels import VIEW3D_PT_handmocap_capture, VIEW3D_PT_handmocap_retarget, VIEW3D_PT_handmocap_rig
 from .preferences import HandMocapPreferences
 from .properties import HANDMOCAP_PG_settings
@@ -36,7 +36,9 @@ def register() -> None:
 
 
 def unregister() -> None:
-    """Remove ``Scene.handmocap``, unregister the classes in reverse order, then the retargeting UI."""
+    """Stop running captures, remove ``Scene.handmocap``, unregister the classes in reverse order, then the
+    retargeting UI."""
+    stop_running_captures()
     del bpy.types.Scene.handmocap
     _unregister_classes()
     retarget_ui.unregister()

@@ -5,12 +5,16 @@ gives the job's result to ``blender.apply.apply_capture``; Build Rig calls ``ble
 user can act on become ``self.report({'ERROR'}, ...)`` and ``{'CANCELLED'}``. A capture that is cancelled or
 fails leaves the scene as it was: nothing touches Blender data before the capture succeeded, and
 ``apply_capture`` removes what it created when it fails. What would make ``apply_capture`` refuse whatever the
-capture gives (an existing rig whose NLA is in tweak mode) is refused before the capture starts.
+capture gives (an existing rig that is not in the scene, is linked from a library, or has its NLA in tweak mode)
+is refused before the capture starts; the target, frame offset and root motion are those chosen then, and the
+target is looked at again when the capture ends. Captures still running when the add-on is disabled are stopped
+(``stop_running_captures``).
 """
 
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 import bpy
 import numpy as np
@@ -18,7 +22,7 @@ import numpy as np
 from ..blender.apply import apply_capture
 from ..blender.keyframes import KeyframeError
 from ..blender.rig import build_hand_rig
-from ..blender.tweak_mode import refuse_tweak_mode
+from ..blender.writable import refuse_unwritable
 from ..core.hand_model import HandModel, default_hand_model
 from ..inference.pipeline import CaptureSettings
 from ..inference.report import CaptureCancelledError
@@ -35,6 +39,51 @@ NAVIGATION_EVENTS = frozenset(
 )
 """Events a running capture lets through, so the view can be moved; every other one (but Esc) is held back,
 so that the scene cannot change under the capture."""
+
+
+@dataclass(frozen=True)
+class _Destination:
+    """Where a capture's animation goes, as chosen when it started."""
+
+    scene: bpy.types.Scene
+    target: bpy.types.Object | None
+    frame_offset: int
+    root_motion: bool
+
+    @classmethod
+    def chosen(cls, scene: bpy.types.Scene) -> _Destination:
+        """The scene's choice, refused (``KeyframeError``) where its rig cannot take the animation."""
+        settings = scene.handmocap
+        target = settings.target_object()
+        if target is not None:
+            _check_target(scene, target)
+        return cls(scene, target, settings.frame_offset, settings.root_motion)
+
+    def check(self) -> None:
+        """Raise ``KeyframeError`` when the target rig was deleted, or left the scene, since the capture started."""
+        if self.target is not None:
+            try:
+                self.target.name  # noqa: B018  (a removed object raises ReferenceError)
+            except ReferenceError:
+                raise KeyframeError("the target rig was deleted during the capture; nothing was keyed") from None
+            _check_target(self.scene, self.target)
+
+
+def _check_target(scene: bpy.types.Scene, target: bpy.types.Object) -> None:
+    if scene.objects.get(target.name) != target:
+        raise KeyframeError(f"{target.name}: not in scene {scene.name!r} (deleted?); choose a rig in the scene")
+    refuse_unwritable(target, KeyframeError)
+
+
+_RUNNING: list[HANDMOCAP_OT_capture] = []
+"""The modal captures in progress, so that disabling the add-on can stop them (Blender frees a running modal
+operator whose class is unregistered without calling its ``cancel``)."""
+
+
+def stop_running_captures() -> None:
+    """Cancel every running modal capture, wait for its thread, and end its progress display; nothing is keyed."""
+    for operator in list(_RUNNING):
+        operator.cancel(bpy.context)
 
 
 def _object_mode_problem(context: bpy.types.Context) -> str:
@@ -83,12 +132,13 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
         job = self._new_job(context)
         if job is None:
             return {"CANCELLED"}
-        window_manager = context.window_manager
+        window_manager = self._window_manager = context.window_manager
         self._job = job
         self._workspace = context.workspace
         self._timer = window_manager.event_timer_add(TIMER_SECONDS, window=context.window)
         window_manager.progress_begin(0.0, 1.0)
         window_manager.modal_handler_add(self)
+        _RUNNING.append(self)
         job.start()
         self._show_progress(context)
         return {"RUNNING_MODAL"}
@@ -104,24 +154,22 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
         if job.running:
             self._show_progress(context)
             return {"RUNNING_MODAL"}
-        self._end_modal(context)
+        self._end_modal()
         return self._finish(context, job)
 
     def cancel(self, context: bpy.types.Context) -> None:
         """Blender ends the modal capture (a file is loaded, the window closes): stop the thread, keep nothing."""
         self._job.cancel()
         self._job.wait()
-        self._end_modal(context)
+        self._end_modal()
 
     def _new_job(self, context: bpy.types.Context) -> CaptureJob | None:
         """A job for the scene's settings, or ``None`` after reporting why the settings are unusable (a target rig
-        in NLA tweak mode among them, which ``apply_capture`` would refuse only after the whole capture)."""
+        ``apply_capture`` would refuse only after the whole capture among them); remembers the destination."""
         scene = context.scene
         settings = scene.handmocap
         try:
-            target = settings.target_object()
-            if target is not None:
-                refuse_tweak_mode(target, KeyframeError)
+            self._destination = _Destination.chosen(scene)
             options = preferences.model_options(context)
             capture_settings = CaptureSettings(
                 input=settings.source_path(),
@@ -149,14 +197,18 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
         state = "cancelling" if job.should_cancel() else "Esc to cancel"
         self._workspace.status_text_set(f"HandMocap: captured {frames} frames ({state})")
 
-    def _end_modal(self, context: bpy.types.Context) -> None:
-        window_manager = context.window_manager
+    def _end_modal(self) -> None:
+        """Stop the timer and the progress display ``invoke`` started."""
+        if self in _RUNNING:
+            _RUNNING.remove(self)
+        window_manager = self._window_manager
         window_manager.event_timer_remove(self._timer)
         window_manager.progress_end()
         self._workspace.status_text_set(None)
 
     def _finish(self, context: bpy.types.Context, job: CaptureJob) -> set[str]:
-        """Report the job's messages and outcome; on success, write the animation (main thread only)."""
+        """Report the job's messages and outcome; on success, write the animation where it was to go when the
+        capture started (main thread only)."""
         for level, message in job.messages():
             self.report({level}, message)
         if isinstance(job.error, CaptureCancelledError):
@@ -167,15 +219,16 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
             return {"CANCELLED"}
         if job.error is not None:
             raise job.error
-        settings = context.scene.handmocap
+        destination = self._destination
         try:
+            destination.check()
             rig = apply_capture(
-                context.scene,
+                destination.scene,
                 job.result,
-                target=settings.target_object(),
+                target=destination.target,
                 hand_model=job.hand_model,
-                frame_offset=settings.frame_offset,
-                root_motion=settings.root_motion,
+                frame_offset=destination.frame_offset,
+                root_motion=destination.root_motion,
             )
         except USER_ERRORS as error:
             self.report({"ERROR"}, str(error))
