@@ -40,8 +40,9 @@ ASSET_PATTERNS = ("*.md", "hand_model.npz", "models/*.onnx", "models/*.md", "sam
 """What of ``assets/`` ships: the hand model, the models and their card, credits, and the sample clip to try."""
 REQUIRED_ASSETS = ("hand_model.npz", "models/detnet.onnx", "models/iknet.onnx")
 
-PYTHON_VERSIONS = ("3.11",)
-"""The Pythons of the supported Blenders: 4.2 LTS to 5.0 all embed CPython 3.11."""
+PYTHON_VERSIONS = ("3.11", "3.13")
+"""The Pythons of the supported Blenders: 4.4 to 5.0 embed CPython 3.11, 5.1 CPython 3.13 (each installs the
+wheels of its own Python from the zip)."""
 
 OPENCV = "opencv-contrib-python-headless==4.11.0.86"
 """The last OpenCV built against numpy 1.x, which Blender ships."""

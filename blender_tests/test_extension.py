@@ -347,7 +347,9 @@ def test_built_zip_carries_only_its_platforms_wheels(extension_zip):
     with zipfile.ZipFile(extension_zip) as archive:
         names = archive.namelist()
     wheels = sorted(Path(name).name for name in names if name.startswith("wheels/") and name != "wheels/")
-    assert len(wheels) == 2 and wheels[0].startswith("onnxruntime-") and wheels[1].startswith("opencv_contrib")
+    # onnxruntime for each Blender's Python (3.11: 4.4-5.0, 3.13: 5.1), OpenCV's one abi3 wheel for both.
+    assert [wheel.split("-")[0] for wheel in wheels] == ["onnxruntime", "onnxruntime", "opencv_contrib_python_headless"]
+    assert [wheel.split("-")[2] for wheel in wheels] == ["cp311", "cp313", "cp37"]
     assert all("manylinux" in wheel for wheel in wheels)
     assert {"assets/hand_model.npz", "assets/models/detnet.onnx", "assets/models/iknet.onnx"} <= set(names)
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from scipy import sparse
 
+from addon.core.hand_model import HandModel
 from addon.core.mano_pickle import ManoPickleError, load_mano_pickle
 from tests.synthetic_mano import write_synthetic_mano_pickle
 
@@ -209,3 +210,11 @@ def test_too_few_shape_directions_are_refused(synthetic, tmp_path):
     path.write_bytes(pickle.dumps(model, protocol=2))
     with pytest.raises(ManoPickleError, match="'shapedirs' has 8 directions, fewer than 10"):
         load_mano_pickle(path)
+
+
+def test_the_hand_model_loader_reads_a_mano_pickle_whatever_the_suffix_case(synthetic, tmp_path):
+    path, _ = synthetic
+    upper = tmp_path / "MANO_RIGHT_COPY.PKL"  # as copied from some Windows drives
+    upper.write_bytes(path.read_bytes())
+    model = HandModel.load(upper)
+    assert model.hand == "right" and len(model.vertices) == 778 and model.source.endswith("MANO_RIGHT_COPY.PKL")

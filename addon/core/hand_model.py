@@ -131,7 +131,7 @@ class HandModel:
     def load(cls, path: str | os.PathLike) -> HandModel:
         """Load ``.npz`` (this project's layout) or ``.pkl`` (an official MANO model)."""
         path = Path(path)
-        if path.suffix == ".pkl":
+        if path.suffix.lower() == ".pkl":
             return cls.from_mano_pickle(path)
         return cls.from_npz(path)
 
