@@ -288,7 +288,7 @@ def _report_lost_hand(settings: CaptureSettings, confidence: np.ndarray, report:
         report(
             "WARNING",
             f"{settings.input}: no hand found in {lost} of {len(confidence)} frames (mean joint confidence "
-            f"below {settings.tracker.min_confidence:g}); their joints are guesses",
+            f"below {settings.tracker.min_confidence:g}); their joints may be wrong",
         )
 
 
