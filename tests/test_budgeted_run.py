@@ -79,6 +79,8 @@ def test_a_device_this_machine_lacks_is_refused_before_anything_runs(tmp_path, c
         (["--seconds", "9", "--out", "o", "--", "--steps", "5"], "--steps is chosen"),
         (["--seconds", "9", "--out", "o", "--calibration-steps", "3", "--"], "at least 4"),
         (["--seconds", "9", "--out", "o", "--test-dir", "t", "--"], "--test-dir needs --test-backgrounds"),
+        (["--seconds", "9", "--out", "o", "--test-dir", "t", "--test-backgrounds", "b", "--"], "t: no such folder"),
+        (["--seconds", "9", "--out", "o", "--test-samples", "0", "--"], "--test-samples must be at least 1 (got 0)"),
     ],
 )
 def test_bad_arguments_are_named(argv, message, capsys):

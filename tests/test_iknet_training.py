@@ -234,6 +234,39 @@ def test_a_device_this_machine_lacks_is_refused_before_the_run_starts(tmp_path, 
     assert "--loader-workers must be 0 or more (got -1)" in capsys.readouterr().err
 
 
+def test_a_resume_keeps_the_data_and_loss_settings_and_errors_are_one_line(tmp_path, capsys):
+    run = tmp_path / "run"
+    train(IKNetTask(TINY), tiny_loop(2), run, progress=False)
+    heavier = IKNetTask(TINY, loss_weights=dataclasses.replace(IKNetTask(TINY).loss_weights, position=7.0))
+    with pytest.raises(ValueError, match="data setting 'loss_weights' was"):
+        train(heavier, tiny_loop(4), run, progress=False)
+    assert load_checkpoint(run / "checkpoint.pt")["step"] == 2
+    with pytest.raises(SystemExit):
+        cli_train_detnet(["--run-dir", str(tmp_path / "f"), "--init-from", str(run / "checkpoint.pt"), "--steps", "1"])
+    assert f"{run / 'checkpoint.pt'}: holds a iknet run, not a detnet one" in capsys.readouterr().err
+
+    small = ["--width", "64", "--steps", "1", "--batch-size", "2", "--no-progress"]
+    cli_train_iknet(["--run-dir", str(tmp_path / "cli"), *small])
+    (tmp_path / "garbage.pt").write_bytes(b"not a checkpoint")
+    cases = [
+        (
+            ["--run-dir", str(tmp_path / "cli"), *small, "--steps", "2", "--batch-size", "3"],
+            "'batch_size' was 2, now 3",
+        ),
+        (["--run-dir", str(tmp_path / "a"), "--init-from", str(tmp_path / "garbage.pt")], "not a readable checkpoint"),
+        (["--run-dir", str(tmp_path / "b"), "--init-from", str(tmp_path / "none.pt")], "none.pt: no such checkpoint"),
+        (["--run-dir", str(tmp_path / "c"), "--steps", "0"], "LoopConfig.steps is 0; it must be at least 1"),
+        (["--run-dir", str(tmp_path / "d"), "--log-every", "0"], "LoopConfig.log_every is 0"),
+        (["--run-dir", str(tmp_path / "e"), "--learning-rate", "nan"], "LoopConfig.learning_rate is nan"),
+    ]
+    for argv, message in cases:
+        with pytest.raises(SystemExit):
+            cli_train_iknet([*argv, "--no-progress"])
+        error = capsys.readouterr().err
+        assert message in error and "Traceback" not in error
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["cli", "garbage.pt", "run"]  # none for refused runs
+
+
 def test_run_folders_stay_outside_the_repository(tmp_path):
     assert outside_repository(tmp_path) == tmp_path.resolve()
     with pytest.raises(ValueError, match="inside the repository"):

@@ -43,7 +43,7 @@ from addon.core.atomic import replacing
 from . import evaluate_detnet, train_detnet
 from .export_model import export_detnet
 from .loop import CHECKPOINT_NAME, LoopConfig, TrainingTask, load_checkpoint, train, training_device
-from .loop_cli import train_from_arguments
+from .loop_cli import loop_config, train_from_arguments
 from .run_dirs import outside_repository
 
 log = logging.getLogger(__name__)
@@ -161,6 +161,12 @@ def parse_args(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
         parser.error(f"--margin must be in [0, 1) (got {args.margin})")
     if args.test_dir and args.test_backgrounds is None:
         parser.error("--test-dir needs --test-backgrounds")
+    # The evaluation comes after the budget is spent: what it reads is checked before anything runs.
+    for folder in [*(args.test_dir or []), *([args.test_backgrounds] if args.test_backgrounds else [])]:
+        if not folder.is_dir():
+            parser.error(f"{folder}: no such folder (--test-dir, --test-backgrounds)")
+    if args.test_samples is not None and args.test_samples < 1:
+        parser.error(f"--test-samples must be at least 1 (got {args.test_samples})")
     return args, training
 
 
@@ -227,7 +233,7 @@ class Summary:
 
 def _choose_steps(task: TrainingTask, training: argparse.Namespace, args: argparse.Namespace, summary: Summary) -> None:
     """Calibrate, set ``training.steps`` to what the seconds left buy, and record both in the summary."""
-    loop = LoopConfig(**{field.name: getattr(training, field.name) for field in dataclasses.fields(LoopConfig)})
+    loop = loop_config(training)
     calibration = calibrate(task, loop, args.calibration_steps, training.device, training.loader_workers)
     seconds_left = args.seconds - summary.elapsed()
     training.steps = affordable_steps(seconds_left, calibration, loop.checkpoint_every, args.margin)

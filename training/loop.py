@@ -26,6 +26,7 @@ import contextlib
 import dataclasses
 import logging
 import math
+import pickle
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -71,6 +72,19 @@ class LoopConfig:
     seed: int = 0
     bf16: bool = False
     grad_clip: float = 1.0
+
+    def __post_init__(self) -> None:
+        counts = {"steps": self.steps, "batch_size": self.batch_size, "log_every": self.log_every}
+        counts["checkpoint_every"] = self.checkpoint_every
+        for name, value in counts.items():
+            if value < 1:
+                raise ValueError(f"LoopConfig.{name} is {value}; it must be at least 1")
+        if self.warmup_steps < 0:
+            raise ValueError(f"LoopConfig.warmup_steps is {self.warmup_steps}; it must be 0 or more")
+        for name in ("learning_rate", "weight_decay", "grad_clip"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0) or (name == "learning_rate" and value == 0.0):
+                raise ValueError(f"LoopConfig.{name} is {value}; it must be a finite number > 0 (≥ 0 for decay)")
 
 
 class TrainingTask(Protocol):
@@ -128,7 +142,6 @@ def train(
     if carry_optimizer and init_from is None:
         raise ValueError("carry_optimizer needs init_from, the checkpoint whose optimiser state it carries")
     place = training_device(device)
-    run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     model = task.build_model().to(place)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
@@ -159,6 +172,7 @@ def train(
         first_batch = checkpoint.get("first_batch", 0)
         data = checkpoint["data"]
         log.info("resuming %s from step %d of %d (%s)", task.name, step, config.steps, checkpoint_path)
+    run_dir.mkdir(parents=True, exist_ok=True)  # once the sources have been read: a refused run leaves no folder
     loss_log = LossLog(run_dir / "losses.csv", resume_step=step)
 
     def save() -> None:
@@ -275,8 +289,17 @@ def bf16_is_native() -> bool:
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    """A checkpoint written by ``train`` (weights only in tensors; configs as plain dicts)."""
-    return torch.load(path, map_location="cpu", weights_only=True)
+    """A checkpoint written by ``train`` (weights only in tensors; configs as plain dicts).
+
+    Raises:
+        FileNotFoundError: no such file; ValueError: one that is not a readable checkpoint, naming it.
+    """
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such checkpoint") from None
+    except (RuntimeError, EOFError, pickle.UnpicklingError) as error:
+        raise ValueError(f"{path}: not a readable checkpoint ({str(error).splitlines()[0]})") from None
 
 
 def _learning_rate_factor(step: int, config: LoopConfig) -> float:
@@ -297,20 +320,42 @@ def _carry_optimizer(optimizer: torch.optim.Optimizer, source: dict[str, Any], p
         group.update(settings)
 
 
-def _check_resumable(checkpoint: dict[str, Any], task: TrainingTask, config: LoopConfig, path: Path) -> None:
-    """Refuse to resume a run whose model or optimisation settings differ, naming the field.
+RESUME_CHECKED_DATA: tuple[str, ...] = (
+    "dataset",
+    "loss_weights",
+    "posdata",
+    "negative_fraction",
+    "fraction_2d_only",
+    "augment",
+    "procedural_backgrounds",
+)
+"""The data-description fields a resume must keep: what each step optimises and how its batches are made. The rest
+(where the renders lie, how many a render still adding them holds) may change."""
 
-    ``steps`` may change (to train longer, or to end the schedule sooner); nothing else may.
+
+def _check_resumable(checkpoint: dict[str, Any], task: TrainingTask, config: LoopConfig, path: Path) -> None:
+    """Refuse to resume a run whose model, optimisation or data settings differ, naming the field.
+
+    ``steps`` may change (to train longer, or to end the schedule sooner); nothing else of the loop may, nor the
+    ``RESUME_CHECKED_DATA`` fields of the data description.
     """
     _check_same_model(checkpoint, task, path)
     saved_loop = {k: v for k, v in checkpoint["loop_config"].items() if k != "steps"}
     wanted_loop = {k: v for k, v in dataclasses.asdict(config).items() if k != "steps"}
     _check_same("loop", saved_loop, wanted_loop, path)
+    wanted_data = task.data_description()
+    _check_same(
+        "data",
+        {key: checkpoint["data"].get(key) for key in RESUME_CHECKED_DATA},
+        {key: wanted_data.get(key) for key in RESUME_CHECKED_DATA},
+        path,
+    )
 
 
 def _check_same_model(checkpoint: dict[str, Any], task: TrainingTask, path: Path) -> None:
-    saved = {"task": checkpoint["task"], **checkpoint["model_config"]}
-    _check_same("model", saved, {"task": task.name, **task.model_config()}, path)
+    if checkpoint["task"] != task.name:
+        raise ValueError(f"{path}: holds a {checkpoint['task']} run, not a {task.name} one")
+    _check_same("model", checkpoint["model_config"], task.model_config(), path)
 
 
 def _check_same(label: str, old: dict[str, Any], new: dict[str, Any], path: Path) -> None:

@@ -46,6 +46,11 @@ def add_loop_arguments(parser: argparse.ArgumentParser, defaults: LoopConfig) ->
             parser.add_argument(flag, type=type(default), default=default, help=f"default {default}")
 
 
+def loop_config(args: argparse.Namespace) -> LoopConfig:
+    """The ``LoopConfig`` of ``add_loop_arguments``' options (``ValueError`` naming a field out of range)."""
+    return LoopConfig(**{field.name: getattr(args, field.name) for field in dataclasses.fields(LoopConfig)})
+
+
 def train_from_arguments(
     task: TrainingTask,
     args: argparse.Namespace,
@@ -74,17 +79,20 @@ def train_from_arguments(
         parser.error(str(error))
     if args.threads:
         torch.set_num_threads(args.threads)
-    config = LoopConfig(**{field.name: getattr(args, field.name) for field in dataclasses.fields(LoopConfig)})
-    result = train(
-        task,
-        config,
-        run_dir,
-        progress=not args.no_progress,
-        init_from=args.init_from,
-        load_source=load_source,
-        carry_optimizer=args.carry_optimizer,
-        device=args.device,
-        loader_workers=args.loader_workers,
-    )
+    try:
+        config = loop_config(args)
+        result = train(
+            task,
+            config,
+            run_dir,
+            progress=not args.no_progress,
+            init_from=args.init_from,
+            load_source=load_source,
+            carry_optimizer=args.carry_optimizer,
+            device=args.device,
+            loader_workers=args.loader_workers,
+        )
+    except (ValueError, FileNotFoundError) as error:  # a setting, a resume that differs, an unreadable source
+        parser.error(str(error))
     log.info("done: step %d, %.0f s of training, final metrics %s", result.step, result.seconds, result.metrics)
     return result
