@@ -391,3 +391,14 @@ def test_cli_names_a_missing_data_folder(tmp_path, backgrounds, capsys):
             ]
         )
     assert f"{missing}: no such rendered-data folder" in capsys.readouterr().err
+
+
+def test_cli_refuses_to_train_on_the_held_out_split(tmp_path, renders, backgrounds, capsys):
+    held_out = tmp_path / "test_split"
+    shutil.copytree(renders, held_out)
+    (held_out / "manifest.json").write_text('{"seed": 1, "split": "test", "shards": []}')
+    arguments = ["--data", "rendered", "--data-dir", str(renders), str(held_out), "--backgrounds", str(backgrounds)]
+    with pytest.raises(SystemExit):
+        main(["--run-dir", str(tmp_path / "run"), *arguments, "--steps", "1", "--no-progress"])
+    assert f"{held_out}: renders of the held-out test split" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

@@ -61,7 +61,7 @@ from addon.inference.runners import Detections, DetNetRunner
 from .backgrounds import TEST_BACKGROUNDS, BackgroundPool
 from .hand_datasets import FreiHandDataset, RhdDataset
 from .models.detnet import CROP_SIZE
-from .render_dataset import BOX_MARGIN, RenderedHandDataset
+from .render_dataset import BOX_MARGIN, RenderedHandDataset, render_split
 
 log = logging.getLogger(__name__)
 
@@ -379,6 +379,9 @@ def open_dataset(args: argparse.Namespace) -> tuple[HandSamples, dict[str, Any]]
         "backgrounds": str(args.backgrounds),
         "background_names": list(TEST_BACKGROUNDS),
     }
+    for folder in args.data_dir:
+        if render_split(folder) == "train":
+            log.warning("%s: renders of the training split; these figures are not held out", folder)
     return RenderedHandDataset(args.data_dir, backgrounds, augment=None), description
 
 

@@ -446,6 +446,11 @@ def colour_transform(
     return matrix.astype(np.float32), offset.astype(np.float32)
 
 
+def render_split(folder: Path) -> str | None:
+    """The split ``folder`` was rendered as (``render_data --split``: ``"train"``, ``"test"``; ``None``: unknown)."""
+    return _manifest_settings(folder).get("split")
+
+
 def _manifest_settings(folder: Path) -> dict[str, Any]:
     """The render settings of ``folder/manifest.json`` that do not change as shards are added (empty if absent)."""
     path = folder / "manifest.json"

@@ -29,7 +29,7 @@ from .loop import LoopConfig, load_checkpoint
 from .loop_cli import add_loop_arguments, train_from_arguments
 from .models.detnet import DetNet, DetNetConfig, readout
 from .onnx_import import detnet_checkpoint_from_onnx
-from .render_dataset import RenderedHandDataset
+from .render_dataset import RenderedHandDataset, render_split
 
 
 class DetNetDataset(Protocol):
@@ -118,6 +118,9 @@ def build_dataset(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         return ToyHandDataset()
     if not args.data_dir or args.backgrounds is None:
         parser.error("--data rendered needs --data-dir and --backgrounds")
+    held_out = [folder for folder in args.data_dir if render_split(folder) == "test"]
+    if held_out:
+        parser.error(f"{held_out[0]}: renders of the held-out test split (its tones and seed are never trained on)")
     try:
         backgrounds = training_backgrounds(args.backgrounds)
         return RenderedHandDataset(
