@@ -86,8 +86,26 @@ def test_resume_skips_complete_shards_and_redoes_incomplete_ones(tmp_path):
     with np.load(tmp_path / "shard_00001" / "labels.npz") as data:
         np.testing.assert_array_equal(data["index"], [2])
     np.testing.assert_array_equal(labels(tmp_path)["uv"], expected["uv"])
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit, match="made with samples 1, not 4"):
         main([*args[:-4], "--samples", "4", "--shard-size", "2"])  # other settings into the same folder
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (["--count", "0"], "--count must be at least 1 (got 0)"),
+        (["--shard-size", "0"], "--shard-size must be at least 1 (got 0)"),
+        (["--seed", "-1"], "--seed and --threads must be 0 or more"),
+    ],
+)
+def test_numbers_a_render_cannot_use_are_refused_before_any_folder(tmp_path, capsys, options, message):
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path / "renders"), "--count", "4", "--seed", "0", *options])
+    assert message in capsys.readouterr().err and not (tmp_path / "renders").exists()
+    (tmp_path / "taken").write_text("a file")
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path / "taken"), "--count", "4", "--seed", "0"])
+    assert "taken: is a file" in capsys.readouterr().err
 
 
 def test_test_split_renders_only_the_held_out_skin_tones():

@@ -16,6 +16,7 @@ from addon.core.model_contract import IKNET_CONTRACT, ModelContractError, check_
 from training import loop
 from training.export import read_metadata
 from training.export_model import export_iknet
+from training.export_model import main as export_main
 from training.loop import LoopConfig, load_checkpoint, train
 from training.models.iknet import IKNet, IKNetConfig
 from training.run_dirs import outside_repository
@@ -294,3 +295,29 @@ def test_export_parity_contract_and_info(tmp_path, capsys):
     wrong = dict(metadata, **{"handedness": "left"})
     with pytest.raises(ModelContractError, match="'handedness' is 'left'"):
         check_contract(wrong, IKNET_CONTRACT, str(out))
+
+
+def test_export_errors_name_the_file_and_the_problem(tmp_path, capsys):
+    train(IKNetTask(TINY), tiny_loop(1), tmp_path / "run", progress=False)
+    checkpoint = tmp_path / "run" / "checkpoint.pt"
+    (tmp_path / "folder.onnx").mkdir()
+    (tmp_path / "other.json").write_text('{"a": 1}')
+    out = ["--out", str(tmp_path / "x.onnx")]
+    other = ["--evaluation", str(tmp_path / "other.json")]
+    cases = [
+        (["detnet", "--checkpoint", str(checkpoint), *out], "checkpoint.pt: holds a iknet run, not a detnet one"),
+        (["iknet", "--checkpoint", str(tmp_path / "none.pt"), *out], "none.pt: no such checkpoint"),
+        (["iknet", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "folder.onnx")], "is a folder"),
+        (
+            ["iknet", "--checkpoint", str(checkpoint), *out, "--evaluation", str(tmp_path / "other.json")],
+            "not the JSON",
+        ),
+        (["detnet", "--untrained", "--variant", "bogus", *out], "unknown DetNet variant 'bogus'"),
+        (["detnet", "--untrained", *out, *other], "takes no --evaluation"),
+    ]
+    for argv, message in cases:
+        with pytest.raises(SystemExit):
+            export_main(argv)
+        error = capsys.readouterr().err
+        assert message in error and "Traceback" not in error
+    assert not (tmp_path / "x.onnx").exists()

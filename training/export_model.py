@@ -39,7 +39,7 @@ def export_iknet(checkpoint_path: Path, out: Path, evaluation: dict | None = Non
     ``evaluation`` (the JSON ``training.evaluate_iknet --json`` writes for these weights) puts the
     held-out headline metrics beside the final training losses in the file's ``metrics``.
     """
-    checkpoint = load_checkpoint(checkpoint_path)
+    checkpoint = _task_checkpoint(checkpoint_path, "iknet")
     model = IKNet(IKNetConfig(**checkpoint["model_config"]))
     model.load_state_dict(checkpoint["model"])
     example = torch.randn(4, INPUT_ROWS, 3, generator=torch.Generator().manual_seed(0))
@@ -49,10 +49,39 @@ def export_iknet(checkpoint_path: Path, out: Path, evaluation: dict | None = Non
             f"{input_name}.{method}.{name}": values[name]
             for input_name, methods in evaluation.items()
             for method, values in methods.items()
-            for name in ("rotation_deg", "fk_mm", "twist_deg")
+            for name in HELD_OUT_METRICS
         }
     metadata = {**IKNET_CONTRACT, **provenance(checkpoint["data"], _training_config(checkpoint), metrics)}
     return export_onnx(model, example, out, "features", ["quat_global"], metadata)
+
+
+HELD_OUT_METRICS: tuple[str, ...] = ("rotation_deg", "fk_mm", "twist_deg")
+"""The figures of ``evaluate_iknet --json`` (per input, per method) that an IKNet export embeds."""
+
+
+def read_evaluation(path: Path) -> dict:
+    """``evaluate_iknet --json``'s output: ``{input: {method: {metric: value}}}`` with ``HELD_OUT_METRICS``.
+
+    Raises:
+        OSError: an unreadable file; ValueError: not that JSON, naming the file.
+    """
+    try:
+        evaluation = json.loads(path.read_text())
+    except ValueError as error:
+        raise ValueError(f"{path}: not JSON ({error})") from None
+    methods = evaluation.values() if isinstance(evaluation, dict) else [None]
+    values = [value for method in methods for value in (method.values() if isinstance(method, dict) else [None])]
+    if not values or not all(isinstance(value, dict) and set(HELD_OUT_METRICS) <= set(value) for value in values):
+        raise ValueError(f"{path}: not the JSON evaluate_iknet --json writes (input → method → metrics)")
+    return evaluation
+
+
+def _task_checkpoint(path: Path, task: str) -> dict:
+    """``load_checkpoint(path)``, refused (``ValueError``) unless it holds a ``task`` run."""
+    checkpoint = load_checkpoint(path)
+    if checkpoint.get("task") != task:
+        raise ValueError(f"{path}: holds a {checkpoint.get('task')} run, not a {task} one")
+    return checkpoint
 
 
 def export_detnet(checkpoint_path: Path | None, variant: str, out: Path) -> float:
@@ -66,7 +95,7 @@ def export_detnet(checkpoint_path: Path | None, variant: str, out: Path) -> floa
         details = provenance({"source": "untrained: random initialisation, seed 0"}, {"variant": variant}, {})
         example = torch.rand(2, CROP_SIZE, CROP_SIZE, 3, generator=torch.Generator().manual_seed(0)) * 255.0
     else:
-        checkpoint = load_checkpoint(checkpoint_path)
+        checkpoint = _task_checkpoint(checkpoint_path, "detnet")
         detnet = DetNet(DetNetConfig(**checkpoint["model_config"]))
         detnet.load_state_dict(checkpoint["model"])
         details = provenance(checkpoint["data"], _training_config(checkpoint), checkpoint["metrics"])
@@ -148,15 +177,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--evaluation", type=Path, help="iknet only: evaluate_iknet --json output to embed")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
-    if args.model == "iknet":
-        if args.checkpoint is None:
-            parser.error("iknet needs --checkpoint")
-        evaluation = json.loads(args.evaluation.read_text()) if args.evaluation else None
-        error = export_iknet(args.checkpoint, args.out, evaluation)
-    else:
-        if (args.checkpoint is None) != args.untrained:
-            parser.error("detnet needs exactly one of --checkpoint and --untrained")
-        error = export_detnet(args.checkpoint, args.variant, args.out)
+    if args.out.is_dir():
+        parser.error(f"{args.out}: is a folder; --out names the .onnx file")
+    if args.model == "iknet" and args.checkpoint is None:
+        parser.error("iknet needs --checkpoint")
+    if args.model == "detnet" and ((args.checkpoint is None) != args.untrained or args.evaluation):
+        parser.error("detnet needs exactly one of --checkpoint and --untrained, and takes no --evaluation")
+    try:
+        if args.model == "iknet":
+            evaluation = read_evaluation(args.evaluation) if args.evaluation else None
+            error = export_iknet(args.checkpoint, args.out, evaluation)
+        else:
+            error = export_detnet(args.checkpoint, args.variant, args.out)
+    except (OSError, ValueError) as problem:  # an unreadable or wrong checkpoint or evaluation, a variant
+        parser.error(f"{problem}")
     log.info("wrote %s; onnxruntime vs torch max abs diff %.2g", args.out, error)
 
 

@@ -480,10 +480,16 @@ def write_manifest(out: Path, settings: dict[str, int | str], shards: list[dict[
     path = out / "manifest.json"
     versions: list[str | None] = []
     if path.is_file():
-        previous = json.loads(path.read_text())
-        if {name: previous.get(name) for name in settings} != settings:
-            raise SystemExit(f"{path}: made with other settings ({previous}); use another --out")
-        versions = previous["code_versions"]
+        try:
+            previous = json.loads(path.read_text())
+            versions = list(previous["code_versions"])
+        except (ValueError, TypeError, KeyError) as error:
+            raise SystemExit(f"{path}: not a render manifest ({error}); use another --out") from None
+        for name, value in settings.items():
+            if previous.get(name) != value:
+                raise SystemExit(
+                    f"{path}: made with {name} {previous.get(name)!r}, not {value!r}; use another --out or the same"
+                )
     version = code_version()
     if version not in versions:
         versions.append(version)
@@ -502,6 +508,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--shard-size", type=int, default=64, help="images per shard folder (one β and forearm each)")
     parser.add_argument("--threads", type=int, default=0, help="Cycles threads (0: all cores)")
     args = parser.parse_args(argv)
+    for name in ("count", "size", "samples", "shard_size"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1 (got {getattr(args, name)})")
+    if args.seed < 0 or args.threads < 0:
+        parser.error(f"--seed and --threads must be 0 or more (got {args.seed}, {args.threads})")
+    if args.out.exists() and not args.out.is_dir():
+        parser.error(f"{args.out}: is a file; --out names the dataset folder")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     size = (args.size, args.size)
     settings = {"seed": args.seed, "count": args.count, "size": args.size, "samples": args.samples, "split": args.split}
@@ -511,7 +524,10 @@ def main(argv: list[str] | None = None) -> None:
         for s in range(-(-args.count // args.shard_size))
         if len(i := shard_indices(s, args.shard_size, args.count))
     ]
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        parser.error(f"{args.out}: cannot be created ({error.strerror or error})")
     write_manifest(args.out, settings, shards)
     rendered, start = 0, time.perf_counter()
     for number, shard in enumerate(shards):
