@@ -11,7 +11,9 @@ import onnxruntime
 import pytest
 
 from addon.core import analytic_ik, kinematics
+from addon.core.assets import DETNET_MODEL, asset_path
 from addon.core.hand_model import default_hand_model
+from addon.core.model_contract import IKNET_CONTRACT
 from addon.core.skeleton import NUM_JOINTS
 from training import evaluate_iknet, posdata
 from training.models.iknet import INPUT_ROWS
@@ -46,6 +48,7 @@ def iknet_onnx(tmp_path_factory) -> Path:
         [onnx.numpy_helper.from_array(value, name) for name, value in constants.items()],
     )
     model = onnx.helper.make_model(graph, opset_imports=[onnx.helper.make_opsetid("", 18)])
+    onnx.helper.set_model_props(model, IKNET_CONTRACT)  # the contract the product's IKNet files carry
     onnx.checker.check_model(model)
     path = tmp_path_factory.mktemp("model") / "iknet.onnx"
     onnx.save(model, path)
@@ -167,3 +170,18 @@ def test_a_bad_posdata_file_is_named(iknet_onnx, tmp_path, capsys):
     with pytest.raises(SystemExit):
         evaluate_iknet.main([*argv, "--posdata", str(tmp_path / "other.npz")])
     assert "other.npz: not a posdata file" in capsys.readouterr().err
+
+
+def test_a_model_or_option_it_cannot_use_is_named_before_the_evaluation(iknet_onnx, tmp_path, capsys):
+    detnet = asset_path(DETNET_MODEL)
+    cases = [
+        (["--onnx", str(tmp_path / "none.onnx")], "none.onnx"),
+        (["--onnx", str(detnet)], "detnet.onnx"),
+        (["--onnx", str(iknet_onnx), "--samples", "0"], "--samples must be at least 1 (got 0)"),
+        (["--onnx", str(iknet_onnx), "--json", str(tmp_path / "no" / "x.json")], "x.json: needs an existing folder"),
+    ]
+    for argv, message in cases:
+        with pytest.raises(SystemExit):
+            evaluate_iknet.main(argv)
+        error = capsys.readouterr().err
+        assert message in error and "Traceback" not in error

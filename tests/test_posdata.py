@@ -237,3 +237,12 @@ def test_posdata_needs_training_backgrounds(untrained_detnet, renders, tmp_path)
     argv = ["--onnx", str(untrained_detnet), "--data-dir", str(renders[0]), "--backgrounds", str(tmp_path / "bg")]
     with pytest.raises(SystemExit, match="none of the training background files"):
         posdata.main([*argv, "--out", str(tmp_path / "posdata.npz")])
+
+
+def test_an_out_path_it_cannot_write_is_refused_before_any_prediction(untrained_detnet, renders, tmp_path, capsys):
+    (tmp_path / "taken.npz").mkdir()
+    argv = ["--onnx", str(untrained_detnet), "--data-dir", str(renders[0]), "--backgrounds", str(tmp_path)]
+    for out in (tmp_path / "taken.npz", tmp_path / "missing" / "p.npz", tmp_path / "p.csv"):
+        with pytest.raises(SystemExit):
+            posdata.main([*argv, "--out", str(out)])
+        assert f"--out {out}: expected a .npz file in an existing folder" in capsys.readouterr().err

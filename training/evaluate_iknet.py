@@ -26,11 +26,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import onnxruntime
 
 from addon.core import analytic_ik, kinematics, rotations
+from addon.core.errors import HandMocapError
 from addon.core.hand_model import HandModel, default_hand_model
+from addon.core.model_contract import IKNET_CONTRACT
 from addon.core.skeleton import ARTICULATED_TAIL, JOINT_NAMES
+from addon.inference.runners import open_session
 
 from .posdata import PosData, load_posdata
 from .pose_sampler import PoseSampler
@@ -66,8 +68,12 @@ Solver = Callable[[IKInput], np.ndarray]
 
 
 def onnx_solver(path: Path, batch_size: int = 2048) -> Solver:
-    """IKNet's ONNX model at ``path`` on an input's ``features``, ``batch_size`` rows per run."""
-    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    """IKNet's ONNX model at ``path`` on an input's ``features``, ``batch_size`` rows per run (its raw output).
+
+    Raises:
+        ModelFileError: ``path`` is missing, unreadable, or not an IKNet (its contract), naming it.
+    """
+    session = open_session(path, IKNET_CONTRACT, ("features",), ("quat_global",), "cpu", 0)
 
     def solve(data: IKInput) -> np.ndarray:
         chunks = [
@@ -179,15 +185,20 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
+    if args.samples < 1:
+        parser.error(f"--samples must be at least 1 (got {args.samples})")
+    if args.json is not None and (not args.json.parent.is_dir() or args.json.is_dir()):
+        parser.error(f"{args.json}: needs an existing folder and must not be one")
     hand_model = default_hand_model()
     try:
         posdata = None if args.posdata is None else load_posdata(args.posdata, hand_model)
-    except (OSError, ValueError) as error:
+        iknet = onnx_solver(args.onnx)
+    except (OSError, ValueError, HandMocapError) as error:
         parser.error(str(error))
     inputs = sampled_inputs(args.samples, hand_model)
     if posdata is not None:
         inputs[POSDATA_INPUT] = posdata_input(posdata, hand_model)
-    results = evaluate({"iknet": onnx_solver(args.onnx), "swing_baseline": swing_solver}, inputs, hand_model)
+    results = evaluate({"iknet": iknet, "swing_baseline": swing_solver}, inputs, hand_model)
     print(f"{args.samples} held-out sampled poses (seed {EVALUATION_SEED})")
     if posdata is not None:
         print(describe_posdata(posdata))

@@ -329,8 +329,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.limit is not None and args.limit < 1:
         parser.error("--limit must be at least 1")
-    if args.out.suffix != ".npz" or not args.out.parent.is_dir():
-        parser.error(f"--out {args.out}: expected a .npz in an existing folder")
+    if args.out.suffix != ".npz" or not args.out.parent.is_dir() or args.out.is_dir():
+        parser.error(f"--out {args.out}: expected a .npz file in an existing folder")
+    if args.threads < 0:
+        parser.error(f"--threads must be 0 or more (got {args.threads})")
     return args
 
 
