@@ -85,3 +85,7 @@ def test_unreadable_renders_and_labels_are_named(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([str(tmp_path / "more"), str(tmp_path / "packed")])
     assert "shard_00000/00002.png: not a readable 8-bit RGBA render" in capsys.readouterr().err
+    # The pack stopped inside its first shard; its settings were written first, so its resume is checked too.
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "more"), str(tmp_path / "packed"), "--quality", "50"])
+    assert "packed with quality 90, now 50" in capsys.readouterr().err

@@ -66,6 +66,8 @@ def pack_renders(source: Path, out: Path, quality: int = 90, max_images: int | N
     if extra:
         raise ValueError(f"{out}: holds {extra[0]}, which this pack leaves out (--max-images); use another folder")
     out.mkdir(parents=True, exist_ok=True)
+    if not (out / "manifest.json").is_file():  # the settings first: a pack stopped in its first shard resumes checked
+        _write_manifest(source, out, [], settings)
     source_bytes = packed_bytes = 0
     for done, (shard, count) in enumerate(zip(chosen, counts, strict=True)):
         target = out / shard.name
