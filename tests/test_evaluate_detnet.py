@@ -242,3 +242,12 @@ def test_confidence_separation_is_the_chance_a_hand_crop_is_the_more_confident()
     assert figures["separation"] == pytest.approx(8.5 / 12)
     assert figures["hand"]["p50"] == pytest.approx(0.6) and figures["background"]["mean"] == pytest.approx(0.3625)
     assert confidence_metrics(background, background)["separation"] == pytest.approx(0.5)
+
+
+def test_a_file_as_the_report_folder_is_refused_before_the_evaluation(untrained_detnet, tmp_path, capsys):
+    (tmp_path / "report").write_text("a file")
+    renders = write_render(tmp_path / "renders", [hand_in_camera(0)], hidden="thumb_tip")
+    argv = ["--onnx", str(untrained_detnet), "--data-dir", str(renders), "--backgrounds", str(tmp_path)]
+    with pytest.raises(SystemExit):
+        evaluate_detnet.main([*argv, "--out", str(tmp_path / "report")])
+    assert "report: is a file; it names the report's folder" in capsys.readouterr().err

@@ -130,6 +130,17 @@ def test_freihand_missing_or_malformed_files_are_named(tmp_path):
         FreiHandDataset(root, split="training")
 
 
+def test_freihand_evaluation_labels_must_match_their_images_and_lie_in_front(tmp_path):
+    doubled = write_freihand(tmp_path / "doubled", "evaluation", [hand_in_camera(0)], versions=2)
+    with pytest.raises(HandDatasetError, match="2 images for 1 evaluation annotations"):
+        FreiHandDataset(doubled)
+    for name, change in (("nan", lambda xyz: xyz * np.nan), ("behind", lambda xyz: xyz * [1.0, 1.0, -1.0])):
+        root = write_freihand(tmp_path / name, "evaluation", [hand_in_camera(0)])
+        (root / "evaluation_xyz.json").write_text(json.dumps([change(hand_in_camera(0)).tolist()]))
+        with pytest.raises(HandDatasetError, match=r"evaluation_xyz\.json holds joints that are not finite"):
+            FreiHandDataset(root)
+
+
 def test_rhd_order_maps_to_ours():
     assert [RHD_NAMES[row] for row in RHD_TO_JOINT] == list(JOINT_NAMES)
 
@@ -198,3 +209,10 @@ def test_malformed_rhd_annotations_are_named(tmp_path):
         load_rhd_annotations(path)
     with pytest.raises(HandDatasetError, match=r"missing\.pickle: no such file"):
         load_rhd_annotations(tmp_path / "missing.pickle")
+    path.write_bytes(pickle.dumps({}, protocol=2))
+    with pytest.raises(HandDatasetError, match=r"anno\.pickle: holds no annotation"):
+        load_rhd_annotations(path)
+    entry = rhd_entry(hand_in_camera(0), np.zeros((21, 2)), np.ones(21), left=False)
+    path.write_bytes(pickle.dumps({"abc": entry}, protocol=2))
+    with pytest.raises(HandDatasetError, match=r"anno\.pickle: key 'abc' is not an image id"):
+        load_rhd_annotations(path)

@@ -449,6 +449,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         parser.error("--data-dir needs --backgrounds")
     if args.samples is not None and args.samples < 1:
         parser.error("--samples must be at least 1")
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out {args.out}: is a file; it names the report's folder")
     return args
 
 

@@ -183,8 +183,9 @@ def load_rhd_annotations(path: Path) -> dict[int, dict[str, np.ndarray]]:
         raise HandDatasetError(
             f"{path}: not a readable RHD annotation pickle ({type(error).__name__}: {error})"
         ) from None
-    if not isinstance(data, dict):
-        raise HandDatasetError(f"{path}: holds a {type(data).__name__}, not RHD's dict of image id → annotation")
+    if not isinstance(data, dict) or not data:
+        held = "no annotation" if isinstance(data, dict) else f"a {type(data).__name__}"
+        raise HandDatasetError(f"{path}: holds {held}, not RHD's dict of image id → annotation")
     shapes = {"xyz": (2 * RHD_HAND_JOINTS, 3), "uv_vis": (2 * RHD_HAND_JOINTS, 3), "K": (3, 3)}
     annotations: dict[int, dict[str, np.ndarray]] = {}
     for key, entry in data.items():
@@ -193,7 +194,10 @@ def load_rhd_annotations(path: Path) -> dict[int, dict[str, np.ndarray]]:
         )
         if not arrays or any(arrays[name].shape != shape for name, shape in shapes.items()):
             raise HandDatasetError(f"{path}: entry {key!r} is not {{'xyz': (42, 3), 'uv_vis': (42, 3), 'K': (3, 3)}}")
-        annotations[int(key)] = arrays
+        try:
+            annotations[int(key)] = arrays
+        except (TypeError, ValueError):
+            raise HandDatasetError(f"{path}: key {key!r} is not an image id (an integer)") from None
     return annotations
 
 
@@ -224,6 +228,10 @@ class FreiHandDataset:
             raise HandDatasetError(
                 f"{self.images}: {self.count} images, not a multiple of the {len(self.xyz)} annotations"
             )
+        if split == "evaluation" and self.count != len(self.xyz):  # one background per annotation there
+            raise HandDatasetError(f"{self.images}: {self.count} images for {len(self.xyz)} evaluation annotations")
+        if not (np.all(np.isfinite(self.xyz)) and np.all(self.xyz[..., 2] > 0.0)):
+            raise HandDatasetError(f"{root}: {split}_xyz.json holds joints that are not finite or not in front")
 
     def __len__(self) -> int:
         return self.count
