@@ -125,6 +125,15 @@ def test_hidden_files_in_an_image_folder_are_not_frames(tmp_path):
     assert [Path(frame.name).name for frame in source.frames()] == ["frame0.png", "frame1.png", "frame2.png"]
 
 
+def test_images_that_differ_only_in_their_suffix_are_warned_of(tmp_path):
+    folder = write_image_folder(tmp_path / "exported", flat_frames(2))
+    write_image_folder(folder, flat_frames(1), pattern="frame{:d}.jpg")  # frame0 exported twice
+    warnings = []
+    source = open_frame_source(folder, report=lambda level, message: warnings.append((level, message)))
+    assert len(list(source.frames())) == 3
+    assert warnings == [("WARNING", f"{folder}: frame0.jpg and frame0.png share a name; each is read as a frame")]
+
+
 def test_a_range_that_selects_nothing_is_an_error(tmp_path):
     folder = write_image_folder(tmp_path / "few", flat_frames(3))
     with pytest.raises(FrameSourceError, match="few: the frame range selects none of its 3 images"):

@@ -169,7 +169,7 @@ class FrameSource:
 class ImageSequenceSource(FrameSource):
     """A folder of images (or one image file), sorted naturally by name."""
 
-    def __init__(self, path: Path, frame_range: FrameRange, fps: float | None) -> None:
+    def __init__(self, path: Path, frame_range: FrameRange, fps: float | None, report: Report = log_report) -> None:
         self.path = path
         self.frame_range = frame_range
         if path.is_dir():
@@ -177,6 +177,7 @@ class ImageSequenceSource(FrameSource):
             if not self.files:
                 suffixes = ", ".join(IMAGE_SUFFIXES)
                 raise FrameSourceError(f"{path}: folder holds no images ({suffixes})")
+            _report_shared_names(path, self.files, report)
         else:
             self.files = [path]
         self.frame_count = len(self.files)
@@ -213,6 +214,16 @@ class ImageSequenceSource(FrameSource):
                 yield Frame(index, None, str(file), f"{file}: {size} differs from the sequence's {expected}")
             else:
                 yield Frame(index, image, str(file))
+
+
+def _report_shared_names(folder: Path, files: list[Path], report: Report) -> None:
+    """Warn once when images differ only in their suffix (``f0.png`` and ``f0.jpg``): each is a frame of its own."""
+    seen: dict[str, Path] = {}
+    for file in files:
+        earlier = seen.setdefault(file.stem.lower(), file)
+        if earlier != file:
+            report("WARNING", f"{folder}: {earlier.name} and {file.name} share a name; each is read as a frame")
+            return
 
 
 class VideoSource(FrameSource):
@@ -296,7 +307,8 @@ def open_frame_source(
         path: the input.
         frame_range: frames to use (all by default).
         fps: frames per second to use instead of the file's (required to be > 0 when given).
-        report: receives warnings about the source as a whole (no frame rate stated, a video that ends early).
+        report: receives warnings about the source as a whole (no frame rate stated, a video that ends early,
+            images of a folder that differ only in their suffix).
 
     Raises:
         FrameSourceError: a missing path, a file that is neither video nor image, an empty folder, frames too
@@ -309,5 +321,5 @@ def open_frame_source(
     if not path.exists():
         raise FrameSourceError(f"{path}: no such file or folder")
     if path.is_dir() or path.suffix.lower() in IMAGE_SUFFIXES:
-        return ImageSequenceSource(path, frame_range, fps)
+        return ImageSequenceSource(path, frame_range, fps, report)
     return VideoSource(path, frame_range, fps, report)
