@@ -259,6 +259,7 @@ def test_a_resume_keeps_the_data_and_loss_settings_and_errors_are_one_line(tmp_p
         (["--run-dir", str(tmp_path / "c"), "--steps", "0"], "LoopConfig.steps is 0; it must be at least 1"),
         (["--run-dir", str(tmp_path / "d"), "--log-every", "0"], "LoopConfig.log_every is 0"),
         (["--run-dir", str(tmp_path / "e"), "--learning-rate", "nan"], "LoopConfig.learning_rate is nan"),
+        (["--run-dir", str(tmp_path / "g"), "--grad-clip", "0"], "grad_clip is 0.0; it must be a finite number above"),
     ]
     for argv, message in cases:
         with pytest.raises(SystemExit):

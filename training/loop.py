@@ -81,10 +81,10 @@ class LoopConfig:
                 raise ValueError(f"LoopConfig.{name} is {value}; it must be at least 1")
         if self.warmup_steps < 0:
             raise ValueError(f"LoopConfig.warmup_steps is {self.warmup_steps}; it must be 0 or more")
-        for name in ("learning_rate", "weight_decay", "grad_clip"):
+        for name, lowest in (("learning_rate", "above"), ("grad_clip", "above"), ("weight_decay", "at least")):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0) or (name == "learning_rate" and value == 0.0):
-                raise ValueError(f"LoopConfig.{name} is {value}; it must be a finite number > 0 (≥ 0 for decay)")
+            if not (math.isfinite(value) and (value > 0.0 or (lowest == "at least" and value == 0.0))):
+                raise ValueError(f"LoopConfig.{name} is {value}; it must be a finite number {lowest} 0")
 
 
 class TrainingTask(Protocol):
