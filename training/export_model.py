@@ -26,7 +26,7 @@ from addon.inference.frame_source import FrameRange, open_frame_source
 from addon.inference.tracker import CROP_SIZE, CropBox, TrackerSettings, joint_box
 
 from .export import export_onnx, provenance
-from .loop import load_checkpoint
+from .loop import check_task, load_checkpoint
 from .models.detnet import DetNet, DetNetConfig, DetNetInference
 from .models.iknet import INPUT_ROWS, IKNet, IKNetConfig
 
@@ -79,8 +79,7 @@ def read_evaluation(path: Path) -> dict:
 def _task_checkpoint(path: Path, task: str) -> dict:
     """``load_checkpoint(path)``, refused (``ValueError``) unless it holds a ``task`` run."""
     checkpoint = load_checkpoint(path)
-    if checkpoint.get("task") != task:
-        raise ValueError(f"{path}: holds a {checkpoint.get('task')} run, not a {task} one")
+    check_task(checkpoint, task, path)
     return checkpoint
 
 

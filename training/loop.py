@@ -352,9 +352,14 @@ def _check_resumable(checkpoint: dict[str, Any], task: TrainingTask, config: Loo
     )
 
 
+def check_task(checkpoint: dict[str, Any], task_name: str, path: Path) -> None:
+    """Raise ``ValueError`` naming ``path`` unless its ``checkpoint`` is of a ``task_name`` run."""
+    if checkpoint.get("task") != task_name:
+        raise ValueError(f"{path}: holds a {checkpoint.get('task')} run, not a {task_name} one")
+
+
 def _check_same_model(checkpoint: dict[str, Any], task: TrainingTask, path: Path) -> None:
-    if checkpoint["task"] != task.name:
-        raise ValueError(f"{path}: holds a {checkpoint['task']} run, not a {task.name} one")
+    check_task(checkpoint, task.name, path)
     _check_same("model", checkpoint["model_config"], task.model_config(), path)
 
 
