@@ -5,7 +5,7 @@
 # Extra arguments go to every pytest run (e.g. -k rotations).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh test blender training inference batch
+bash scripts/setup.sh test blender training inference batch tflite-reference
 VENV=.venv-bpy45 REQUIREMENTS="bpy==4.5.*" bash scripts/setup.sh test inference
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
