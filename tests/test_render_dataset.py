@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from addon.core import kinematics, rotations
+from addon.core.crop_framing import CropFraming
 from addon.core.hand_model import default_hand_model
 from addon.core.skeleton import NUM_JOINTS, PARENTS, REFERENCE_BONE, ROOT_JOINT
 from training.backgrounds import (
@@ -24,7 +25,7 @@ from training.backgrounds import (
 from training.detnet_losses import detnet_losses, heatmap_loss, heatmap_targets
 from training.loop import load_checkpoint
 from training.models.detnet import DetNet, DetNetConfig
-from training.render_dataset import AugmentConfig, RenderedHandDataset, colour_transform
+from training.render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, colour_transform
 from training.train_detnet import main
 
 SIZE = 120
@@ -402,3 +403,28 @@ def test_cli_refuses_to_train_on_the_held_out_split(tmp_path, renders, backgroun
         main(["--run-dir", str(tmp_path / "run"), *arguments, "--steps", "1", "--no-progress"])
     assert f"{held_out}: renders of the held-out test split" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_upright_framing_turns_every_hand_wrist_down_at_the_models_size(renders, pool):
+    framing = CropFraming(size=224, box_scale=1.6, upright=True)
+    dataset = RenderedHandDataset([renders], pool, augment=None, framing=framing)
+    wrist, middle_mcp = REFERENCE_BONE
+    for index in range(4):  # the fake hands are turned by 0°, 40°, 80° and 120°
+        sample = dataset.sample(index, np.random.default_rng(index))
+        assert sample["images"].shape == (224, 224, 3)
+        up = sample["uv"][middle_mcp] - sample["uv"][wrist]
+        assert up[1] < 0 and abs(up[0]) < 1e-3 * abs(up[1])
+        # The 3D label turned with the crop: its bone, seen from the camera, points the same way.
+        bone = sample["xyz"][middle_mcp, :2] - sample["xyz"][wrist, :2]
+        assert bone[1] < 0 and abs(np.arctan2(bone[0], -bone[1])) < np.radians(10)
+        # The painted joints sit where the labels say.
+        for joint in (wrist, middle_mcp):
+            u, v = np.round(sample["uv"][joint]).astype(int)
+            np.testing.assert_allclose(sample["images"][v, u], JOINT_COLOURS[joint], atol=40)
+    rotated = RenderedHandDataset([renders], pool, augment=UPRIGHT_AUGMENT, framing=framing)
+    angles = []
+    for seed in range(8):
+        sample = rotated.sample(1, np.random.default_rng(seed))
+        up = sample["uv"][middle_mcp] - sample["uv"][wrist]
+        angles.append(np.degrees(np.arctan2(up[0], -up[1])))
+    assert max(np.abs(angles)) <= 30.0 + 1e-6 and np.ptp(angles) > 10.0

@@ -2,7 +2,7 @@
 
 A batch is a dict of tensors for ``N`` crops:
 
-- ``images``: ``(N, 128, 128, 3)`` uint8 RGB;
+- ``images``: ``(N, S, S, 3)`` uint8 RGB (S the model's crop side: 128, or 224 for the MediaPipe-trunk variant);
 - ``uv``: ``(N, 21, 2)`` float32 crop pixels (u right, v down, pixel centres at integers);
 - ``xyz``: ``(N, 21, 3)`` float32 DetNet frame: camera axes, relative to the middle MCP, divided by the
   wrist → middle-MCP length (zeros where ``has_3d`` is false);
@@ -28,8 +28,6 @@ import torch
 from addon.core import kinematics, rotations
 from addon.core.hand_model import HandModel, default_hand_model
 from addon.core.skeleton import FINGERS, JOINTS, NUM_JOINTS, PARENTS
-
-from .models.detnet import CROP_SIZE
 
 _BONES = np.arange(1, NUM_JOINTS)
 _FINGER_OF_JOINT = np.array([0 if joint.finger is None else FINGERS.index(joint.finger) + 1 for joint in JOINTS])
@@ -61,6 +59,7 @@ class ToyHandConfig:
         noise_std: per-pixel background noise, 8-bit units.
         fraction_2d_only: fraction of samples whose 3D labels are withheld (``has_3d`` false), as for
             internet images with 2D keypoints only.
+        crop_size: side of the crop, pixels (a multiple of 4).
     """
 
     max_flexion_deg: float = 90.0
@@ -74,6 +73,7 @@ class ToyHandConfig:
     bone_radius_m: float = 0.005
     noise_std: float = 12.0
     fraction_2d_only: float = 0.25
+    crop_size: int = 128
 
 
 class ToyHandDataset:
@@ -100,7 +100,7 @@ class ToyHandDataset:
         images = np.stack(
             [self.paint(uv[i], joints[i, :, 2], pixels_per_metre[i], generator) for i in range(batch_size)]
         )
-        visible = ((uv >= -0.5) & (uv <= CROP_SIZE - 0.5)).all(axis=-1)
+        visible = ((uv >= -0.5) & (uv <= self.config.crop_size - 0.5)).all(axis=-1)
         has_3d = generator.random(batch_size) >= self.config.fraction_2d_only
         xyz = np.where(has_3d[:, None, None], kinematics.normalize_joints(joints), 0.0)
         return {
@@ -144,21 +144,23 @@ class ToyHandDataset:
         side = config.box_margin * (high - low).max(axis=1)
         side = side * (1.0 + generator.uniform(-1.0, 1.0, batch_size) * config.box_jitter)
         centre = 0.5 * (low + high) + generator.uniform(-1.0, 1.0, (batch_size, 2)) * config.box_jitter * side[:, None]
-        scale = CROP_SIZE / side
-        # The box's edges map to the crop's outer pixel edges, −0.5 and 127.5.
+        scale = config.crop_size / side
+        # The box's edges map to the crop's outer pixel edges, −0.5 and crop_size − 0.5.
         uv = (image - (centre - 0.5 * side[:, None])[:, None]) * scale[:, None, None] - 0.5
         return uv, config.focal_px / joints[..., 2] * scale[:, None]
 
     def paint(
         self, uv: np.ndarray, depth: np.ndarray, pixels_per_metre: np.ndarray, generator: np.random.Generator
     ) -> np.ndarray:
-        """One ``(128, 128, 3)`` uint8 crop: bones and joint discs, nearest in front, over a noisy background.
+        """One ``(S, S, 3)`` uint8 crop (S = ``crop_size``): bones and joint discs, nearest in front, over a noisy
+        background.
 
         Args:
             uv: ``(21, 2)`` crop pixels; depth: ``(21,)`` metres; pixels_per_metre: ``(21,)``.
         """
         config = self.config
-        pixel_v, pixel_u = (axis.reshape(-1).astype(np.float32) for axis in np.indices((CROP_SIZE, CROP_SIZE)))
+        size = config.crop_size
+        pixel_v, pixel_u = (axis.reshape(-1).astype(np.float32) for axis in np.indices((size, size)))
         u, v = uv[:, 0, None].astype(np.float32), uv[:, 1, None].astype(np.float32)
         parents = PARENTS[_BONES]
         # Squared distance of every pixel to every bone segment (start → end), then to every joint centre.
@@ -181,7 +183,7 @@ class ToyHandDataset:
         front = np.argmin(np.where(covered, depths[:, None], np.inf), axis=0)
         hand = covered.any(axis=0)
         coarse = generator.uniform(0.0, 255.0, (4, 4, 3))
-        background = np.kron(coarse, np.ones((CROP_SIZE // 4, CROP_SIZE // 4, 1))).reshape(-1, 3)
+        background = np.kron(coarse, np.ones((size // 4, size // 4, 1))).reshape(-1, 3)
         image = np.where(hand[:, None], colours[front], background)
         image = image + generator.normal(scale=config.noise_std, size=image.shape)
-        return np.clip(image, 0.0, 255.0).round().astype(np.uint8).reshape(CROP_SIZE, CROP_SIZE, 3)
+        return np.clip(image, 0.0, 255.0).round().astype(np.uint8).reshape(size, size, 3)

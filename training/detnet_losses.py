@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .models.detnet import CROP_SIZE, MAP_SIZE, MAP_STRIDE, DetNetMaps, cell_to_crop_pixels
+from .models.detnet import CROP_SIZE, MAP_SIZE, DetNetMaps, cell_to_crop_pixels
 from .torch_kinematics import bone_vectors
 
 HEATMAP_SIGMA_CELLS = 1.0
@@ -63,23 +63,31 @@ def heatmap_loss(target_heatmaps: torch.Tensor, heatmaps: torch.Tensor, cross_en
     return per_cell.flatten(1).sum(dim=1).mean()
 
 
-def heatmap_targets(uv: torch.Tensor, visible: torch.Tensor, sigma: float = HEATMAP_SIGMA_CELLS) -> torch.Tensor:
+def heatmap_targets(
+    uv: torch.Tensor,
+    visible: torch.Tensor,
+    sigma: float = HEATMAP_SIGMA_CELLS,
+    crop_size: int = CROP_SIZE,
+    map_size: int = MAP_SIZE,
+) -> torch.Tensor:
     """Target heatmaps: a unit-height Gaussian of ``sigma`` cells at each visible joint's 2D annotation.
 
     Args:
         uv: ``(N, 21, 2)`` float crop pixels (u right, v down, pixel centres at integers).
         visible: ``(N, 21)`` bool; the 2D annotation is known (occluded but labelled joints count as visible).
+        crop_size, map_size: sides of the crop (pixels) and of the maps (cells): 128 and 32 here.
 
     Returns:
-        ``(N, 21, 32, 32)`` float32, zero for joints that are not visible or lie outside the crop.
+        ``(N, 21, map_size, map_size)`` float32, zero for joints that are not visible or lie outside the crop.
     """
     uv = uv.float()
-    centres = cell_to_crop_pixels(torch.arange(MAP_SIZE, dtype=torch.float32, device=uv.device))
-    sigma_pixels = sigma * MAP_STRIDE
-    du = (centres - uv[..., 0, None]) ** 2  # (N, 21, 32) along u
-    dv = (centres - uv[..., 1, None]) ** 2  # (N, 21, 32) along v
+    stride = crop_size / map_size
+    centres = cell_to_crop_pixels(torch.arange(map_size, dtype=torch.float32, device=uv.device), stride)
+    sigma_pixels = sigma * stride
+    du = (centres - uv[..., 0, None]) ** 2  # (N, 21, map_size) along u
+    dv = (centres - uv[..., 1, None]) ** 2  # (N, 21, map_size) along v
     gaussians = torch.exp(-(dv[..., :, None] + du[..., None, :]) / (2.0 * sigma_pixels**2))
-    inside = ((uv >= -0.5) & (uv <= CROP_SIZE - 0.5)).all(dim=-1)
+    inside = ((uv >= -0.5) & (uv <= crop_size - 0.5)).all(dim=-1)
     return gaussians * (visible & inside)[..., None, None].to(gaussians.dtype)
 
 
@@ -112,7 +120,7 @@ def detnet_losses(
     """The paper's loss terms for a batch in the format of ``training.detnet_data``.
 
     Args:
-        maps: DetNet's output for ``batch["images"]``.
+        maps: DetNet's output for ``batch["images"]`` (the crop and map sides are read off the two).
         batch: ``uv`` (N, 21, 2) crop px, ``xyz`` (N, 21, 3) normalised, ``visible`` (N, 21) bool,
             ``has_3d`` (N,) bool (``xyz`` is ignored where it is false, so it may hold zeros or NaN there).
 
@@ -120,7 +128,8 @@ def detnet_losses(
         Scalar float32 tensors ``heatmap``, ``location``, ``delta`` and their weighted sum ``total``.
     """
     weights = weights or DetNetLossWeights()
-    target_heatmaps = heatmap_targets(batch["uv"], batch["visible"])
+    crop_size, map_size = batch["images"].shape[1], maps.heatmaps.shape[-1]
+    target_heatmaps = heatmap_targets(batch["uv"], batch["visible"], crop_size=crop_size, map_size=map_size)
     heatmap = heatmap_loss(target_heatmaps, maps.heatmaps, weights.heatmap_bce)
     known_3d = batch["has_3d"][:, None].expand_as(batch["visible"])
     location = weighted_map_loss(target_heatmaps, batch["xyz"].float(), maps.location_maps, known_3d)

@@ -144,7 +144,9 @@ def train(
     place = training_device(device)
     torch.manual_seed(config.seed)
     model = task.build_model().to(place)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    optimizer = torch.optim.AdamW(
+        parameter_groups(model, config.learning_rate), lr=config.learning_rate, weight_decay=config.weight_decay
+    )
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: _learning_rate_factor(step, config))
     checkpoint_path = run_dir / CHECKPOINT_NAME
     step, seconds, metrics, first_batch = 0, 0.0, {}, 0
@@ -233,6 +235,17 @@ def train(
     bar.close()
     model.to("cpu").eval()
     return TrainingResult(model=model, step=step, metrics=metrics, seconds=seconds)
+
+
+def parameter_groups(model: torch.nn.Module, learning_rate: float) -> list[dict[str, Any]]:
+    """The optimiser's parameter groups: the model's own ``parameter_groups(learning_rate)`` where it has them (a
+    lower rate for a pretrained trunk, say), else all its parameters at ``learning_rate``; frozen parameters
+    (``requires_grad`` false) are left out."""
+    if hasattr(model, "parameter_groups"):
+        groups = model.parameter_groups(learning_rate)
+    else:
+        groups = [{"params": list(model.parameters()), "lr": learning_rate}]
+    return [{**group, "params": [p for p in group["params"] if p.requires_grad]} for group in groups]
 
 
 @contextlib.contextmanager
@@ -328,6 +341,8 @@ RESUME_CHECKED_DATA: tuple[str, ...] = (
     "fraction_2d_only",
     "augment",
     "procedural_backgrounds",
+    "framing",
+    "distillation",
 )
 """The data-description fields a resume must keep: what each step optimises and how its batches are made. The rest
 (where the renders lie, how many a render still adding them holds) may change."""

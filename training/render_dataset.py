@@ -1,10 +1,12 @@
 """DetNet batches from rendered shards (``training.render_data``) composited over backgrounds, with augmentation.
 
-A sample is one rendered image: its 1.3× joint box (the square the tracker crops: 1.3 × the larger side of the
-2D joint box, about the box's centre) is resampled to the 128×128 crop with ``cv2.warpAffine`` (bilinear,
-transparent outside the render) and composited over a crop of a ``BackgroundPool``; the joints follow the same
-affine map. With an ``AugmentConfig`` the crop is also turned in the image plane and its centre and side jittered,
-then occluders, colour changes, blur, noise and JPEG re-encoding are applied, each with its own probability.
+A sample is one rendered image: the crop its ``CropFraming`` gives (``addon.core.crop_framing``; by default the
+square the tracker crops for the 128 px variants: 1.3 × the larger side of the 2D joint box, about the box's
+centre, unturned) is resampled to the crop with ``cv2.warpAffine`` (bilinear, transparent outside the render) and
+composited over a crop of a ``BackgroundPool``; the joints follow the same affine map. With an ``AugmentConfig``
+the crop is also turned in the image plane (from the framing's own turn: none, or upright) and its centre and side
+jittered, then occluders, colour changes, blur, noise and JPEG re-encoding are applied, each with its own
+probability.
 
 Turning the crop by θ (crop = s · R(θ) · image + t, ``R`` the 2×2 rotation in pixel axes, u right, v down) is the
 image of the scene turned about the camera's optical axis by the same ``R`` acting on camera (x, y): for a pinhole,
@@ -22,7 +24,7 @@ whose crops always hold a hand).
 Only complete shards (those with ``labels.npz``) are used. A render may still be adding shards: ``batch``
 re-scans the folders every ``RESCAN_EVERY`` calls (a directory listing; images already found keep their
 numbers, new shards are appended), and ``refresh`` does so on demand. Images are decoded on the first sample
-of their shard and kept in memory as premultiplied RGBA uint8 (about 65 kB per 128×128 image).
+of their shard and kept in memory as premultiplied RGBA uint8 (about 65 kB per 128×128 image, 200 kB at 224).
 """
 
 from __future__ import annotations
@@ -40,18 +42,18 @@ import numpy as np
 import torch
 
 from addon.core import kinematics
+from addon.core.crop_framing import CropFraming, crop_matrix, joint_square, turn_matrix
 from addon.core.skeleton import NUM_JOINTS
 
 from .backgrounds import BackgroundPool
-from .models.detnet import CROP_SIZE
 from .pack_renders import PACKED_SUFFIX
 
 log = logging.getLogger(__name__)
 
 RESCAN_EVERY = 200
 """``batch`` calls between scans of the data folders for newly completed shards."""
-BOX_MARGIN = 1.3
-"""Crop side over the larger side of the 2D joint box, as the tracker crops."""
+BOX_MARGIN = CropFraming().box_scale
+"""Crop side over the larger side of the 2D joint box of the 128 px variants, as the tracker crops for them."""
 LABEL_FIELDS = ("uv", "xyz", "visible")
 _LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
@@ -61,7 +63,8 @@ class AugmentConfig:
     """Training-time changes to a sample, each applied with its probability (saved in the data description).
 
     Attributes:
-        rotation_probability: turn the crop in the image plane, uniformly within ±``rotation_deg``.
+        rotation_probability: turn the crop in the image plane, uniformly within ±``rotation_deg`` of the framing's
+            own turn.
         jitter_probability: shift the crop centre by up to ±``centre_jitter`` of the side on each axis and scale
             the side by a log-uniform factor within [1 / (1 + ``scale_jitter``), 1 + ``scale_jitter``]
             (joints may leave the crop; they are then not ``visible``).
@@ -94,6 +97,11 @@ class AugmentConfig:
     noise_std: tuple[float, float] = (2.0, 10.0)
     jpeg_probability: float = 0.3
     jpeg_quality: tuple[int, int] = (30, 90)
+
+
+UPRIGHT_AUGMENT = AugmentConfig(rotation_probability=1.0, rotation_deg=30.0)
+"""The augmentation of upright crops: every crop turned by up to ±30° from upright, as the tracker's turn is off
+when the hand turns between frames or the detector's palm keypoints miss; the rest as ``AugmentConfig``'s."""
 
 
 class _Shard:
@@ -158,10 +166,11 @@ class RenderedHandDataset:
         data_dirs: render folders (``DIR/shard_XXXXX/labels.npz``, ``…/<k:05d>.png``, or ``.webp`` where
             ``training.pack_renders`` packed them); each needs a complete shard.
         backgrounds: where the backgrounds come from.
-        augment: training augmentation; ``None`` gives the evaluation crop (exact 1.3× joint box, no changes).
+        augment: training augmentation; ``None`` gives the evaluation crop (exactly the framing, no changes).
         fraction_2d_only: fraction of samples whose 3D labels are withheld (``has_3d`` false, ``xyz`` zeros).
         negative_fraction: fraction of a batch's samples that are background crops without a hand
             (``background_sample``).
+        framing: the crop's size, margin and turn (the model's input).
 
     Raises:
         FileNotFoundError: a folder does not exist; ValueError: a folder has no complete shard.
@@ -174,6 +183,7 @@ class RenderedHandDataset:
         augment: AugmentConfig | None = AugmentConfig(),  # noqa: B008 (frozen, so a shared default is safe)
         fraction_2d_only: float = 0.0,
         negative_fraction: float = 0.0,
+        framing: CropFraming = CropFraming(),  # noqa: B008 (frozen, so a shared default is safe)
     ) -> None:
         self.data_dirs = [Path(folder) for folder in data_dirs]
         if not self.data_dirs:
@@ -185,6 +195,7 @@ class RenderedHandDataset:
         self.augment = augment
         self.fraction_2d_only = fraction_2d_only
         self.negative_fraction = negative_fraction
+        self.framing = framing
         self._shards: list[_Shard] = []
         self._starts = np.zeros(1, dtype=np.int64)
         self._batches = 0
@@ -224,6 +235,7 @@ class RenderedHandDataset:
             "augment": None if self.augment is None else dataclasses.asdict(self.augment),
             "fraction_2d_only": self.fraction_2d_only,
             "negative_fraction": self.negative_fraction,
+            "framing": dataclasses.asdict(self.framing),
         }
 
     def batch(self, generator: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
@@ -248,24 +260,25 @@ class RenderedHandDataset:
         """Image ``index`` as one sample of DetNet's batch format, without the batch axis.
 
         Returns:
-            ``images`` (128, 128, 3) uint8 RGB; ``uv`` (21, 2) float32 crop pixels; ``xyz`` (21, 3) float32
-            DetNet frame (turned with the crop; zeros unless ``has_3d``); ``visible`` (21,) bool, inside the crop;
-            ``has_3d`` () bool; ``bone_m`` () float32, the wrist → middle-MCP length in metres; ``occluded``
-            (21,) bool, hidden in the render's self-occlusion label (or under a drawn occluder).
+            ``images`` (S, S, 3) uint8 RGB (S the framing's size); ``uv`` (21, 2) float32 crop pixels; ``xyz``
+            (21, 3) float32 DetNet frame (turned with the crop; zeros unless ``has_3d``); ``visible`` (21,) bool,
+            inside the crop; ``has_3d`` () bool; ``bone_m`` () float32, the wrist → middle-MCP length in metres;
+            ``occluded`` (21,) bool, hidden in the render's self-occlusion label (or under a drawn occluder).
         """
         shard, k = self._locate(index)
         uv, xyz = shard.uv[k], shard.xyz[k]
-        rotation, matrix = crop_transform(uv, generator, self.augment)
+        size = self.framing.size
+        rotation, matrix = crop_transform(uv, generator, self.augment, self.framing)
         crop_uv = uv @ matrix[:, :2].T + matrix[:, 2]
         render = cv2.warpAffine(
             shard.images()[k],
             matrix,
-            (CROP_SIZE, CROP_SIZE),
+            (size, size),
             flags=cv2.INTER_LINEAR,
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=(0, 0, 0, 0),
         )
-        image = composite_premultiplied(render, self.backgrounds.crop(generator, CROP_SIZE))
+        image = composite_premultiplied(render, self.backgrounds.crop(generator, size))
         occluded = ~shard.visible[k]
         if self.augment is not None:
             image, covered = self._occlude(image, crop_uv, generator, self.augment)
@@ -281,7 +294,7 @@ class RenderedHandDataset:
             "images": image,
             "uv": crop_uv.astype(np.float32),
             "xyz": (turned if has_3d else np.zeros_like(turned)).astype(np.float32),
-            "visible": ((crop_uv >= -0.5) & (crop_uv <= CROP_SIZE - 0.5)).all(axis=-1),
+            "visible": ((crop_uv >= -0.5) & (crop_uv <= size - 0.5)).all(axis=-1),
             "has_3d": np.array(has_3d),
             "bone_m": np.array(kinematics.reference_length(xyz), dtype=np.float32),
             "occluded": occluded,
@@ -291,16 +304,17 @@ class RenderedHandDataset:
         """A sample without a hand, in ``sample``'s format: a background crop with (under ``augment``, each by its
         probability) occluder shapes and the photometric changes; ``visible`` and ``has_3d`` false, ``uv`` a crop
         side outside the crop, ``xyz`` zeros, ``bone_m`` NaN (there is no hand to measure), ``occluded`` false."""
-        image = self.backgrounds.crop(generator, CROP_SIZE).astype(np.float32)
+        size = self.framing.size
+        image = self.backgrounds.crop(generator, size).astype(np.float32)
         if self.augment is not None:
-            clutter_at = generator.uniform(0.0, CROP_SIZE, (NUM_JOINTS, 2))
+            clutter_at = generator.uniform(0.0, size, (NUM_JOINTS, 2))
             image, _ = self._occlude(image, clutter_at, generator, self.augment)
             image = photometric(image, generator, self.augment)
         else:
             image = np.clip(image + 0.5, 0.0, 255.0).astype(np.uint8)
         return {
             "images": image,
-            "uv": np.full((NUM_JOINTS, 2), -CROP_SIZE, dtype=np.float32),
+            "uv": np.full((NUM_JOINTS, 2), -size, dtype=np.float32),
             "xyz": np.zeros((NUM_JOINTS, 3), dtype=np.float32),
             "visible": np.zeros(NUM_JOINTS, dtype=bool),
             "has_3d": np.array(False),
@@ -329,7 +343,7 @@ class RenderedHandDataset:
         """Maybe draw occluders over the hand (``AugmentConfig.occluder_probability``).
 
         Args:
-            image: ``(128, 128, 3)`` float32 RGB; uv: ``(21, 2)`` crop pixels.
+            image: ``(S, S, 3)`` float32 RGB; uv: ``(21, 2)`` crop pixels.
 
         Returns:
             The image and ``(21,)`` bool: the joint lies under an occluder.
@@ -337,45 +351,45 @@ class RenderedHandDataset:
         covered = np.zeros(NUM_JOINTS, dtype=bool)
         if generator.random() >= config.occluder_probability:
             return image, covered
+        size = image.shape[0]
         for _ in range(int(generator.integers(1, config.max_occluders + 1))):
-            mask = occluder_mask(uv[int(generator.integers(NUM_JOINTS))], generator, config.occluder_size)
+            mask = occluder_mask(uv[int(generator.integers(NUM_JOINTS))], generator, config.occluder_size, size)
             if generator.random() < 0.5:
-                fill = self.backgrounds.crop(generator, CROP_SIZE).astype(np.float32)
+                fill = self.backgrounds.crop(generator, size).astype(np.float32)
             else:
                 fill = np.broadcast_to(generator.uniform(0.0, 255.0, 3).astype(np.float32), image.shape)
             alpha = mask[..., None]
             image = image * (1.0 - alpha) + fill * alpha
-            pixel = np.clip(np.round(uv).astype(int), 0, CROP_SIZE - 1)
-            inside = ((uv >= -0.5) & (uv <= CROP_SIZE - 0.5)).all(axis=-1)
+            pixel = np.clip(np.round(uv).astype(int), 0, size - 1)
+            inside = ((uv >= -0.5) & (uv <= size - 0.5)).all(axis=-1)
             covered |= inside & (mask[pixel[:, 1], pixel[:, 0]] > 0.5)
         return image, covered
 
 
 def crop_transform(
-    uv: np.ndarray, generator: np.random.Generator, augment: AugmentConfig | None
+    uv: np.ndarray,
+    generator: np.random.Generator,
+    augment: AugmentConfig | None,
+    framing: CropFraming = CropFraming(),  # noqa: B008 (frozen, so a shared default is safe)
 ) -> tuple[np.ndarray, np.ndarray]:
     """The in-plane rotation ``R`` ``(2, 2)`` and the ``(2, 3)`` affine map image pixels → crop pixels.
 
-    The crop is the ``BOX_MARGIN`` × box of the joints ``uv`` ``(21, 2)`` turned by ``R`` about their box centre
-    ``c₀``, then jittered (``augment``): with q = R (p − c₀), box centre ``c`` and side ``a`` of the q's,
-    crop = (128 / a)(q − c) + 63.5, so the box's edges land on the crop's outer pixel edges, −0.5 and 127.5.
+    The crop is ``framing``'s square about the joints ``uv`` ``(21, 2)`` (``crop_framing.joint_square``), turned by
+    the framing's own angle (0, or upright) plus, under ``augment``, a random turn, then jittered: centre and side
+    of the turned joints' box ``c`` and ``a``, crop = (S / a) R (p − c) + (S − 1) / 2 for crop side S, so the box's
+    edges land on the crop's outer pixel edges, −0.5 and S − 0.5.
     """
-    low, high = uv.min(axis=0), uv.max(axis=0)
-    pivot = 0.5 * (low + high)
-    angle = 0.0
+    angle = framing.angle(uv)
     if augment is not None and generator.random() < augment.rotation_probability:
-        angle = np.radians(generator.uniform(-augment.rotation_deg, augment.rotation_deg))
-    rotation = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
-    turned = (uv - pivot) @ rotation.T
-    low, high = turned.min(axis=0), turned.max(axis=0)
-    centre, side = 0.5 * (low + high), max(BOX_MARGIN * float((high - low).max()), 1.0)
+        angle += np.radians(generator.uniform(-augment.rotation_deg, augment.rotation_deg))
+    centre, side = joint_square(uv, framing.box_scale, angle)
+    side = max(side, 1.0)
     if augment is not None and generator.random() < augment.jitter_probability:
         side *= float(np.exp(generator.uniform(-1.0, 1.0) * np.log1p(augment.scale_jitter)))
-        centre = centre + generator.uniform(-1.0, 1.0, 2) * augment.centre_jitter * side
-    scale = CROP_SIZE / side
-    linear = scale * rotation
-    offset = -linear @ pivot - scale * centre + (CROP_SIZE - 1) / 2.0
-    return rotation, np.concatenate((linear, offset[:, None]), axis=1)
+        shift = generator.uniform(-1.0, 1.0, 2) * augment.centre_jitter * side
+        centre = centre + turn_matrix(angle).T @ shift  # along the turned crop's axes
+    matrix = crop_matrix(centre, side, angle, framing.size)
+    return matrix[:, :2] * (side / framing.size), matrix
 
 
 def composite_premultiplied(render: np.ndarray, background: np.ndarray) -> np.ndarray:
@@ -385,12 +399,14 @@ def composite_premultiplied(render: np.ndarray, background: np.ndarray) -> np.nd
     return cv2.add(behind, render[..., :3], dtype=cv2.CV_32F)
 
 
-def occluder_mask(centre: np.ndarray, generator: np.random.Generator, size: tuple[float, float]) -> np.ndarray:
-    """``(128, 128)`` float32 coverage in [0, 1] (anti-aliased edge) of an ellipse or a 3–7 sided polygon about
-    ``centre`` ``(2,)`` (crop pixels, jittered by a quarter of its size), ``size`` of the crop side across."""
-    radius = 0.5 * CROP_SIZE * generator.uniform(*size)
+def occluder_mask(
+    centre: np.ndarray, generator: np.random.Generator, size: tuple[float, float], crop_size: int = 128
+) -> np.ndarray:
+    """``(crop_size, crop_size)`` float32 coverage in [0, 1] (anti-aliased edge) of an ellipse or a 3–7 sided polygon
+    about ``centre`` ``(2,)`` (crop pixels, jittered by a quarter of its size), ``size`` of the crop side across."""
+    radius = 0.5 * crop_size * generator.uniform(*size)
     centre = centre + generator.uniform(-0.25, 0.25, 2) * radius
-    mask = np.zeros((CROP_SIZE, CROP_SIZE), dtype=np.uint8)
+    mask = np.zeros((crop_size, crop_size), dtype=np.uint8)
     shift = 4  # cv2 drawing takes fixed-point coordinates with this many fractional bits
     if generator.random() < 0.5:
         axes = (radius * generator.uniform(0.4, 1.0, 2) * 2**shift).round().astype(int)

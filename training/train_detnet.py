@@ -1,4 +1,4 @@
-"""Train DetNet: ``python -m training.train_detnet --run-dir DIR [--variant lite|paper] [--steps N] [--bf16]``.
+"""Train DetNet: ``python -m training.train_detnet --run-dir DIR [--variant lite|paper|mediapipe] [--steps N]``.
 
 Batches come from the dataset named by ``--data``: ``toy`` (painted stick hands, ``training.detnet_data``;
 the default) or ``rendered``, Blender renders (``training.render_data``) composited over background photos
@@ -8,8 +8,13 @@ with augmentation (``training.render_dataset``)::
 
 ``BG`` holds the background files (``training.backgrounds`` says how to fetch them); only ``TRAIN_BACKGROUNDS``
 are used. The run folder (outside the repository) holds the checkpoint, the loss CSV and its plot, and a
-stopped run resumes where it stopped. ``--init-from`` takes another run's checkpoint or an exported DetNet
-(``--init-from assets/models/detnet.onnx`` fine-tunes the shipped model; ``training.onnx_import``).
+stopped run resumes where it stopped. ``--init-from`` takes another run's checkpoint or an exported ``lite`` or
+``paper`` DetNet (``training.onnx_import``).
+
+``--variant mediapipe`` (``training.models.landmark_detnet``) starts from MediaPipe's real-trained landmark network
+(the pinned wheel is fetched once, ``training.convert``), reads 224 px upright crops turned by up to ±30° in
+training (as the tracker gives them), and adds the distillation terms of ``training.lwf`` to DetNet's loss. Keep it
+in float32 (no ``--bf16``): autocast moves the converted network's landmarks by up to 20 px and is no faster here.
 """
 
 from __future__ import annotations
@@ -23,13 +28,16 @@ import numpy as np
 import torch
 
 from .backgrounds import training_backgrounds
-from .detnet_data import ToyHandDataset
+from .detnet_data import ToyHandConfig, ToyHandDataset
 from .detnet_losses import DetNetLossWeights, detnet_losses
 from .loop import LoopConfig, load_checkpoint
 from .loop_cli import add_loop_arguments, train_from_arguments
-from .models.detnet import DetNet, DetNetConfig, readout
+from .lwf import DistillationWeights, FrozenOriginal, distillation_losses
+from .models.detnet import DetNetConfig, readout
+from .models.landmark_detnet import LandmarkDetNetOutput
+from .models.variants import DETNET_VARIANTS, build_detnet, variant_framing
 from .onnx_import import detnet_checkpoint_from_onnx
-from .render_dataset import RenderedHandDataset, render_split
+from .render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, render_split
 
 
 class DetNetDataset(Protocol):
@@ -49,7 +57,7 @@ class DetNetTask:
 
     Besides the loss terms it logs two read-out metrics of the batch (not optimised): ``uv_px``, the mean
     2D error of visible joints in crop pixels, and ``xyz``, the mean 3D error of samples with 3D labels in
-    reference-bone lengths.
+    reference-bone lengths. The ``mediapipe`` variant's loss also holds the distillation terms (``training.lwf``).
     """
 
     name = "detnet"
@@ -63,15 +71,20 @@ class DetNetTask:
         self.config = model_config or DetNetConfig()
         self.dataset = dataset or ToyHandDataset()
         self.loss_weights = loss_weights or DetNetLossWeights()
+        self.distillation = DistillationWeights() if self.config.variant == "mediapipe" else None
+        self._original: FrozenOriginal | None = None
 
     def build_model(self) -> torch.nn.Module:
-        return DetNet(self.config)
+        return build_detnet(self.config)
 
     def model_config(self) -> dict[str, Any]:
         return dataclasses.asdict(self.config)
 
     def data_description(self) -> dict[str, Any]:
-        return {**self.dataset.description(), "loss_weights": dataclasses.asdict(self.loss_weights)}
+        description = {**self.dataset.description(), "loss_weights": dataclasses.asdict(self.loss_weights)}
+        if self.distillation is not None:
+            description["distillation"] = dataclasses.asdict(self.distillation)
+        return description
 
     def batch(self, generator: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
         return self.dataset.batch(generator, batch_size)
@@ -79,8 +92,12 @@ class DetNetTask:
     def losses(self, model: torch.nn.Module, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         maps = model(batch["images"])
         terms = detnet_losses(maps, batch, self.loss_weights)
+        if isinstance(maps, LandmarkDetNetOutput) and self.distillation is not None:
+            self._original = self._original or FrozenOriginal()
+            terms.update(distillation_losses(maps, self._original, self.distillation))
+            terms["total"] = terms["total"] + terms["lwf"]
         with torch.no_grad():
-            uv, xyz, _ = readout(maps)
+            uv, xyz, _ = readout(maps, batch["images"].shape[1] / maps.heatmaps.shape[-1])
             visible, has_3d = batch["visible"], batch["has_3d"]
             uv_error = (uv - batch["uv"]).norm(dim=-1)
             xyz_error = (xyz - batch["xyz"]).norm(dim=-1)
@@ -108,14 +125,17 @@ def load_source(path: Path, task: DetNetTask) -> dict[str, Any]:
     """
     if path.suffix != ".onnx":
         return load_checkpoint(path)
+    if task.config.variant == "mediapipe":
+        raise ValueError(f"{path}: an exported mediapipe DetNet cannot be trained on; start from its run's checkpoint")
     images = task.batch(np.random.default_rng(0), CALIBRATION_CROPS)["images"]
     return detnet_checkpoint_from_onnx(path, images)
 
 
 def build_dataset(args: argparse.Namespace, parser: argparse.ArgumentParser) -> DetNetDataset:
     """The dataset ``--data`` names; a missing or empty folder ends the command with a message naming it."""
+    framing = variant_framing(args.variant)
     if args.data == "toy":
-        return ToyHandDataset()
+        return ToyHandDataset(ToyHandConfig(crop_size=framing.size))
     if not args.data_dir or args.backgrounds is None:
         parser.error("--data rendered needs --data-dir and --backgrounds")
     held_out = [folder for folder in args.data_dir if render_split(folder) == "test"]
@@ -126,8 +146,10 @@ def build_dataset(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         return RenderedHandDataset(
             args.data_dir,
             backgrounds,
+            augment=UPRIGHT_AUGMENT if framing.upright else AugmentConfig(),
             fraction_2d_only=args.fraction_2d_only,
             negative_fraction=args.negative_fraction,
+            framing=framing,
         )
     except (OSError, ValueError) as error:
         parser.error(str(error))
@@ -136,7 +158,7 @@ def build_dataset(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
 def build_parser() -> argparse.ArgumentParser:
     """The command line of ``main``: the data, the loss weights, and the loop options (``training.loop_cli``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--variant", choices=("lite", "paper"), default=DetNetConfig.variant)
+    parser.add_argument("--variant", choices=DETNET_VARIANTS, default=DetNetConfig.variant)
     parser.add_argument("--data", choices=DATASETS, default="toy", help="where the batches come from")
     parser.add_argument("--data-dir", type=Path, nargs="+", help="render folders, for --data rendered")
     parser.add_argument("--backgrounds", type=Path, help="background folder (training.backgrounds), --data rendered")

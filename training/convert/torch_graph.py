@@ -133,14 +133,14 @@ class TfliteModule(nn.Module):
                 break
             if any(i in values for i in op.outputs) or not all(i in values or i in self._weight_ops for i in op.inputs):
                 continue
-            values[op.outputs[0]] = self._apply(k, op, values)
+            values[op.outputs[0]] = self._run_op(k, op, values)
             missing = [i for i in missing if i not in values]
         if missing:
             names = ", ".join(self.spec.names[i] for i in missing)
             raise KeyError(f"cannot compute {names} from the fed tensors")
         return {i: values[i] for i in wanted}
 
-    def _apply(self, k: int, op: OpSpec, values: Mapping[int, torch.Tensor]) -> torch.Tensor:
+    def _run_op(self, k: int, op: OpSpec, values: Mapping[int, torch.Tensor]) -> torch.Tensor:
         x = values[op.inputs[0]]
         o = op.options
         kind = op.kind

@@ -308,13 +308,14 @@ class DetNet(nn.Module):
 # --- read-out --------------------------------------------------------------------------------------
 
 
-def cell_to_crop_pixels(cell: torch.Tensor) -> torch.Tensor:
+def cell_to_crop_pixels(cell: torch.Tensor, stride: float = MAP_STRIDE) -> torch.Tensor:
     """Map coordinates (cells, cell ``k``'s centre at ``k``) → crop pixels (pixel ``p``'s centre at ``p``).
 
-    Cell ``k`` covers crop pixels ``4k … 4k + 3``, whose centre is ``4k + 1.5``: ``p = (k + 0.5) · 4 − 0.5``.
-    The same formula places the heatmap targets (``training.detnet_losses.heatmap_targets``).
+    With ``stride`` crop pixels per cell (4 here), cell ``k`` covers crop pixels ``4k … 4k + 3``, whose centre is
+    ``4k + 1.5``: ``p = (k + 0.5) · 4 − 0.5``. The same formula places the heatmap targets
+    (``training.detnet_losses.heatmap_targets``).
     """
-    return (cell + 0.5) * MAP_STRIDE - 0.5
+    return (cell + 0.5) * stride - 0.5
 
 
 READOUT_RADIUS = 5
@@ -340,7 +341,7 @@ def _normalised(weights: torch.Tensor) -> torch.Tensor:
     return weights / weights.sum(dim=(2, 3), keepdim=True).clamp_min(1e-30)
 
 
-def readout(maps: DetNetMaps) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def readout(maps: DetNetMaps, stride: float = MAP_STRIDE) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Joints from DetNet's maps, in torch ops that export to ONNX.
 
     The argmax cell of each heatmap finds the joint, as in the paper (§4.4). Where the paper then reads uv at
@@ -355,10 +356,11 @@ def readout(maps: DetNetMaps) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]
     cell itself is that cell's centre (up to 2 px off).
 
     Args:
-        maps: ``DetNetMaps`` of ``N`` crops.
+        maps: ``DetNetMaps`` of ``N`` crops (or any maps of that layout, ``landmark_detnet``'s at 28 × 28).
+        stride: crop pixels per map cell.
 
     Returns:
-        uv ``(N, 21, 2)`` float32 crop pixels (u right, v down, pixel centres at integers, 0 … 127);
+        uv ``(N, 21, 2)`` float32 crop pixels (u right, v down, pixel centres at integers, 0 … 127 here);
         xyz ``(N, 21, 3)`` float32, DetNet's normalised frame; confidence ``(N, 21)`` float32, the peak
         heatmap value in (0, 1). A joint whose heatmap is all zero gets confidence 0, uv the centre of cell
         (0, 0) and xyz 0.
@@ -378,7 +380,7 @@ def readout(maps: DetNetMaps) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]
     v = (position_weights * rows.to(heatmaps.dtype)).sum(dim=(2, 3))
     location_weights = _normalised(heatmaps * cut.to(heatmaps.dtype))
     xyz = (location_weights[:, :, None] * maps.location_maps.float()).sum(dim=(3, 4))
-    return cell_to_crop_pixels(torch.stack((u, v), dim=-1)), xyz, confidence
+    return cell_to_crop_pixels(torch.stack((u, v), dim=-1), stride), xyz, confidence
 
 
 class DetNetInference(nn.Module):

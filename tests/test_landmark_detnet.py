@@ -1,0 +1,98 @@
+"""DetNet on MediaPipe's landmark trunk: its outputs, what is frozen, the distillation, and a tiny training."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from training.convert.torch_graph import TfliteModule
+from training.detnet_data import ToyHandConfig, ToyHandDataset
+from training.loop import LoopConfig, load_checkpoint, parameter_groups, train
+from training.lwf import DistillationWeights, FrozenOriginal, distillation_losses
+from training.models.detnet import DetNetConfig, readout
+from training.models.landmark_detnet import (
+    FRAMING,
+    MAP_SIZE,
+    MAP_STRIDE,
+    TRUNK_LEARNING_RATE_SCALE,
+    LandmarkDetNet,
+    landmark_graph,
+)
+from training.train_detnet import DetNetTask
+
+CONFIG = DetNetConfig(variant="mediapipe")
+
+
+@pytest.fixture(scope="module")
+def toy() -> ToyHandDataset:
+    return ToyHandDataset(ToyHandConfig(crop_size=FRAMING.size))
+
+
+@pytest.fixture(scope="module")
+def model() -> LandmarkDetNet:
+    torch.manual_seed(0)
+    return LandmarkDetNet(CONFIG).eval()
+
+
+def test_outputs_have_the_documented_shapes_and_the_kept_heads_are_mediapipes(model, toy):
+    images = toy.batch(np.random.default_rng(0), 2)["images"]
+    with torch.no_grad():
+        output = model(images)
+        spec, constants = landmark_graph()
+        original = TfliteModule(spec, constants).eval()(images.float() / 255.0)
+    assert output.heatmaps.shape == (2, 21, MAP_SIZE, MAP_SIZE)
+    assert output.location_maps.shape == output.delta_maps.shape == (2, 21, 3, MAP_SIZE, MAP_SIZE)
+    assert output.landmarks.shape == output.world.shape == (2, 21, 3)
+    assert output.presence.shape == output.handedness.shape == (2,)
+    # Untrained, the kept heads are the converted network's own outputs.
+    torch.testing.assert_close(output.landmarks.reshape(2, 63), original[0])
+    torch.testing.assert_close(output.presence, original[1].reshape(2))
+    torch.testing.assert_close(output.world.reshape(2, 63), original[3])
+    uv, _, confidence = readout(output, MAP_STRIDE)
+    assert uv.shape == (2, 21, 2) and bool(((confidence > 0) & (confidence < 1)).all())
+    with pytest.raises(ValueError, match="224, 224, 3"):
+        model(torch.zeros(1, 128, 128, 3))
+
+
+def test_distillation_is_zero_for_the_untrained_net_and_grows_as_it_drifts(model, toy):
+    images = toy.batch(np.random.default_rng(1), 2)["images"]
+    original = FrozenOriginal()
+    with torch.no_grad():
+        output = model(images)
+        terms = distillation_losses(output, original, DistillationWeights())
+        assert all(abs(float(value)) < 1e-6 for value in terms.values())
+        drifted = output._replace(landmarks=output.landmarks + 8.0, presence=1.0 - output.presence)
+        moved = distillation_losses(drifted, original, DistillationWeights())
+    assert float(moved["lwf_landmarks"]) == pytest.approx(0.5, abs=1e-4)  # smooth L1 of one cell
+    assert float(moved["lwf_presence"]) > 0.1 and float(moved["lwf_world"]) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_trunk_learns_slower_and_its_first_stages_not_at_all(model):
+    groups = parameter_groups(model, 1e-3)
+    assert [group["lr"] for group in groups] == [pytest.approx(1e-3 * TRUNK_LEARNING_RATE_SCALE), 1e-3]
+    frozen = {id(p) for p in model.frozen_parameters()}
+    optimised = {id(p) for group in groups for p in group["params"]}
+    assert frozen and not frozen & optimised
+    assert len(optimised) + len(frozen) == len(list(model.parameters()))
+
+
+def test_a_tiny_training_moves_only_what_it_should(tmp_path, toy, one_thread):
+    task = DetNetTask(CONFIG, toy)
+    config = LoopConfig(steps=2, batch_size=2, learning_rate=1e-3, warmup_steps=1, checkpoint_every=2, log_every=1)
+    result = train(task, config, tmp_path / "run", progress=False)
+    torch.manual_seed(0)
+    start = LandmarkDetNet(CONFIG)
+    frozen_names = {name for name, p in start.named_parameters() if not p.requires_grad}
+    trained = dict(result.model.named_parameters())
+    for name, parameter in start.named_parameters():
+        moved = not torch.equal(parameter, trained[name])
+        assert moved != (name in frozen_names), name
+    checkpoint = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert checkpoint["model_config"]["variant"] == "mediapipe"
+    assert checkpoint["data"]["distillation"] == {"landmarks": 1.0, "world": 1.0, "presence": 1.0, "handedness": 1.0}
+    assert {"lwf", "lwf_landmarks", "heatmap"} <= set(result.metrics)
+    rebuilt = LandmarkDetNet(CONFIG, pretrained=False)
+    rebuilt.load_state_dict(checkpoint["model"])
+    pairs = zip(rebuilt.state_dict().values(), result.model.state_dict().values(), strict=True)
+    assert all(torch.equal(a, b) for a, b in pairs)

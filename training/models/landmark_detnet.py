@@ -1,0 +1,170 @@
+"""DetNet on MediaPipe's real-trained hand-landmark trunk: the paper's heads on its features, its own heads kept.
+
+The trunk is ``hand_landmark_full`` from the pinned mediapipe wheel (Apache-2.0; ``training.convert``), an
+EfficientNet-lite-like network that MediaPipe trained on real photographs: 224 × 224 RGB in [0, 1] → stages at
+112, 56, 28, 14 and 7 cells → a global average → four heads (21 landmarks in input pixels with a relative depth,
+hand presence, handedness, 21 world landmarks in metres). Here:
+
+- its features at 28 × 28 (40 channels), 14 × 14 (112) and 7 × 7 (192) are each projected to ``FEATURE_CHANNELS``
+  by a 1×1 conv-BN, summed top-down (bilinear upsampling, a feature pyramid's path) and mixed at 28 × 28 by two
+  inverted residuals; DetNet's three heads (``training.models.detnet``: heatmaps, delta maps, location maps, with
+  the two coordinate channels) read that 28 × 28 volume, one cell covering 8 × 8 crop pixels;
+- its own heads stay, so the fine-tuned net still says whether a hand is there and which one, and its landmarks
+  can be held to the frozen original's on every training image (learning without forgetting, ``training.lwf``);
+- the layers up to ``FROZEN_UNTIL`` (the stem and the stages to 28 × 28) keep MediaPipe's weights: they are not
+  trained, which also makes a training step cheaper (no gradient through the 112 and 56 stages) and lets the
+  frozen original's forward pass start from the features this net computed there.
+
+Contract: input ``(N, 224, 224, 3)`` RGB, NHWC, uint8 or float in [0, 255] (÷ 255 inside); the crop framed
+upright at ``FRAMING`` (``addon.core.crop_framing``). Joints in DESIGN.md order; xyz as ``detnet``'s.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from addon.core.crop_framing import CropFraming
+from addon.core.skeleton import NUM_JOINTS
+
+from ..convert.mediapipe_wheel import read_model
+from ..convert.tflite_graph import GraphSpec, read_tflite
+from ..convert.torch_graph import TfliteModule
+from .detnet import DetNetConfig, conv_bn, coordinate_channels, head, inverted_stage
+
+SOURCE_MODEL = "hand_landmark_full"
+"""The MediaPipe model (``training.convert.mediapipe_wheel.MODELS``) the trunk is built from."""
+FRAMING = CropFraming(size=224, box_scale=1.6, upright=True)
+"""The crop this variant reads: MediaPipe's 224 px, upright; 1.6 × the joint box, where the original network is
+most accurate on held-out renders (PCK@0.1 of the 1.3× box: 0.54 at 1.3, 0.58 at 1.6, 0.50 at 2.0, 0.36 at 2.4)."""
+MAP_SIZE = 28
+MAP_STRIDE = FRAMING.size // MAP_SIZE
+TAPS = {28: "model_1/model/add_1/add", 14: "model_1/model/add_5/add", 7: "model_1/model/add_8/add"}
+"""The trunk's feature tensors the heads read, by map side."""
+FROZEN_UNTIL = TAPS[28]
+"""The last tensor of the frozen part of the trunk."""
+FEATURE_CHANNELS = 64
+HEAD_CHANNELS = 64
+TRUNK_LEARNING_RATE_SCALE = 0.1
+"""The trained part of the trunk learns at this fraction of the heads' learning rate."""
+
+
+class LandmarkDetNetOutput(NamedTuple):
+    """The net's raw output for ``N`` crops (``heatmaps``, ``delta_maps`` and ``location_maps`` as ``DetNetMaps``,
+    28 × 28), then MediaPipe's heads: ``landmarks`` ``(N, 21, 3)`` (crop pixels x, y and a relative depth in the
+    same scale), ``presence`` ``(N,)`` and ``handedness`` ``(N,)`` probabilities (a right hand, the crop
+    unmirrored), ``world`` ``(N, 21, 3)`` metres; and ``frozen_features`` ``(N, 40, 28, 28)``, the trunk's
+    features at ``FROZEN_UNTIL`` (for the distillation targets)."""
+
+    heatmaps: torch.Tensor
+    delta_maps: torch.Tensor
+    location_maps: torch.Tensor
+    landmarks: torch.Tensor
+    presence: torch.Tensor
+    handedness: torch.Tensor
+    world: torch.Tensor
+    frozen_features: torch.Tensor
+
+
+def landmark_graph() -> tuple[GraphSpec, dict[int, object]]:
+    """``SOURCE_MODEL``'s spec and weights, from the wheel."""
+    return read_tflite(read_model(SOURCE_MODEL))
+
+
+def kept_heads(trunk: TfliteModule, values: dict[int, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+    """MediaPipe's four outputs among ``trunk.run``'s ``values`` as ``LandmarkDetNetOutput`` holds them."""
+    landmarks, presence, handedness, world = (values[i] for i in trunk.spec.outputs)
+    batch = landmarks.shape[0]
+    return (
+        landmarks.reshape(batch, NUM_JOINTS, 3),
+        presence.reshape(batch),
+        handedness.reshape(batch),
+        world.reshape(batch, NUM_JOINTS, 3),
+    )
+
+
+class LandmarkDetNet(nn.Module):
+    """DetNet's heads on the MediaPipe trunk (module docstring); ``forward`` → ``LandmarkDetNetOutput``.
+
+    Built with MediaPipe's weights in the trunk and freshly initialised heads (``pretrained=False``: zeros in the
+    trunk, for loading a checkpoint's ``state_dict`` without reading the wheel's weights twice).
+    """
+
+    def __init__(self, config: DetNetConfig | None = None, pretrained: bool = True) -> None:
+        super().__init__()
+        self.config = config or DetNetConfig(variant="mediapipe")
+        spec, constants = landmark_graph()
+        self.trunk = TfliteModule(spec, constants if pretrained else None)
+        self._taps = {side: spec.tensor(name) for side, name in TAPS.items()}
+        self._frozen = spec.tensor(FROZEN_UNTIL)
+        for parameter in self.frozen_parameters():
+            parameter.requires_grad_(False)
+        channels = {side: spec.shapes[index][3] for side, index in self._taps.items()}
+        self.laterals = nn.ModuleDict(
+            {str(side): conv_bn(channels[side], FEATURE_CHANNELS, 1, activation=None) for side in TAPS}
+        )
+        self.upsample = nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False)
+        self.fuse = inverted_stage(FEATURE_CHANNELS, FEATURE_CHANNELS, blocks=2, expansion=2, stride=1)
+        width, joints = FEATURE_CHANNELS + 2, NUM_JOINTS
+        self.heatmap_head = head(width, HEAD_CHANNELS, joints)
+        self.delta_head = head(width + joints, HEAD_CHANNELS, joints * 3)
+        self.location_head = head(width + joints * 4, HEAD_CHANNELS, joints * 3)
+        self.register_buffer("coordinates", coordinate_channels(MAP_SIZE), persistent=False)
+        self._initialise_heads()
+
+    def _initialise_heads(self) -> None:
+        for module in (self.laterals, self.fuse, self.heatmap_head, self.delta_head, self.location_head):
+            for layer in module.modules():
+                if isinstance(layer, nn.Conv2d):
+                    nn.init.xavier_uniform_(layer.weight)
+        for prediction in (self.heatmap_head[-1], self.delta_head[-1], self.location_head[-1]):
+            nn.init.trunc_normal_(prediction.weight, std=0.01)
+            nn.init.zeros_(prediction.bias)
+        prior = torch.tensor(self.config.heatmap_prior)
+        nn.init.constant_(self.heatmap_head[-1].bias, float(torch.log(prior / (1 - prior))))
+
+    def frozen_parameters(self) -> list[nn.Parameter]:
+        """The trunk's parameters up to ``FROZEN_UNTIL`` (the ops before it in graph order, it included)."""
+        last = next(k for k, op in enumerate(self.trunk.spec.ops) if self._frozen in op.outputs)
+        frozen = [str(k) for k in range(last + 1)]
+        return [p for name, p in self.trunk.named_parameters() if name.split(".")[1] in frozen]
+
+    def parameter_groups(self, learning_rate: float) -> list[dict[str, object]]:
+        """AdamW groups: the trained trunk at ``TRUNK_LEARNING_RATE_SCALE`` × ``learning_rate``, the rest at it."""
+        trunk = [p for p in self.trunk.parameters() if p.requires_grad]
+        known = {id(p) for p in self.trunk.parameters()}
+        heads = [p for p in self.parameters() if id(p) not in known]
+        return [
+            {"params": trunk, "lr": learning_rate * TRUNK_LEARNING_RATE_SCALE},
+            {"params": heads, "lr": learning_rate},
+        ]
+
+    def forward(self, images: torch.Tensor) -> LandmarkDetNetOutput:
+        """``(N, 224, 224, 3)`` RGB uint8 or float in [0, 255] → ``LandmarkDetNetOutput``."""
+        size = FRAMING.size
+        if images.dim() != 4 or tuple(images.shape[1:]) != (size, size, 3):
+            raise ValueError(f"DetNet expects (N, {size}, {size}, 3) RGB crops, got {tuple(images.shape)}")
+        x = images.to(torch.float32) / 255.0
+        spec = self.trunk.spec
+        with torch.no_grad():
+            frozen = self.trunk.run({spec.inputs[0]: x}, [self._frozen], nhwc_inputs=True)[self._frozen]
+        wanted = [*self._taps.values(), *spec.outputs]
+        values = self.trunk.run({self._frozen: frozen}, [i for i in wanted if i != self._frozen])
+        values[self._frozen] = frozen
+        laterals = {side: self.laterals[str(side)](values[index]) for side, index in self._taps.items()}
+        pyramid = laterals[7]
+        for side in (14, 28):
+            pyramid = laterals[side] + self.upsample(pyramid)
+        features = self.fuse(pyramid)
+        batch = features.shape[0]
+        features = torch.cat((features, self.coordinates.to(features.dtype).expand(batch, -1, -1, -1)), dim=1)
+        heatmaps = torch.sigmoid(self.heatmap_head(features))
+        features = torch.cat((features, heatmaps), dim=1)
+        deltas = self.delta_head(features)
+        locations = self.location_head(torch.cat((features, deltas), dim=1))
+        shape = (batch, NUM_JOINTS, 3, MAP_SIZE, MAP_SIZE)
+        return LandmarkDetNetOutput(
+            heatmaps, deltas.reshape(shape), locations.reshape(shape), *kept_heads(self.trunk, values), frozen
+        )
