@@ -36,9 +36,17 @@ SOURCE_DIR = ROOT / "addon"
 ASSETS_DIR = ROOT / "assets"
 MANIFEST = "blender_manifest.toml"
 
-ASSET_PATTERNS = ("*.md", "hand_model.npz", "models/*.onnx", "models/*.md", "samples/*")
-"""What of ``assets/`` ships: the hand model, the models and their card, credits, and the sample clip to try."""
-REQUIRED_ASSETS = ("hand_model.npz", "models/detnet.onnx", "models/iknet.onnx")
+ASSET_PATTERNS = ("*.md", "NOTICE", "licences/*", "hand_model.npz", "models/*.onnx", "models/*.md", "samples/*")
+"""What of ``assets/`` ships: the hand model, the models and their card, credits, the NOTICE and licences of the
+models converted from MediaPipe, and the sample clip to try."""
+REQUIRED_ASSETS = (
+    "hand_model.npz",
+    "models/detnet.onnx",
+    "models/iknet.onnx",
+    "models/palm_detector.onnx",
+    "NOTICE",
+    "licences/mediapipe-LICENSE.txt",
+)
 
 PYTHON_VERSIONS = ("3.11", "3.13")
 """The Pythons of the supported Blenders: 4.4 to 5.0 embed CPython 3.11, 5.1 CPython 3.13 (each installs the

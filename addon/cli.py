@@ -128,6 +128,12 @@ def _add_capture_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--detnet", type=Path, help="a DetNet .onnx instead of the bundled one")
     parser.add_argument("--iknet", type=Path, help="an IKNet .onnx instead of the bundled one")
     parser.add_argument("--hand-model", type=Path, help="a hand model .npz or MANO .pkl instead of the bundled one")
+    parser.add_argument("--detector", type=Path, help="a palm detector .onnx instead of the bundled one")
+    parser.add_argument(
+        "--no-palm-detector",
+        action="store_true",
+        help="find the hand with DetNet alone (boxes near the last hand, then a grid), not the palm detector first",
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -202,6 +208,8 @@ def _capture_settings(
         detnet=args.detnet,
         iknet=args.iknet,
         hand_model=args.hand_model,
+        detector=args.detector,
+        palm_detection=not args.no_palm_detector,
     )
 
 

@@ -5,11 +5,13 @@ import numpy as np
 import pytest
 
 from addon.core.skeleton import NUM_JOINTS
-from addon.inference.crop_views import CROP_CENTRE, CROP_VIEWS, CropView, detect_views
+from addon.inference.crop_views import CROP_VIEWS, CropView, detect_views
 from addon.inference.detection import _run_detnet
 from addon.inference.runners import Detections
 from addon.inference.timing import StageTimes
 
+CROP_CENTRE = 63.5
+"""The centre of a 128 px crop, crop pixels."""
 TURNS = (CropView(0.0), CropView(10.0, 1.1), CropView(-20.0, 1.1), CropView(35.0, 0.9))
 
 
@@ -46,14 +48,14 @@ def find_spot(crops: np.ndarray) -> Detections:
 @pytest.mark.parametrize("view", TURNS)
 def test_view_matrix_is_opencvs_turn_and_zoom_about_the_crop_centre(view):
     expected = cv2.getRotationMatrix2D((CROP_CENTRE, CROP_CENTRE), view.angle_degrees, view.zoom)
-    np.testing.assert_allclose(view.matrix, expected, atol=1e-12)
+    np.testing.assert_allclose(view.matrix(128), expected, atol=1e-12)
 
 
 @pytest.mark.parametrize("view", TURNS)
 def test_a_spot_found_in_a_view_maps_back_to_where_it_is_in_the_crop(view):
     crops = np.stack([spot_crop(40.0, 75.0), spot_crop(90.5, 30.0)])
     seen = find_spot(view.warp(crops)).uv[:, 0]
-    np.testing.assert_allclose(view.uv_back(seen), [[40.0, 75.0], [90.5, 30.0]], atol=0.2)
+    np.testing.assert_allclose(view.uv_back(seen, 128), [[40.0, 75.0], [90.5, 30.0]], atol=0.2)
 
 
 @pytest.mark.parametrize("view", TURNS)
@@ -61,7 +63,7 @@ def test_xyz_turns_back_as_the_image_does(view):
     # A joint offset from the centre turns with the image: its view-space x, y are the view's pixel offset
     # unzoomed, and xyz_back must return the crop's offset (x right, y down, as u and v).
     offsets = np.array([[30.0, -12.0], [-5.0, 44.0]])
-    in_view = (view.matrix @ np.column_stack((offsets + CROP_CENTRE, np.ones(2))).T).T - CROP_CENTRE
+    in_view = (view.matrix(128) @ np.column_stack((offsets + CROP_CENTRE, np.ones(2))).T).T - CROP_CENTRE
     xyz_in_view = np.column_stack((in_view / view.zoom, [0.3, -0.7]))
     np.testing.assert_allclose(view.xyz_back(xyz_in_view), np.column_stack((offsets, [0.3, -0.7])), atol=1e-9)
 
@@ -100,8 +102,8 @@ def test_one_view_is_the_crop_alone():
 def test_a_left_hands_mirrored_crop_is_read_through_the_views_and_mirrored_back():
     crops = np.stack([spot_crop(30.0, 70.0)])
     detect = partial(detect_views, find_spot, views=CROP_VIEWS)
-    uv, xyz, _ = _run_detnet(detect, crops, True, StageTimes())
-    np.testing.assert_allclose(uv[0, 0], [30.0, 70.0], atol=0.3)
+    found = _run_detnet(detect, crops, True, StageTimes())
+    np.testing.assert_allclose(found.uv[0, 0], [30.0, 70.0], atol=0.3)
     np.testing.assert_allclose(
-        xyz[0, 0], [(30.0 - CROP_CENTRE) / SPOT_RADIUS, (70.0 - CROP_CENTRE) / SPOT_RADIUS, 1.0], atol=0.3
+        found.xyz[0, 0], [(30.0 - CROP_CENTRE) / SPOT_RADIUS, (70.0 - CROP_CENTRE) / SPOT_RADIUS, 1.0], atol=0.3
     )

@@ -4,17 +4,21 @@ import pytest
 
 from addon.core.assets import SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
 from addon.core.capture_result import CaptureResult
-from addon.core.model_contract import DETNET_CONTRACT, check_contract
+from addon.core.crop_framing import CropFraming
+from addon.core.model_contract import DETNET_CONTRACT, check_contract, detnet_contract
 from addon.inference.frame_source import FrameRange, open_frame_source
-from addon.inference.tracker import CropBox, joint_box
+from addon.inference.runners import DetNetRunner
+from addon.inference.tracker import framed_box
 from training.export import read_metadata
 from training.export_model import export_detnet, readout_parity, sample_hand_crops
+from training.models.landmark_detnet import FRAMING
 
 
 def test_untrained_detnet_exports_with_its_contract(tmp_path):
     out = tmp_path / "detnet.onnx"
     assert export_detnet(None, "lite", out) <= 1e-4
     check_contract(read_metadata(out), DETNET_CONTRACT, str(out))
+    assert CropFraming.from_metadata(read_metadata(out)) == CropFraming()
     session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     crops = np.random.default_rng(0).uniform(0, 255, size=(3, 128, 128, 3)).astype(np.float32)
     uv, xyz, confidence = session.run(None, {"images": crops})
@@ -44,8 +48,24 @@ def test_a_trained_detnets_parity_crops_hold_the_sample_clips_hand():
     frames = open_frame_source(asset_path(SAMPLE_CLIP), FrameRange(end=46)).frames()
     images = [frame.image for frame in frames if frame.index in (0, 45)]
     for crop, image, joints in zip(crops, images, truth.joints_uv[[0, 45]], strict=True):
-        box = CropBox.around(*joint_box(joints, 1.3, 0.0))
+        box = framed_box(joints, CropFraming(), 0.0)
         inside = box.from_frame(joints)
         assert np.all((inside > 10) & (inside < 118))
         assert np.array_equal(crop, box.extract(image).astype(np.float32))
         assert crop.std() > 20.0
+
+
+def test_a_mediapipe_detnet_exports_its_heads_and_framing_and_the_runner_reads_them(tmp_path):
+    out = tmp_path / "detnet.onnx"
+    assert export_detnet(None, "mediapipe", out) <= 1e-4
+    metadata = read_metadata(out)
+    check_contract(metadata, detnet_contract(FRAMING, heads=True), str(out))
+    runner = DetNetRunner(out)
+    assert runner.framing == FRAMING and runner.has_heads and runner.crop_size == 224
+    found = runner(sample_hand_crops(FRAMING).numpy().astype(np.uint8))
+    assert found.uv.shape == (2, 21, 2) and found.presence.shape == found.handedness.shape == (2,)
+    # The kept heads are MediaPipe's, untouched: the sample's rendered hand is there, and it is a right hand.
+    blank = runner(np.zeros((1, 224, 224, 3), np.uint8))
+    assert found.presence.mean() > 0.5 > 0.05 > blank.presence[0] and np.all(found.handedness > 0.5)
+    with pytest.raises(ValueError, match="224, 224, 3"):
+        runner(np.zeros((1, 128, 128, 3), np.uint8))

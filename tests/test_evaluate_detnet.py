@@ -37,10 +37,10 @@ def test_auc_of_known_error_distributions():
 
 def test_2d_pck_thresholds_are_fractions_of_the_128_pixel_crop():
     errors = np.array([[6.3, 6.5, 12.7, 25.5, 26.0]])
-    figures = summary_2d(errors, np.ones_like(errors, dtype=bool))
+    figures = summary_2d(errors, np.ones_like(errors, dtype=bool), 128.0)
     assert figures["pck"] == pytest.approx({"0.05": 0.2, "0.1": 0.6, "0.2": 0.8})
     assert figures["mean_error_px"] == pytest.approx(errors.mean())
-    assert summary_2d(errors, np.zeros_like(errors, dtype=bool)) is None
+    assert summary_2d(errors, np.zeros_like(errors, dtype=bool), 128.0) is None
 
 
 def test_3d_errors_are_root_relative_and_scaled_by_the_true_bone():

@@ -86,7 +86,7 @@ def write_rhd(root: Path, split: str, entries: dict[int, tuple[dict[str, np.ndar
 
 def test_crop_is_the_1_3x_joint_box_mapped_to_128_pixels():
     uv = project(hand_in_camera(0), intrinsics(FREIHAND_SIZE))
-    crop, crop_uv = crop_to_joints(paint(uv, FREIHAND_SIZE), uv)
+    crop, crop_uv, _ = crop_to_joints(paint(uv, FREIHAND_SIZE), uv)
     assert crop.shape == (128, 128, 3) and crop.dtype == np.uint8
     extent = crop_uv.max(axis=0) - crop_uv.min(axis=0)
     assert extent.max() == pytest.approx(128 / 1.3)
@@ -111,7 +111,7 @@ def test_freihand_samples_are_labelled_crops(tmp_path):
     }
     np.testing.assert_allclose(sample["xyz"], kinematics.normalize_joints(hands[1]), atol=1e-6)
     assert sample["bone_m"] == pytest.approx(kinematics.reference_length(hands[1]), rel=1e-6)
-    _, expected_uv = crop_to_joints(np.zeros((224, 224, 3), np.uint8), project(hands[1], intrinsics(224)))
+    _, expected_uv, _ = crop_to_joints(np.zeros((224, 224, 3), np.uint8), project(hands[1], intrinsics(224)))
     np.testing.assert_allclose(sample["uv"], expected_uv, atol=1e-4)
     assert sample["visible"].all() and not sample["occluded"].any() and sample["has_3d"]
     u, v = np.round(sample["uv"][0]).astype(int)

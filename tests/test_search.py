@@ -51,41 +51,52 @@ def best_box(boxes: list[CropBox], confidence: np.ndarray) -> CropBox:
 def test_a_first_search_tries_the_grid_and_frames_the_disc_by_its_joints():
     tracker, detector, times = HandTracker(IMAGE_SIZE), DiscDetector(), StageTimes()
     (grid,) = tracker.search_stages()
-    boxes, uv, _, confidence = _search(tracker, disc_image(), False, detector, times)
+    boxes, found = _search(tracker, disc_image(), False, detector, None, times)
     assert boxes[: len(grid)] == grid and detector.crops == times.detnet_crops == len(boxes) <= len(grid) + 3
-    best = best_box(boxes, confidence)
-    assert best not in grid and confidence.mean(axis=1).max() == 1.0  # a re-crop around the joints won
-    assert np.allclose(best.centre, DISC_CENTRE, atol=1.5) and abs(best.size - 1.3 * 2 * DISC_RADIUS) < 2
-    assert uv.shape == (len(boxes), 21, 2) and times.searches == 1
+    best = best_box(boxes, found.confidence)
+    assert best not in grid and found.confidence.mean(axis=1).max() == 1.0  # a re-crop around the joints won
+    assert np.allclose(best.centre, DISC_CENTRE, atol=1.5) and abs(best.side - 1.3 * 2 * DISC_RADIUS) < 2
+    assert found.uv.shape == (len(boxes), 21, 2) and times.searches == 1
 
 
 def test_a_search_near_the_last_good_box_stops_before_the_grid():
     last_good = CropBox.around(*DISC_CENTRE, 70)
     tracker, detector = HandTracker(IMAGE_SIZE, start=last_good), DiscDetector()
     local, grid = tracker.search_stages()
-    boxes, _, _, confidence = _search(tracker, disc_image(), False, detector, StageTimes())
+    boxes, found = _search(tracker, disc_image(), False, detector, None, StageTimes())
     assert boxes[: len(local)] == local and not set(grid) & set(boxes)
     assert detector.crops == len(boxes) <= len(local) + 2
-    assert tracker.is_confident(confidence[int(np.argmax(confidence.mean(axis=1)))])
+    assert tracker.is_confident(found.confidence[int(np.argmax(found.confidence.mean(axis=1)))])
 
 
 def test_a_search_whose_last_good_box_lost_the_disc_goes_on_to_the_grid():
     tracker, detector = HandTracker(IMAGE_SIZE, start=CropBox.around(60, 180, 60)), DiscDetector()
     local, grid = tracker.search_stages()
-    boxes, _, _, confidence = _search(tracker, disc_image(), False, detector, StageTimes())
+    boxes, found = _search(tracker, disc_image(), False, detector, None, StageTimes())
     assert boxes[: len(local)] == local and set(grid) <= set(boxes)
-    assert np.allclose(best_box(boxes, confidence).centre, DISC_CENTRE, atol=1.5)
+    assert np.allclose(best_box(boxes, found.confidence).centre, DISC_CENTRE, atol=1.5)
 
 
 def test_a_mirrored_search_chooses_the_same_boxes():
     image = disc_image()
-    plain = _search(HandTracker(IMAGE_SIZE), image, False, DiscDetector(), StageTimes())
-    mirrored = _search(HandTracker(IMAGE_SIZE), image, True, DiscDetector(), StageTimes())
-    assert plain[0] == mirrored[0] and np.array_equal(plain[3], mirrored[3])
+    plain = _search(HandTracker(IMAGE_SIZE), image, False, DiscDetector(), None, StageTimes())
+    mirrored = _search(HandTracker(IMAGE_SIZE), image, True, DiscDetector(), None, StageTimes())
+    assert plain[0] == mirrored[0] and np.array_equal(plain[1].confidence, mirrored[1].confidence)
 
 
 def test_no_refinements_tries_only_the_stage_boxes():
     tracker = HandTracker(IMAGE_SIZE, TrackerSettings(search_refinements=0))
     (grid,) = tracker.search_stages()
-    boxes, _, _, _ = _search(tracker, disc_image(), False, DiscDetector(), StageTimes())
+    boxes, _ = _search(tracker, disc_image(), False, DiscDetector(), None, StageTimes())
     assert boxes == grid
+
+
+def test_the_palm_detectors_hands_are_tried_first_and_end_the_search_when_confident():
+    proposal = CropBox.around(*DISC_CENTRE, 1.3 * 2 * DISC_RADIUS)
+    tracker, detector, times = HandTracker(IMAGE_SIZE), DiscDetector(), StageTimes()
+    boxes, found = _search(tracker, disc_image(), False, detector, lambda image: [proposal], times)
+    assert boxes[0] == proposal and len(boxes) <= 2  # the proposal, perhaps its joint re-crop: no grid
+    assert tracker.is_confident(found.confidence[0])
+    missed = CropBox.around(60, 180, 50)
+    boxes, _ = _search(HandTracker(IMAGE_SIZE), disc_image(), False, DiscDetector(), lambda image: [missed], times)
+    assert boxes[0] == missed and set(HandTracker(IMAGE_SIZE).search_stages()[0]) <= set(boxes)

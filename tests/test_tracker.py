@@ -1,9 +1,17 @@
 import numpy as np
 import pytest
 
+from addon.core.crop_framing import CropFraming, turn_matrix, wrap_angle
 from addon.core.hand_model import default_hand_model
-from addon.core.skeleton import NUM_JOINTS
-from addon.inference.tracker import CROP_SIZE, CropBox, HandTracker, TrackerSettings, joint_box, search_boxes
+from addon.core.skeleton import NUM_JOINTS, REFERENCE_BONE
+from addon.inference.tracker import CROP_SIZE, CropBox, HandTracker, TrackerSettings, framed_box, search_boxes
+
+UPRIGHT = CropFraming(size=224, box_scale=1.6, upright=True)
+
+
+def box_at(left, top, side, crop_size=CROP_SIZE):
+    """The unturned box whose first covered column and row are ``left`` and ``top``."""
+    return CropBox.around(left + (side - 1) / 2, top + (side - 1) / 2, side, 0.0, crop_size)
 
 
 def coordinate_image(width, height):
@@ -24,36 +32,48 @@ def hand_track(frames, image_size):
 
 
 def test_crop_mapping_round_trips_and_matches_the_pixels():
-    box = CropBox(left=-7, top=13, size=256)
+    box = box_at(-7, 13, 256)
     uv = np.random.default_rng(0).uniform(-2, 130, (50, 2))
     assert np.allclose(box.from_frame(box.to_frame(uv)), uv)
     # Crop pixel u averages original pixels left + 2u and left + 2u + 1: its centre is their midpoint.
     assert np.allclose(box.to_frame([[0, 0], [127, 127]]), [[-7 + 0.5, 13 + 0.5], [-7 + 254.5, 13 + 254.5]])
 
     image = coordinate_image(320, 300)
-    same_size = CropBox(left=40, top=50, size=CROP_SIZE).extract(image)
+    same_size = box_at(40, 50, CROP_SIZE).extract(image)
     assert np.array_equal(same_size, image[50:178, 40:168])
-    halved = CropBox(left=40, top=50, size=256).extract(image)
+    halved = box_at(40, 50, 256).extract(image)
     expected = image[50:306, 40:296].astype(float)
     expected = expected[: 2 * 125].reshape(125, 2, 128, 2, 3).mean(axis=(1, 3))  # rows 300+ are padding
-    assert np.abs(halved[:125].astype(float) - expected).max() <= 1.0
+    assert np.abs(halved[:124].astype(float) - expected[:124]).max() <= 1.0
+
+
+def test_a_turned_box_reads_the_frame_turned():
+    image = coordinate_image(400, 400)
+    box = CropBox.around(199.5, 179.5, 128.0, np.pi / 2, 128)  # a quarter turn: crop pixels on frame pixels
+    crop = box.extract(image).astype(int)
+    for u, v in ((0, 0), (100, 30), (64, 127)):
+        x, y = np.round(box.to_frame([[u, v]])[0]).astype(int)
+        assert crop[v, u, 0] == x % 256 and crop[v, u, 1] == y % 256
+    turned_up = box.to_frame([[64, 0]])[0] - box.to_frame([[64, 127]])[0]  # up the crop is …
+    np.testing.assert_allclose(turned_up / np.linalg.norm(turned_up), turn_matrix(np.pi / 2).T @ [0, -1], atol=1e-9)
 
 
 def test_boxes_leaving_the_image_are_padded_black():
     image = coordinate_image(100, 80)
-    crop = CropBox(left=-28, top=-48, size=CROP_SIZE).extract(image)
+    crop = box_at(-28, -48, CROP_SIZE).extract(image)
     assert crop.shape == (CROP_SIZE, CROP_SIZE, 3)
     assert not crop[:48].any() and not crop[:, :28].any()  # above and left of the image
     assert np.array_equal(crop[48:, 28:], image[:80, :100])
     assert not crop[48 + 80 :].any() and not crop[:, 28 + 100 :].any()  # below and right
-    assert not CropBox(left=500, top=500, size=64).extract(image).any()
+    assert not box_at(500, 500, 64).extract(image).any()
+    assert not box_at(500, 500, 640).extract(image).any()  # averaged down first, still nothing there
 
 
 def test_full_frame_box_is_the_centred_square():
     box = CropBox.full_frame((160, 120))
-    assert (box.left, box.top, box.size) == (0, -20, 160)
+    assert box == box_at(0, -20, 160)
     assert box.centre == pytest.approx((79.5, 59.5))
-    assert CropBox.around(79.5, 59.5, 160) == box
+    assert CropBox.full_frame((160, 120), 224).crop_size == 224
 
 
 def test_search_candidates_hold_anything_half_their_side_across_and_are_symmetric():
@@ -61,23 +81,26 @@ def test_search_candidates_hold_anything_half_their_side_across_and_are_symmetri
     boxes = search_boxes(size, (1.0, 0.55))
     assert boxes[0] == CropBox.full_frame(size)
     small = boxes[1:]
-    assert len(small) == 6 * 3 and {b.size for b in small} == {198}
-    # Every 99 px square of the frame lies wholly inside some box.
+    assert len(small) == 6 * 3 and {b.side for b in small} == {198}
+    # Every 99 px square of the frame lies wholly inside some box (box edges half a pixel outside its pixels).
+    edges = [(b.centre_x - 99, b.centre_y - 99) for b in small]
     for left in range(0, 640 - 99 + 1, 7):
         for top in range(0, 360 - 99 + 1, 7):
-            assert any(
-                b.left <= left and b.top <= top and left + 99 <= b.left + 198 and top + 99 <= b.top + 198 for b in small
-            ), (left, top)
-    lefts = sorted({b.left for b in small})
-    assert all(abs(a + b + 198 - 640) <= 1 for a, b in zip(lefts, reversed(lefts), strict=True))  # mirror symmetric
+            inside = [
+                x <= left - 0.5 and y <= top - 0.5 and left + 98.5 <= x + 198 and top + 98.5 <= y + 198
+                for x, y in edges
+            ]
+            assert any(inside), (left, top)
+    centres = sorted({b.centre_x for b in small})
+    assert all(abs(a + b - 639) <= 1e-9 for a, b in zip(centres, reversed(centres), strict=True))  # mirror symmetric
 
 
 def test_joint_crop_is_the_unsmoothed_tracker_box():
     tracker = HandTracker((640, 480))
     uv = np.array([[100.0, 200.0], [180.0, 260.0]] + [[140.0, 230.0]] * (NUM_JOINTS - 2))
     box = tracker.joint_crop(uv)
-    assert box.size == 104 and box.centre == pytest.approx((140.0, 230.0), abs=0.5)  # 1.3 × 80 px
-    assert tracker.joint_crop(np.full((NUM_JOINTS, 2), 50.0)).size == TrackerSettings().min_size
+    assert box.side == pytest.approx(104) and box.centre == pytest.approx((140.0, 230.0))  # 1.3 × 80 px
+    assert tracker.joint_crop(np.full((NUM_JOINTS, 2), 50.0)).side == TrackerSettings().min_size
     tracker.update(CropBox.full_frame((640, 480)), uv, np.ones(NUM_JOINTS), searched=True)
     assert tracker.box == box  # a confident search moves the box to exactly this crop
 
@@ -91,12 +114,13 @@ def test_tracker_follows_a_moving_growing_target():
     confident = np.full(21, 0.9)
     for frame, uv in enumerate(track):
         used = tracker.box
-        assert isinstance(used.size, int) and used.size >= settings.min_size  # square by construction
+        assert used.side >= settings.min_size and used.angle == 0.0
         if frame > 10:
             # The hand stays inside the box it is cropped with, and the box hugs it (about 1.3× its extent).
-            assert np.all(uv >= [used.left, used.top]) and np.all(uv < [used.left + used.size, used.top + used.size])
-            _, _, side = joint_box(uv, settings.box_scale, settings.min_size)
-            assert 0.85 * side < used.size < 1.15 * side
+            crop = used.from_frame(uv)
+            assert np.all(crop >= -0.5) and np.all(crop < CROP_SIZE - 0.5)
+            side = framed_box(uv, tracker.framing, settings.min_size).side
+            assert 0.85 * side < used.side < 1.15 * side
             # It trails the target (8 px per frame here) by the frame of delay plus the smoothing's lag.
             target = 0.5 * (uv.min(axis=0) + uv.max(axis=0))
             assert np.linalg.norm(np.array(used.centre) - target) < 0.15 * side
@@ -132,7 +156,7 @@ def test_lost_hand_triggers_searches_that_back_off():
         if searched:
             searches.append(frame)
             local, grid = tracker.search_stages()
-            assert local == [CropBox.around(*good.centre, good.size * k) for k in settings.local_scales]
+            assert local == [CropBox.around(*good.centre, good.side * k) for k in settings.local_scales]
             assert grid[0] == CropBox.full_frame(image_size)
             tracker.update(grid[0], uv, low, searched=True)
         else:
@@ -143,7 +167,7 @@ def test_lost_hand_triggers_searches_that_back_off():
     # A confident search resumes tracking around the joints it found.
     tracker.update(tracker.search_stages()[1][1], uv, high, searched=True)
     tracker.update(tracker.box, uv, high)
-    assert not tracker.needs_search and tracker.box.size < 0.5 * CropBox.full_frame(image_size).size
+    assert not tracker.needs_search and tracker.box.side < 0.5 * CropBox.full_frame(image_size).side
 
 
 def test_a_search_tries_the_last_good_box_first_and_then_the_rest_of_the_grid():
@@ -156,7 +180,7 @@ def test_a_search_tries_the_last_good_box_first_and_then_the_rest_of_the_grid():
     tracker.update(first[3], uv, np.full(21, 0.9), searched=True)
     good = tracker.box
     local, grid = tracker.search_stages()
-    assert local[0] == good and local[1] == CropBox.around(*good.centre, good.size * settings.local_scales[1])
+    assert local[0] == good and local[1] == CropBox.around(*good.centre, good.side * settings.local_scales[1])
     assert set(grid) == set(first) - set(local) and len(grid) == len(set(grid))
     # The user's box counts as seen; a stage keeps no box an earlier one has, and no stage is empty.
     whole = CropBox.full_frame(image_size)
@@ -168,3 +192,27 @@ def test_a_search_tries_the_last_good_box_first_and_then_the_rest_of_the_grid():
         TrackerSettings(search_scales=())
     assert tracker.is_confident(np.full(21, settings.min_confidence + 1e-3))
     assert not tracker.is_confident(np.full(21, settings.min_confidence - 1e-3))
+
+
+def test_an_upright_framing_turns_the_box_with_the_hand_and_smooths_the_turn():
+    image_size = (640, 480)
+    rest = hand_track(1, image_size)[0]
+    wrist, middle_mcp = REFERENCE_BONE
+    tracker = HandTracker(image_size, TrackerSettings(smoothing=1.0), CropBox.around(320, 240, 200), UPRIGHT)
+    assert tracker.box.crop_size == 224  # the user's box, read at the model's size
+    centre = rest.mean(axis=0)
+    for degrees in (0.0, 50.0, 120.0):
+        uv = (rest - centre) @ turn_matrix(np.radians(degrees)).T + centre
+        tracker.update(tracker.box, uv, np.ones(NUM_JOINTS))
+        crop = tracker.box.from_frame(uv)
+        up = crop[middle_mcp] - crop[wrist]
+        assert up[1] < 0 and abs(up[0]) < 1e-6 * abs(up[1])  # wrist → middle MCP points up the crop
+        low, high = crop.min(axis=0), crop.max(axis=0)
+        assert np.max(high - low) == pytest.approx(224 / 1.6)
+    smoothed = HandTracker(image_size, TrackerSettings(smoothing=0.5), tracker.box, UPRIGHT)
+    before = smoothed.box.angle
+    turned = (rest - centre) @ turn_matrix(np.radians(-100.0)).T + centre
+    smoothed.update(smoothed.box, turned, np.ones(NUM_JOINTS))
+    target = framed_box(turned, UPRIGHT, 32.0).angle
+    assert smoothed.box.angle == pytest.approx(wrap_angle(before + 0.5 * wrap_angle(target - before)))
+    assert abs(wrap_angle(target - before)) > np.radians(90)  # a large turn, smoothed the short way round

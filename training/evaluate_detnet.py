@@ -11,13 +11,15 @@ Instead of ``--data-dir`` (rendered shards, composited over the held-out ``TEST_
 what a capture with ``N`` views reads instead (``addon.inference.crop_views``: the median over the crop and its
 turned, zoomed copies; the confidence stays the crop's own); the default, 1, is the model alone.
 
-Each sample is the evaluation crop: the square 1.3 × the box of its ground-truth 2D joints, 128 × 128. With
+Each sample is the evaluation crop: the crop the model's framing (``crop.*`` metadata) puts around its ground-truth
+2D joints (for the 128 px variants the square 1.3 × their box, for the MediaPipe-trunk one 1.6 × it, upright). With
 ``--samples N`` a seeded choice of ``N`` samples is evaluated (all of them by default); sample ``i`` draws its
 randomness (the rendered set's background) from ``np.random.default_rng((seed, i))``, so a run is
 deterministic given ``--seed``. Metrics:
 
-- 2D, over the joints inside the crop (``visible``): PCK at 0.05, 0.1 and 0.2 of the box side (the crop's
-  128 px: 6.4, 12.8 and 25.6 crop px) and the mean error in crop px;
+- 2D, over the joints inside the crop (``visible``): PCK at 0.05, 0.1 and 0.2 of the box side (1.3 × the joint
+  box, whatever the crop's margin: for the 128 px crops 6.4, 12.8 and 25.6 crop px) and the mean error in crop px
+  (and in box sides, comparable across crop sizes);
 - 3D, over all 21 joints of the samples with 3D labels: predicted and true xyz in DetNet's normalised frame, made
   relative to the root, the middle MCP (DESIGN.md's root and the origin of DetNet's frame; the prediction is
   re-centred on its own middle MCP, whose error is then zero and, as in the standard protocol, counted), and
@@ -53,6 +55,7 @@ from typing import Any, Protocol
 import numpy as np
 from matplotlib.figure import Figure
 
+from addon.core.crop_framing import CropFraming
 from addon.core.errors import HandMocapError
 from addon.core.skeleton import JOINT_NAMES, ROOT_JOINT
 from addon.inference.crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, detect_views
@@ -60,13 +63,12 @@ from addon.inference.runners import Detections, DetNetRunner
 
 from .backgrounds import TEST_BACKGROUNDS, BackgroundPool
 from .hand_datasets import FreiHandDataset, RhdDataset
-from .models.detnet import CROP_SIZE
 from .render_dataset import BOX_MARGIN, RenderedHandDataset, render_split
 
 log = logging.getLogger(__name__)
 
 PCK_2D_FRACTIONS = (0.05, 0.1, 0.2)
-"""2D PCK thresholds as fractions of the box side (= the crop side, 128 px)."""
+"""2D PCK thresholds as fractions of the box side (1.3 × the joint box: the crop side of the 128 px variants)."""
 PCK_3D_THRESHOLDS_MM = np.linspace(0.0, 50.0, 51)
 """Thresholds of the reported 3D PCK curve, mm."""
 AUC_THRESHOLDS_MM = np.linspace(20.0, 50.0, 31)
@@ -119,15 +121,22 @@ def errors_3d_mm(xyz_predicted: np.ndarray, xyz_true: np.ndarray, bone_m: np.nda
     return np.linalg.norm(predicted - true, axis=-1) * (1000.0 * np.asarray(bone_m, np.float64))[:, None]
 
 
-def summary_2d(errors_px: np.ndarray, mask: np.ndarray) -> dict[str, Any] | None:
-    """2D figures of the ``(N, 21)`` errors where ``mask``; None when it selects nothing."""
+def box_side_px(framing: CropFraming) -> float:
+    """The PCK box's side (``BOX_MARGIN`` × the joint box) in crop pixels of ``framing``'s crops."""
+    return framing.size * BOX_MARGIN / framing.box_scale
+
+
+def summary_2d(errors_px: np.ndarray, mask: np.ndarray, box_px: float) -> dict[str, Any] | None:
+    """2D figures of the ``(N, 21)`` errors (crop px) where ``mask``, PCK of a box ``box_px`` crop pixels across;
+    None when it selects nothing."""
     selected = errors_px[mask]
     if selected.size == 0:
         return None
-    thresholds = np.array(PCK_2D_FRACTIONS) * CROP_SIZE
+    thresholds = np.array(PCK_2D_FRACTIONS) * box_px
     return {
         "joints": int(selected.size),
         "mean_error_px": float(selected.mean()),
+        "mean_error_box": float(selected.mean() / box_px),
         "pck": {
             f"{fraction:g}": float(value)
             for fraction, value in zip(PCK_2D_FRACTIONS, pck(selected, thresholds), strict=True)
@@ -155,12 +164,13 @@ def per_joint(errors: np.ndarray, mask: np.ndarray) -> dict[str, float | None]:
     return {name: float(s / n) if n else None for name, s, n in zip(JOINT_NAMES, sums, counts, strict=True)}
 
 
-def compute_metrics(labels: dict[str, np.ndarray]) -> dict[str, Any]:
+def compute_metrics(labels: dict[str, np.ndarray], box_px: float = 128.0) -> dict[str, Any]:
     """All figures (see the module docstring) of stacked labels and predictions.
 
     Args:
         labels: the sample keys of ``LABEL_KEYS`` stacked over ``N`` samples, plus ``uv_predicted`` (N, 21, 2) crop
             pixels and ``xyz_predicted`` (N, 21, 3) DetNet frame.
+        box_px: the PCK box's side in crop pixels (``box_side_px``).
     """
     error_px = errors_2d(labels["uv_predicted"], labels["uv"])
     error_mm = errors_3d_mm(labels["xyz_predicted"], labels["xyz"], labels["bone_m"])
@@ -171,7 +181,7 @@ def compute_metrics(labels: dict[str, np.ndarray]) -> dict[str, Any]:
     if occluded.any():
         groups |= {"unoccluded": ~occluded, "occluded": occluded}
     return {
-        "2d": {name: summary_2d(error_px, in_crop & group) for name, group in groups.items()},
+        "2d": {name: summary_2d(error_px, in_crop & group, box_px) for name, group in groups.items()},
         "3d": {name: summary_3d(error_mm, with_3d & group) for name, group in groups.items()},
         "per_joint_2d_px": per_joint(error_px, in_crop),
         "per_joint_3d_mm": per_joint(error_mm, with_3d),
@@ -310,8 +320,9 @@ def markdown_report(report: dict[str, Any]) -> str:
     summary = (
         f"DetNet `{Path(settings['onnx']).name}` (sha256 `{settings['onnx_sha256'][:12]}…`) on {source['dataset']} "
         f"({', '.join(source['paths'])}): {settings['samples']} of {settings['dataset_size']} samples, seed "
-        f"{settings['seed']}, {len(settings['crop_views'])} crop views. 2D on 128 px crops of "
-        f"{settings['box_margin']:g}× the joint box; 3D root-relative "
+        f"{settings['seed']}, {len(settings['crop_views'])} crop views. 2D on {settings['crop_px']} px crops of "
+        f"{settings['crop_margin']:g}× the joint box{', upright' if settings['upright'] else ''}, PCK of "
+        f"{settings['box_margin']:g}× it; 3D root-relative "
         "(middle MCP), in mm by the true wrist → middle-MCP length."
     )
     tables = (headline_table(report["metrics"]), per_joint_table(report["metrics"]))
@@ -365,12 +376,15 @@ def _research_set(name: str, root: Path, split: str) -> dict[str, Any]:
     return {"dataset": name, "paths": [str(root)], "split": split}
 
 
-def open_dataset(args: argparse.Namespace) -> tuple[HandSamples, dict[str, Any]]:
-    """The dataset the arguments name, and its description for the settings."""
+def open_dataset(args: argparse.Namespace, framing: CropFraming | None = None) -> tuple[HandSamples, dict[str, Any]]:
+    """The dataset the arguments name, cropped as ``framing`` says (the 128 px kind by default), and its
+    description for the settings."""
+    framing = framing or CropFraming()
     if args.freihand is not None:
-        return FreiHandDataset(args.freihand, args.split), _research_set("freihand", args.freihand, args.split)
+        dataset = FreiHandDataset(args.freihand, args.split, framing)
+        return dataset, _research_set("freihand", args.freihand, args.split)
     if args.rhd is not None:
-        return RhdDataset(args.rhd, args.split), _research_set("rhd", args.rhd, args.split)
+        return RhdDataset(args.rhd, args.split, framing), _research_set("rhd", args.rhd, args.split)
     backgrounds = BackgroundPool.from_folder(args.backgrounds, TEST_BACKGROUNDS)
     backgrounds.procedural_fraction = 0.0  # held-out photos only: training also draws procedural fills
     description = {
@@ -382,28 +396,27 @@ def open_dataset(args: argparse.Namespace) -> tuple[HandSamples, dict[str, Any]]
     for folder in args.data_dir:
         if render_split(folder) == "train":
             log.warning("%s: renders of the training split; these figures are not held out", folder)
-    return RenderedHandDataset(args.data_dir, backgrounds, augment=None), description
+    return RenderedHandDataset(args.data_dir, backgrounds, augment=None, framing=framing), description
 
 
 def evaluate(
-    onnx: Path,
+    runner: DetNetRunner,
     dataset: HandSamples,
     description: dict[str, Any],
     samples: int | None,
     seed: int,
-    provider: str = "cpu",
     crop_views: int = 1,
 ) -> dict[str, Any]:
-    """``{"settings": …, "metrics": …}`` of the model at ``onnx`` on ``dataset`` (see the module docstring), read
-    through the first ``crop_views`` of ``CROP_VIEWS``."""
-    runner = DetNetRunner(onnx, provider=provider)
+    """``{"settings": …, "metrics": …}`` of the model ``runner`` runs on ``dataset`` (cropped as the model's framing
+    says; see the module docstring), read through the first ``crop_views`` of ``CROP_VIEWS``."""
+    onnx, framing = runner.path, runner.framing
     views = CROP_VIEWS[:crop_views]
     detect = partial(detect_views, runner, views=views)
 
     indices = sample_indices(len(dataset), samples, seed)
     log.info("evaluating %s on %d of %d samples, %d crop views", onnx, len(indices), len(dataset), crop_views)
     labels = predict(detect, dataset, indices, seed)
-    metrics = compute_metrics(labels)
+    metrics = compute_metrics(labels, box_side_px(framing))
     if isinstance(dataset, RenderedHandDataset):
         without_hand = background_confidence(detect, dataset, len(indices), seed)
         metrics["confidence"] = confidence_metrics(labels["confidence_predicted"], without_hand)
@@ -417,7 +430,9 @@ def evaluate(
         "dataset_size": len(dataset),
         "seed": seed,
         "crop_views": [[view.angle_degrees, view.zoom] for view in views],
-        "crop_px": CROP_SIZE,
+        "crop_px": framing.size,
+        "crop_margin": framing.box_scale,
+        "upright": framing.upright,
         "box_margin": BOX_MARGIN,
         "pck_2d_fractions": list(PCK_2D_FRACTIONS),
         "pck_3d_thresholds_mm": PCK_3D_THRESHOLDS_MM.tolist(),
@@ -459,8 +474,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     try:
         # The rendered set and the backgrounds report missing or unreadable files as OSError / ValueError.
-        dataset, description = open_dataset(args)
-        report = evaluate(args.onnx, dataset, description, args.samples, args.seed, args.provider, args.crop_views)
+        runner = DetNetRunner(args.onnx, provider=args.provider)
+        dataset, description = open_dataset(args, runner.framing)
+        report = evaluate(runner, dataset, description, args.samples, args.seed, args.crop_views)
     except (HandMocapError, OSError, ValueError) as error:
         raise SystemExit(f"error: {error}") from None
     if args.out is not None:

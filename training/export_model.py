@@ -21,14 +21,18 @@ import torch
 
 from addon.core.assets import SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
 from addon.core.capture_result import CaptureResult
-from addon.core.model_contract import DETNET_CONTRACT, IKNET_CONTRACT
+from addon.core.crop_framing import CropFraming
+from addon.core.model_contract import IKNET_CONTRACT, detnet_contract
 from addon.inference.frame_source import FrameRange, open_frame_source
-from addon.inference.tracker import CROP_SIZE, CropBox, TrackerSettings, joint_box
+from addon.inference.runners import DETNET_HEAD_OUTPUTS, DETNET_OUTPUTS
+from addon.inference.tracker import TrackerSettings, framed_box
 
 from .export import export_onnx, provenance
 from .loop import check_task, load_checkpoint
-from .models.detnet import DetNet, DetNetConfig, DetNetInference
+from .models.detnet import DetNetConfig, DetNetInference
 from .models.iknet import INPUT_ROWS, IKNet, IKNetConfig
+from .models.landmark_detnet import LandmarkDetNet, LandmarkDetNetInference
+from .models.variants import build_detnet, variant_framing
 
 log = logging.getLogger(__name__)
 
@@ -87,47 +91,47 @@ def export_detnet(checkpoint_path: Path | None, variant: str, out: Path) -> floa
     """Export a trained DetNet checkpoint, or an untrained ``variant`` when ``checkpoint_path`` is None.
 
     Parity is checked on the sample clip's hand crops for a trained net, on random noise for an untrained one.
+    A ``mediapipe`` DetNet also outputs its presence and handedness (``DETNET_HEAD_OUTPUTS``); the file states the
+    variant's crop framing (``crop.*``).
     """
     if checkpoint_path is None:
         torch.manual_seed(0)
-        detnet = DetNet(DetNetConfig(variant=variant))
+        config = DetNetConfig(variant=variant)
+        detnet = build_detnet(config)
         details = provenance({"source": "untrained: random initialisation, seed 0"}, {"variant": variant}, {})
-        example = torch.rand(2, CROP_SIZE, CROP_SIZE, 3, generator=torch.Generator().manual_seed(0)) * 255.0
+        framing = variant_framing(variant)
+        example = torch.rand(2, framing.size, framing.size, 3, generator=torch.Generator().manual_seed(0)) * 255.0
     else:
         checkpoint = _task_checkpoint(checkpoint_path, "detnet")
-        detnet = DetNet(DetNetConfig(**checkpoint["model_config"]))
+        config = DetNetConfig(**checkpoint["model_config"])
+        detnet = build_detnet(config)
         detnet.load_state_dict(checkpoint["model"])
         details = provenance(checkpoint["data"], _training_config(checkpoint), checkpoint["metrics"])
-        example = sample_hand_crops()
-    return export_onnx(
-        DetNetInference(detnet),
-        example,
-        out,
-        "images",
-        ["uv", "xyz", "confidence"],
-        {**DETNET_CONTRACT, **details},
-        parity=readout_parity,
-    )
+        framing = variant_framing(config.variant)
+        example = sample_hand_crops(framing)
+    heads = isinstance(detnet, LandmarkDetNet)
+    graph = LandmarkDetNetInference(detnet) if heads else DetNetInference(detnet)
+    outputs = [*DETNET_OUTPUTS, *DETNET_HEAD_OUTPUTS] if heads else list(DETNET_OUTPUTS)
+    metadata = {**detnet_contract(framing, heads), **framing.metadata(), **details}
+    return export_onnx(graph, example, out, "images", outputs, metadata, parity=readout_parity)
 
 
 PARITY_FRAMES = FrameRange(step=45)
 """The frames of the bundled sample clip (0 and 45) whose hand crops a trained DetNet's export is checked on."""
 
 
-def sample_hand_crops() -> torch.Tensor:
-    """``(2, 128, 128, 3)`` float32 RGB 0–255: the bundled sample clip's frames 0 and 45, each cropped to the
-    tracker's box (``box_scale`` × the box of its ground-truth 2D joints).
+def sample_hand_crops(framing: CropFraming | None = None) -> torch.Tensor:
+    """``(2, S, S, 3)`` float32 RGB 0–255: the bundled sample clip's frames 0 and 45, each cropped as the tracker
+    frames its ground-truth 2D joints for a DetNet reading ``framing``'s crops (the 128 px kind by default).
 
     A trained DetNet is sure that random noise holds no hand: run 11's maps there peak at ~3e-4, so flat that
     float rounding alone moved the read-out's uv by up to 0.15 px between torch and onnxruntime. On these crops
     its peaks are ~0.3 and the two read-outs agree to 1e-6 (``readout_parity``), so an export fault cannot hide.
     """
     truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
-    settings = TrackerSettings()
+    framing, min_size = framing or CropFraming(), TrackerSettings().min_size
     crops = [
-        CropBox.around(*joint_box(truth.joints_uv[frame.index], settings.box_scale, settings.min_size)).extract(
-            frame.image
-        )
+        framed_box(truth.joints_uv[frame.index], framing, min_size).extract(frame.image)
         for frame in open_frame_source(asset_path(SAMPLE_CLIP), PARITY_FRAMES).frames()
     ]
     return torch.from_numpy(np.stack(crops).astype(np.float32))
@@ -155,11 +159,12 @@ def readout_parity(expected: Sequence[np.ndarray], actual: Sequence[np.ndarray])
     the worst difference per joint: a tenth of the joints may tie, an export fault that moves most of them
     cannot hide.
     """
-    (uv, xyz, confidence), (uv_ort, xyz_ort, confidence_ort) = expected, actual
+    (uv, xyz, confidence, *heads), (uv_ort, xyz_ort, confidence_ort, *heads_ort) = expected, actual
     per_joint = np.maximum(
         np.abs(uv - uv_ort).max(axis=-1) / UV_PARITY_SCALE, np.abs(xyz - xyz_ort).max(axis=-1) / XYZ_PARITY_SCALE
     )
-    return max(float(np.max(np.abs(confidence - confidence_ort))), float(np.quantile(per_joint, 0.9)))
+    probabilities = [float(np.max(np.abs(a - b))) for a, b in zip(heads, heads_ort, strict=True)]
+    return max(float(np.max(np.abs(confidence - confidence_ort))), float(np.quantile(per_joint, 0.9)), *probabilities)
 
 
 def _training_config(checkpoint: dict) -> dict:
@@ -171,7 +176,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("model", choices=("iknet", "detnet"))
     parser.add_argument("--checkpoint", type=Path)
     parser.add_argument("--untrained", action="store_true", help="detnet only: export a randomly initialised model")
-    parser.add_argument("--variant", default="lite", help="detnet only, with --untrained")
+    parser.add_argument("--variant", default="lite", help="detnet only, with --untrained: lite, paper or mediapipe")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--evaluation", type=Path, help="iknet only: evaluate_iknet --json output to embed")
     args = parser.parse_args(argv)

@@ -21,7 +21,7 @@ resolves only numpy's array reconstruction names: anything else in the file is r
 
 Every sample is the evaluation crop of the rendered set (``render_dataset.crop_transform`` without augmentation):
 the square 1.3 × the box of the 21 ground-truth 2D joints, its edges on the crop's outer pixel edges, resampled
-to 128 × 128 (``crop_to_joints``).
+to the model's crop (``crop_to_joints``; 128 × 128 for the renders-only variants).
 """
 
 from __future__ import annotations
@@ -36,12 +36,12 @@ import cv2
 import numpy as np
 
 from addon.core import kinematics
+from addon.core.crop_framing import CropFraming
 from addon.core.errors import HandMocapError
 from addon.core.mano_pickle import numpy_globals
 from addon.core.skeleton import JOINTS, NUM_JOINTS
 from addon.inference.placement import project
 
-from .models.detnet import CROP_SIZE
 from .render_dataset import crop_transform
 
 SPLITS = ("training", "evaluation")
@@ -63,41 +63,57 @@ class HandDatasetError(HandMocapError, ValueError):
 # --- the evaluation crop ----------------------------------------------------------------------------------------
 
 
-def crop_to_joints(image: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The rendered set's evaluation crop of ``image``: the square 1.3 × the 2D joint box, 128 × 128.
+def crop_to_joints(
+    image: np.ndarray,
+    uv: np.ndarray,
+    framing: CropFraming = CropFraming(),  # noqa: B008 (frozen, so a shared default is safe)
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rendered set's evaluation crop of ``image``: the crop ``framing`` puts around the 2D joints (by default
+    the square 1.3 × their box, 128 × 128).
 
     Args:
         image: ``(H, W, 3)`` uint8 RGB.
         uv: ``(21, 2)`` joint pixels of the image (pixel centres at integers).
 
     Returns:
-        ``(128, 128, 3)`` uint8 crop (bilinear, black outside the image), and ``(21, 2)`` float64 joint pixels of
-        the crop (the box's edges at −0.5 and 127.5 along its larger side).
+        ``(S, S, 3)`` uint8 crop (bilinear, black outside the image), ``(21, 2)`` float64 joint pixels of the crop
+        (the box's edges at −0.5 and S − 0.5 along its larger side), and the crop's ``(2, 2)`` turn ``R`` (the
+        identity unless the framing is upright).
     """
     # Without augmentation nothing is drawn from the generator.
-    _, matrix = crop_transform(uv, np.random.default_rng(0), None)
-    crop = cv2.warpAffine(image, matrix, (CROP_SIZE, CROP_SIZE), flags=cv2.INTER_LINEAR, borderValue=(0, 0, 0))
-    return crop, uv @ matrix[:, :2].T + matrix[:, 2]
+    rotation, matrix = crop_transform(uv, np.random.default_rng(0), None, framing)
+    size = (framing.size, framing.size)
+    crop = cv2.warpAffine(image, matrix, size, flags=cv2.INTER_LINEAR, borderValue=(0, 0, 0))
+    return crop, uv @ matrix[:, :2].T + matrix[:, 2], rotation
 
 
-def labelled_crop(image: np.ndarray, uv: np.ndarray, xyz: np.ndarray, occluded: np.ndarray) -> dict[str, np.ndarray]:
-    """One sample in ``RenderedHandDataset.sample``'s format from a labelled right-hand image.
+def labelled_crop(
+    image: np.ndarray,
+    uv: np.ndarray,
+    xyz: np.ndarray,
+    occluded: np.ndarray,
+    framing: CropFraming = CropFraming(),  # noqa: B008 (frozen, so a shared default is safe)
+) -> dict[str, np.ndarray]:
+    """One sample in ``RenderedHandDataset.sample``'s format from a labelled right-hand image, cropped as
+    ``framing`` says (and the 3D label turned with the crop).
 
     Args:
         image: ``(H, W, 3)`` uint8 RGB; uv: ``(21, 2)`` its joint pixels; xyz: ``(21, 3)`` camera-frame joints,
             metres; occluded: ``(21,)`` bool. Joints in ``skeleton.JOINT_NAMES`` order.
 
     Returns:
-        ``images`` (128, 128, 3) uint8; ``uv`` (21, 2) float32 crop pixels; ``xyz`` (21, 3) float32 DetNet frame;
+        ``images`` (S, S, 3) uint8; ``uv`` (21, 2) float32 crop pixels; ``xyz`` (21, 3) float32 DetNet frame;
         ``visible`` (21,) joint inside the crop; ``has_3d`` () true; ``bone_m`` () float32 wrist → middle-MCP
         length in metres; ``occluded`` (21,) bool.
     """
-    crop, crop_uv = crop_to_joints(image, uv)
+    crop, crop_uv, rotation = crop_to_joints(image, uv, framing)
+    about_optical_axis = np.eye(3)
+    about_optical_axis[:2, :2] = rotation
     return {
         "images": crop,
         "uv": crop_uv.astype(np.float32),
-        "xyz": kinematics.normalize_joints(xyz).astype(np.float32),
-        "visible": np.all((crop_uv >= -0.5) & (crop_uv <= CROP_SIZE - 0.5), axis=-1),
+        "xyz": (kinematics.normalize_joints(xyz) @ about_optical_axis.T).astype(np.float32),
+        "visible": np.all((crop_uv >= -0.5) & (crop_uv <= framing.size - 0.5), axis=-1),
         "has_3d": np.array(True),
         "bone_m": np.array(kinematics.reference_length(xyz), dtype=np.float32),
         "occluded": np.asarray(occluded, dtype=bool),
@@ -210,10 +226,16 @@ def _check_split(split: str) -> None:
 
 
 class FreiHandDataset:
-    """FreiHAND's ``split`` (``"training"`` or ``"evaluation"``) under ``root``, as evaluation crops."""
+    """FreiHAND's ``split`` (``"training"`` or ``"evaluation"``) under ``root``, as evaluation crops of ``framing``."""
 
-    def __init__(self, root: Path, split: str = "evaluation") -> None:
+    def __init__(
+        self,
+        root: Path,
+        split: str = "evaluation",
+        framing: CropFraming = CropFraming(),  # noqa: B008 (frozen, so a shared default is safe)
+    ) -> None:
         _check_split(split)
+        self.framing = framing
         self.images = Path(root) / split / "rgb"
         self.xyz = read_array(Path(root) / f"{split}_xyz.json", (NUM_JOINTS, 3))
         self.intrinsics = read_array(Path(root) / f"{split}_K.json", (3, 3))
@@ -243,14 +265,22 @@ class FreiHandDataset:
         label = index % len(self.xyz)
         image = read_rgb(self.images / f"{index:08d}.jpg")
         xyz = self.xyz[label]
-        return labelled_crop(image, project(xyz, self.intrinsics[label]), xyz, np.zeros(NUM_JOINTS, dtype=bool))
+        uv = project(xyz, self.intrinsics[label])
+        return labelled_crop(image, uv, xyz, np.zeros(NUM_JOINTS, dtype=bool), self.framing)
 
 
 class RhdDataset:
-    """RHD's ``split`` (``"training"`` or ``"evaluation"``) under ``root``, as right-hand evaluation crops."""
+    """RHD's ``split`` (``"training"`` or ``"evaluation"``) under ``root``, as right-hand evaluation crops of
+    ``framing``."""
 
-    def __init__(self, root: Path, split: str = "evaluation") -> None:
+    def __init__(
+        self,
+        root: Path,
+        split: str = "evaluation",
+        framing: CropFraming = CropFraming(),  # noqa: B008 (frozen, so a shared default is safe)
+    ) -> None:
         _check_split(split)
+        self.framing = framing
         self.images = Path(root) / split / "color"
         self.annotations = load_rhd_annotations(Path(root) / split / f"anno_{split}.pickle")
         self.ids = sorted(self.annotations)
@@ -272,4 +302,4 @@ class RhdDataset:
         uv, xyz = annotation["uv_vis"][rows, :2], annotation["xyz"][rows]
         if left:
             image, uv, xyz = mirror_hand(image, uv, xyz)
-        return labelled_crop(image, uv, xyz, ~visible[rows])
+        return labelled_crop(image, uv, xyz, ~visible[rows], self.framing)

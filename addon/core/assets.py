@@ -6,6 +6,7 @@ from pathlib import Path
 
 DETNET_MODEL = "models/detnet.onnx"
 IKNET_MODEL = "models/iknet.onnx"
+PALM_DETECTOR_MODEL = "models/palm_detector.onnx"
 HAND_MODEL = "hand_model.npz"
 SAMPLE_CLIP = "samples/hand.mp4"
 SAMPLE_TRUTH = "samples/hand_truth.npz"

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+from .crop_framing import CropFraming
 from .errors import HandMocapError
 from .skeleton import JOINT_NAMES
 
@@ -25,6 +26,36 @@ DETNET_CONTRACT: dict[str, str] = {
     "joint_order": JOINT_ORDER,
     "handedness": "right",
 }
+
+DETNET_HEADS_CONTRACT: dict[str, str] = {
+    "output.presence": "float32 [N] probability that the crop holds a hand",
+    "output.handedness": "float32 [N] probability that the hand in the crop, as given, is a right hand",
+}
+"""The further outputs of a DetNet that kept MediaPipe's heads (the ``mediapipe`` variant)."""
+
+
+def detnet_contract(framing: CropFraming, heads: bool = False) -> dict[str, str]:
+    """The contract of a DetNet reading ``framing``'s crops: ``DETNET_CONTRACT`` with its crop size, and with
+    ``heads`` the presence and handedness outputs. The exporter writes the framing's own ``crop.*`` fields beside
+    them; files from before those fields are 128 px, unturned ones (``CropFraming.from_metadata``)."""
+    size = framing.size
+    contract = {
+        **DETNET_CONTRACT,
+        "input.images": f"float32 [N,{size},{size},3] RGB in 0..255, NHWC; normalisation is inside the graph",
+        "output.uv": f"float32 [N,21,2] joint pixels in the {size}x{size} crop, u right, v down",
+    }
+    return {**contract, **DETNET_HEADS_CONTRACT} if heads else contract
+
+
+PALM_DETECTOR_CONTRACT: dict[str, str] = {
+    "handmocap.contract": CONTRACT_VERSION,
+    "handmocap.model": "palm_detector",
+    "input.images": "float32 [N,192,192,3] RGB in 0..255, NHWC, a letterboxed frame; normalisation is inside the graph",
+    "output.boxes": "float32 [N,2016,18] per SSD anchor: palm box centre x, y, width, height and 7 keypoints x, y, "
+    "input pixels relative to the anchor",
+    "output.scores": "float32 [N,2016] logit of a palm at each anchor",
+}
+"""MediaPipe's palm detector as converted (``addon.inference.palm_detector`` decodes its anchors)."""
 
 IKNET_CONTRACT: dict[str, str] = {
     "handmocap.contract": CONTRACT_VERSION,

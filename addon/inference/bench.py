@@ -1,7 +1,7 @@
 """``handmocap bench``: one capture with per-stage timings, on the bundled sample clip or a given input.
 
-The table lists seconds per stage (``pipeline.STAGES``: decode, crop, DetNet, shape, IKNet, filter, placement),
-milliseconds per frame, and end-to-end frames per second over the whole ``run_capture`` call (model loading
+The table lists seconds per stage (``timing.STAGES``: decode, palm detector, crop, DetNet, shape, IKNet, filter,
+placement), milliseconds per frame, and end-to-end frames per second over the whole ``run_capture`` call (model loading
 excluded, decoding included). Timings are for reading, not for tests.
 """
 

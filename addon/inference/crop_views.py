@@ -1,10 +1,10 @@
 """Test-time views: DetNet on a crop and on turned, zoomed copies of it, the answers mapped back and combined.
 
-A view turns the 128 × 128 crop about its centre (crop pixel 63.5, 63.5) by ``angle_degrees`` and zooms it by
-``zoom``; the copy's corners, which come from outside the crop, reflect its edges (``cv2.BORDER_REFLECT_101``:
-black corners cost more accuracy than the views gain). Every view's uv is mapped back through the inverse
-transform, and its xyz, whose x and y are the crop's u and v axes (camera axes, OpenCV: x right, y down), is
-turned back about the camera's z. The combined answer is the per-coordinate median over the views of uv and
+A view turns the S × S crop about its centre (crop pixel (S − 1) / 2: 63.5 for 128 px) by ``angle_degrees`` and
+zooms it by ``zoom``; the copy's corners, which come from outside the crop, reflect its edges
+(``cv2.BORDER_REFLECT_101``: black corners cost more accuracy than the views gain). Every view's uv is mapped back
+through the inverse transform, and its xyz, whose x and y are the crop's u and v axes (camera axes, OpenCV: x right,
+y down), is turned back about the camera's z. The combined answer is the per-coordinate median over the views of uv and
 of xyz: one view that loses a joint moves it less than a mean would. Confidence is the first view's, the
 crop itself in ``CROP_VIEWS``, so the tracker's thresholds keep the meaning they were set with.
 
@@ -22,9 +22,6 @@ import numpy as np
 
 from .runners import Detections
 
-CROP_CENTRE = 63.5
-"""Centre of the 128 × 128 crop in crop pixels (pixel centres at integers)."""
-
 
 @dataclass(frozen=True)
 class CropView:
@@ -33,19 +30,19 @@ class CropView:
     angle_degrees: float
     zoom: float = 1.0
 
-    @property
-    def matrix(self) -> np.ndarray:
-        """``(2, 3)`` affine map of crop pixels into the view's pixels (``cv2.getRotationMatrix2D``'s matrix)."""
+    def matrix(self, size: int) -> np.ndarray:
+        """``(2, 3)`` affine map of an S-pixel crop's pixels (S = ``size``) into the view's pixels
+        (``cv2.getRotationMatrix2D``'s matrix about the crop's centre)."""
         angle = np.radians(self.angle_degrees)
         turn = self.zoom * np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
-        centre = np.full(2, CROP_CENTRE)
+        centre = np.full(2, (size - 1) / 2.0)
         return np.column_stack((turn, centre - turn @ centre))
 
     def warp(self, crops: np.ndarray) -> np.ndarray:
-        """``(N, 128, 128, 3)`` uint8 crops → the same crops as this view sees them."""
+        """``(N, S, S, 3)`` uint8 crops → the same crops as this view sees them."""
         import cv2  # imported here so that the command line starts without OpenCV
 
-        matrix = self.matrix
+        matrix = self.matrix(crops.shape[1])
         size = crops.shape[2], crops.shape[1]
         return np.stack(
             [
@@ -54,14 +51,14 @@ class CropView:
             ]
         )
 
-    def uv_back(self, uv: np.ndarray) -> np.ndarray:
-        """``(..., 2)`` view pixels → crop pixels (the inverse of ``matrix``)."""
-        matrix = self.matrix
+    def uv_back(self, uv: np.ndarray, size: int) -> np.ndarray:
+        """``(..., 2)`` view pixels of an S-pixel crop → crop pixels (the inverse of ``matrix(size)``)."""
+        matrix = self.matrix(size)
         return (np.asarray(uv, np.float64) - matrix[:, 2]) @ np.linalg.inv(matrix[:, :2]).T
 
     def xyz_back(self, xyz: np.ndarray) -> np.ndarray:
         """``(..., 3)`` camera-axis joints seen in the view → the crop's camera axes (turned back about z)."""
-        turn = self.matrix[:, :2] / self.zoom
+        turn = self.matrix(1)[:, :2] / self.zoom
         back = np.array(xyz, np.float64)
         back[..., :2] = back[..., :2] @ turn
         return back
@@ -86,17 +83,18 @@ DEFAULT_CROP_VIEWS = 5
 def detect_views(
     detect: Callable[[np.ndarray], Detections], crops: np.ndarray, views: tuple[CropView, ...] = CROP_VIEWS
 ) -> Detections:
-    """DetNet's combined answer over ``views`` of each of ``(N, 128, 128, 3)`` uint8 crops (module docstring).
+    """DetNet's combined answer over ``views`` of each of ``(N, S, S, 3)`` uint8 crops (module docstring).
 
     All ``N × len(views)`` copies go to ``detect`` in one call. Returns uv ``(N, 21, 2)`` crop pixels and xyz
     ``(N, 21, 3)`` as float64 (with the crop alone, ``detect``'s own answer), and the first view's ``(N, 21)``
-    confidence.
+    confidence, presence and handedness.
     """
     crops = np.asarray(crops)
     if len(crops) == 0 or (len(views) == 1 and views[0] == CropView(0.0)):
         return detect(crops)
-    count = len(crops)
+    count, size = len(crops), crops.shape[1]
     found = detect(np.concatenate([view.warp(crops) for view in views]))
-    uv = np.stack([view.uv_back(found.uv[k * count : (k + 1) * count]) for k, view in enumerate(views)])
+    uv = np.stack([view.uv_back(found.uv[k * count : (k + 1) * count], size) for k, view in enumerate(views)])
     xyz = np.stack([view.xyz_back(found.xyz[k * count : (k + 1) * count]) for k, view in enumerate(views)])
-    return Detections(np.median(uv, axis=0), np.median(xyz, axis=0), found.confidence[:count])
+    first = [None if values is None else values[:count] for values in (found.presence, found.handedness)]
+    return Detections(np.median(uv, axis=0), np.median(xyz, axis=0), found.confidence[:count], *first)

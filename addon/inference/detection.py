@@ -1,13 +1,17 @@
 """Every frame of a sequence through DetNet: crops, the tracker, left-hand mirroring and the ``auto`` hand choice.
 
 Per frame the crop is the tracked square box (``crop="track"``) or the whole frame (``crop="full"``, several
-frames per DetNet call). DetNet reads every crop through ``crop_views`` (the crop and turned, zoomed copies of
-it, combined by the median; the confidence is the crop's own). A left hand's crop is mirrored before DetNet and
-the answer mirrored back (crop u → 127 − u, x → −x), so every value recorded here is in the true image and
-camera frame. With
-``hand="auto"`` both views run on the first ``auto_hand_frames`` readable frames and the one DetNet is more
-confident in is kept. A frame the source could not read is reported and kept in time with zero confidence,
-holding the pose of the previous readable frame (the next one, at the start).
+frames per DetNet call), framed as the DetNet file says (``CropFraming``: its size, and for the MediaPipe-trunk
+DetNet turned upright: tracked boxes from the previous frame's joints, whole frames from a first pass of DetNet
+over the unturned frame). When the tracker must search (the first frame without a user box, a lost hand), the palm
+detector's hands come first (``palm_detector``), then boxes near where the hand was, then a grid. DetNet reads
+every crop through ``crop_views`` (the crop and turned, zoomed copies of it, combined by the median; the
+confidence is the crop's own). A left hand's crop is mirrored before DetNet and the answer mirrored back (crop
+u → S − 1 − u, x → −x), so every value recorded here is in the true image and camera frame. With ``hand="auto"``
+both views run on the first ``auto_hand_frames`` readable frames and the one kept is the one DetNet's handedness
+head finds the more right-handed (each view's crops are the right-hand view of its hand), or, for a DetNet
+without that head, the one it is more confident in. A frame the source could not read is reported and kept in
+time with zero confidence, holding the pose of the previous readable frame (the next one, at the start).
 """
 
 from __future__ import annotations
@@ -19,19 +23,23 @@ from functools import partial
 
 import numpy as np
 
+from ..core.crop_framing import CropFraming
 from ..core.errors import HandMocapError
 from ..core.skeleton import NUM_JOINTS
 from .crop_views import CROP_VIEWS, CropView, detect_views
 from .frame_source import Frame, FrameSource
+from .palm_detector import PalmDetector
 from .report import CaptureCancelledError, Progress, Report, ShouldCancel
 from .runners import Detections, DetNetRunner
 from .timing import StageTimes
-from .tracker import CROP_SIZE, CropBox, HandTracker, TrackerSettings
+from .tracker import CropBox, HandTracker, TrackerSettings
 
 log = logging.getLogger(__name__)
 
 Detect = Callable[[np.ndarray], Detections]
-"""DetNet over ``(n, 128, 128, 3)`` uint8 crops: the runner itself or its ``crop_views.detect_views``."""
+"""DetNet over ``(n, S, S, 3)`` uint8 crops: the runner itself or its ``crop_views.detect_views``."""
+FindPalms = Callable[[np.ndarray], list[CropBox]]
+"""The hands the palm detector finds in an ``(H, W, 3)`` frame, as crop boxes (``PalmDetection.hand_box``)."""
 
 
 @dataclass(frozen=True)
@@ -65,6 +73,7 @@ class _View:
     uv: list[np.ndarray] = field(default_factory=list)
     xyz: list[np.ndarray] = field(default_factory=list)
     confidence: list[np.ndarray] = field(default_factory=list)
+    handedness: list[float] = field(default_factory=list)
 
     @property
     def mirror(self) -> bool:
@@ -73,46 +82,68 @@ class _View:
     def mean_confidence(self) -> float:
         return float(np.mean(self.confidence)) if self.confidence else 0.0
 
+    def right_handedness(self) -> float | None:
+        """The mean probability DetNet gave this view's crops of holding a right hand (None: it has no such head)."""
+        return float(np.mean(self.handedness)) if self.handedness else None
 
-def _detect(view: _View, images: list[np.ndarray], indices: list[int], detnet: Detect, times: StageTimes) -> None:
+
+def _detect(
+    view: _View,
+    images: list[np.ndarray],
+    indices: list[int],
+    detnet: Detect,
+    framing: CropFraming,
+    find_palms: FindPalms | None,
+    times: StageTimes,
+) -> None:
     """Run DetNet for a batch of frames in one view and record the joints in the true image and camera frame.
 
     With a tracker, the batch is one frame (the next box depends on it) and is cropped with the tracker's box or,
-    when it needs one, found by a search (``_search``); without one, each frame is cropped whole.
+    when it needs one, found by a search (``_search``); without one, each frame is cropped whole (turned as the
+    framing says, from a first pass over the unturned frame).
     """
     if view.tracker is None:
-        with times.stage("crop"):
-            boxes = [CropBox.full_frame((images[0].shape[1], images[0].shape[0]))] * len(images)
-            crops = np.stack([box.extract(image) for box, image in zip(boxes, images, strict=True)])
-        uv, xyz, confidence = _run_detnet(detnet, crops, view.mirror, times)
-        per_frame = zip(indices, boxes, uv, xyz, confidence, strict=True)
-        rows = [(index, box.to_frame(u), x, c) for index, box, u, x, c in per_frame]
+        height, width = images[0].shape[:2]
+        boxes = [CropBox.full_frame((width, height), framing.size)] * len(images)
+        found = _run_detnet(detnet, _crops(boxes, images, times), view.mirror, times)
+        if framing.upright:
+            boxes = [
+                CropBox.around(*box.centre, box.side, framing.angle(box.to_frame(uv)), box.crop_size)
+                for box, uv in zip(boxes, found.uv, strict=True)
+            ]
+            found = _run_detnet(detnet, _crops(boxes, images, times), view.mirror, times)
+        rows = [(box, found, k) for k, box in enumerate(boxes)]
     else:
         searched = view.tracker.needs_search
         if searched:
-            boxes, uv, xyz, confidence = _search(view.tracker, images[0], view.mirror, detnet, times)
+            boxes, found = _search(view.tracker, images[0], view.mirror, detnet, find_palms, times)
         else:
-            with times.stage("crop"):
-                boxes = [view.tracker.box]
-                crops = boxes[0].extract(images[0])[None]
-            uv, xyz, confidence = _run_detnet(detnet, crops, view.mirror, times)
-        best = int(np.argmax(confidence.mean(axis=1)))
-        uv_frame = boxes[best].to_frame(uv[best])
-        view.tracker.update(boxes[best], uv_frame, confidence[best], searched=searched)
-        rows = [(indices[0], uv_frame, xyz[best], confidence[best])]
-    for index, frame_uv, frame_xyz, frame_confidence in rows:
+            boxes = [view.tracker.box]
+            found = _run_detnet(detnet, _crops(boxes, images, times), view.mirror, times)
+        best = int(np.argmax(found.confidence.mean(axis=1)))
+        view.tracker.update(boxes[best], boxes[best].to_frame(found.uv[best]), found.confidence[best], searched)
+        rows = [(boxes[best], found, best)]
+    for index, (box, frame_found, k) in zip(indices, rows, strict=True):
         view.index.append(index)
-        view.uv.append(frame_uv)
-        view.xyz.append(frame_xyz)
-        view.confidence.append(frame_confidence.astype(np.float64))
+        view.uv.append(box.to_frame(frame_found.uv[k]))
+        view.xyz.append(frame_found.xyz[k])
+        view.confidence.append(frame_found.confidence[k].astype(np.float64))
+        if frame_found.handedness is not None:
+            view.handedness.append(float(frame_found.handedness[k]))
 
 
-def _run_detnet(
-    detnet: Detect, crops: np.ndarray, mirror: bool, times: StageTimes
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """DetNet on ``(n, 128, 128, 3)`` uint8 RGB crops of the true image → uv ``(n, 21, 2)`` crop pixels, xyz
-    ``(n, 21, 3)`` normalised camera axes, confidence ``(n, 21)``; a left hand's crops (``mirror``) go in mirrored
-    and the answers are mirrored back."""
+def _crops(boxes: list[CropBox], images: list[np.ndarray], times: StageTimes) -> np.ndarray:
+    """``(n, S, S, 3)``: each image cut out by its box (one image for several boxes, or one each)."""
+    with times.stage("crop"):
+        if len(images) == 1:
+            return np.stack([box.extract(images[0]) for box in boxes])
+        return np.stack([box.extract(image) for box, image in zip(boxes, images, strict=True)])
+
+
+def _run_detnet(detnet: Detect, crops: np.ndarray, mirror: bool, times: StageTimes) -> Detections:
+    """DetNet on ``(n, S, S, 3)`` uint8 RGB crops of the true image → its ``Detections``, uv ``(n, 21, 2)`` crop
+    pixels and xyz ``(n, 21, 3)`` normalised camera axes as float64; a left hand's crops (``mirror``) go in
+    mirrored and the answers are mirrored back (handedness stays what DetNet said of the crop it saw)."""
     if mirror:
         crops = crops[:, :, ::-1]
     with times.stage("detnet"):
@@ -120,52 +151,64 @@ def _run_detnet(
     times.detnet_crops += len(crops)
     uv, xyz = found.uv.astype(np.float64), found.xyz.astype(np.float64)
     if mirror:
-        uv[..., 0] = (CROP_SIZE - 1) - uv[..., 0]
+        uv[..., 0] = (crops.shape[2] - 1) - uv[..., 0]
         xyz[..., 0] = -xyz[..., 0]
-    return uv, xyz, found.confidence
+    return Detections(uv, xyz, found.confidence, found.presence, found.handedness)
 
 
 def _search(
-    tracker: HandTracker, image: np.ndarray, mirror: bool, detnet: Detect, times: StageTimes
-) -> tuple[list[CropBox], np.ndarray, np.ndarray, np.ndarray]:
-    """The tracker's search of one ``(H, W, 3)`` frame: its ``search_stages`` in turn, each stage's boxes and its
-    ``search_refinements`` most confident answers cropped again around the joints found in them
-    (``HandTracker.joint_crop``: a hand a box holds off-centre or small is then framed as the tracker frames it,
-    where DetNet is most sure of it; a re-crop already tried is not run again), until the most confident answer
-    so far is confident.
+    tracker: HandTracker,
+    image: np.ndarray,
+    mirror: bool,
+    detnet: Detect,
+    find_palms: FindPalms | None,
+    times: StageTimes,
+) -> tuple[list[CropBox], Detections]:
+    """The tracker's search of one ``(H, W, 3)`` frame: its ``search_stages`` in turn (the palm detector's hands
+    first, where ``find_palms`` is given), each stage's boxes and its ``search_refinements`` most confident answers
+    cropped again around the joints found in them (``HandTracker.joint_crop``: a hand a box holds off-centre,
+    small or turned is then framed as the tracker frames it, where DetNet is most sure of it; a re-crop already
+    tried is not run again), until the most confident answer so far is confident.
 
-    Returns every box tried and its ``_run_detnet`` answers (uv ``(n, 21, 2)`` crop pixels, xyz ``(n, 21, 3)``,
-    confidence ``(n, 21)``).
+    Returns every box tried and DetNet's answers on them, in the same order.
     """
     times.searches += 1
+    proposals: list[CropBox] = []
+    if find_palms is not None:
+        with times.stage("detector"):
+            proposals = find_palms(image)
     boxes: list[CropBox] = []
-    answers: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    answers: list[Detections] = []
 
-    def try_boxes(candidates: list[CropBox]) -> tuple[np.ndarray, np.ndarray]:
-        with times.stage("crop"):
-            crops = np.stack([box.extract(image) for box in candidates])
-        answers.append(_run_detnet(detnet, crops, mirror, times))
+    def try_boxes(candidates: list[CropBox]) -> Detections:
+        answers.append(_run_detnet(detnet, _crops(candidates, [image], times), mirror, times))
         boxes.extend(candidates)
-        return answers[-1][0], answers[-1][2]
+        return answers[-1]
 
     refinements = max(0, tracker.settings.search_refinements)
-    for stage in tracker.search_stages():
-        uv, confidence = try_boxes(stage)
-        order = np.argsort(-confidence.mean(axis=1), kind="stable")[:refinements]
-        recrops = dict.fromkeys(tracker.joint_crop(stage[k].to_frame(uv[k])) for k in order)
+    for stage in tracker.search_stages(proposals):
+        found = try_boxes(stage)
+        order = np.argsort(-found.confidence.mean(axis=1), kind="stable")[:refinements]
+        recrops = dict.fromkeys(tracker.joint_crop(stage[k].to_frame(found.uv[k])) for k in order)
         recrops = [box for box in recrops if box not in boxes]
         if recrops:
             try_boxes(recrops)
-        confidence = np.concatenate([answer[2] for answer in answers])
+        confidence = np.concatenate([answer.confidence for answer in answers])
         if tracker.is_confident(confidence[int(np.argmax(confidence.mean(axis=1)))]):
             break
-    uv, xyz, confidence = (np.concatenate([answer[k] for answer in answers]) for k in range(3))
-    return boxes, uv, xyz, confidence
+    return boxes, _concatenate(answers)
+
+
+def _concatenate(answers: list[Detections]) -> Detections:
+    """Several ``Detections`` as one, in order."""
+    fields = [[getattr(answer, name) for answer in answers] for name in Detections.__dataclass_fields__]
+    return Detections(*(None if parts[0] is None else np.concatenate(parts) for parts in fields))
 
 
 def detect_sequence(
     source: FrameSource,
     detnet: DetNetRunner,
+    detector: PalmDetector | None = None,
     *,
     hand: str,
     crop: str,
@@ -182,6 +225,8 @@ def detect_sequence(
     """Every selected frame of ``source`` through DetNet (module docstring).
 
     Args:
+        detector: the palm detector whose hands a search tries first (``None``: boxes near the last hand and the
+            grid only).
         hand: ``"right"``, ``"left"`` or ``"auto"``.
         crop: ``"track"`` or ``"full"``.
         start: the first frame's box for the tracker (``None``: search).
@@ -195,9 +240,15 @@ def detect_sequence(
     """
     hands = ("right", "left") if hand == "auto" else (hand,)
     detect = partial(detect_views, detnet, views=crop_views)
+    framing = detnet.framing
+    find_palms = None
+    if detector is not None:
+
+        def find_palms(image: np.ndarray) -> list[CropBox]:
+            return [palm.hand_box(framing.size) for palm in detector(image)]
 
     def tracker() -> HandTracker | None:
-        return HandTracker(source.image_size, tracker_settings, start) if crop == "track" else None
+        return HandTracker(source.image_size, tracker_settings, start, framing) if crop == "track" else None
 
     views = [_View(name, tracker()) for name in hands]
     batch = 1 if crop == "track" else batch_size
@@ -211,7 +262,7 @@ def detect_sequence(
         if not pending:
             return
         for view in views:
-            _detect(view, [f.image for f in pending], [f.index for f in pending], detect, times)
+            _detect(view, [f.image for f in pending], [f.index for f in pending], detect, framing, find_palms, times)
         pending.clear()
         if len(views) > 1 and len(views[0].index) >= auto_hand_frames:
             views = [_decide_hand(views, report)]
@@ -244,9 +295,16 @@ def detect_sequence(
 
 
 def _decide_hand(views: list[_View], report: Report) -> _View:
-    best = max(views, key=lambda view: view.mean_confidence())
-    scores = ", ".join(f"{view.hand} {view.mean_confidence():.3f}" for view in views)
-    report("INFO", f"hand auto: {best.hand} (mean confidence over {len(best.index)} frames: {scores})")
+    """The view whose crops DetNet finds the more right-handed, else (no handedness head) the more confident."""
+    if all(view.right_handedness() is not None for view in views):
+        best = max(views, key=lambda view: view.right_handedness())
+        scores = ", ".join(f"{view.hand} {view.right_handedness():.3f}" for view in views)
+        measure = "mean right-handedness of its crops"
+    else:
+        best = max(views, key=lambda view: view.mean_confidence())
+        scores = ", ".join(f"{view.hand} {view.mean_confidence():.3f}" for view in views)
+        measure = "mean confidence"
+    report("INFO", f"hand auto: {best.hand} ({measure} over {len(best.index)} frames: {scores})")
     return best
 
 

@@ -7,8 +7,9 @@ writes (``settings.output`` when it is ``.npz``, ``settings.overlay``) appear co
 
 Per sequence:
 
-1. frames stream from the source, are cropped and read by DetNet (``detection``: tracking, crop views,
-   left-hand mirroring, the ``auto`` hand choice; unreadable frames kept with zero confidence);
+1. frames stream from the source, are cropped and read by DetNet (``detection``: the palm detector where the
+   tracker searches, tracking, crop views, left-hand mirroring, the ``auto`` hand choice; unreadable frames kept
+   with zero confidence);
 2. the whole sequence's joints are then in memory (≈ 0.6 kB per frame; frames are not);
 3. β is fitted once from the bone-length ratios of the sequence (``shape_fit.fit_shape_to_sequence``);
 4. IKNet maps each frame's joints (in the right-hand view), with the rest joints at β, to global rotations
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import filters, kinematics, rotations
-from ..core.assets import DETNET_MODEL, HAND_MODEL, IKNET_MODEL, asset_path
+from ..core.assets import DETNET_MODEL, HAND_MODEL, IKNET_MODEL, PALM_DETECTOR_MODEL, asset_path
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel, default_hand_model
@@ -35,6 +36,7 @@ from .crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, DEFAULT_CROP_VIEWS
 from .detection import detect_sequence
 from .frame_source import FrameRange, open_frame_source
 from .overlay import CODECS, write_overlay
+from .palm_detector import PalmDetector
 from .placement import focal_from_fov, place_wrist
 from .report import CaptureCancelledError, Progress, Report, ShouldCancel, log_report, never_cancel, no_progress
 from .runners import DetNetRunner, IKNetRunner
@@ -74,7 +76,10 @@ class CaptureSettings:
         focal: focal length, pixels (``None``: ``placement.DEFAULT_FOV_DEGREES``).
         threads: onnxruntime intra-op threads (0: its default, one per core).
         provider: ``"cpu"`` or ``"cuda"``.
-        detnet, iknet, hand_model: model files instead of the bundled ones.
+        detnet, iknet, hand_model, detector: model files instead of the bundled ones (``detector``: the palm
+            detector).
+        palm_detection: whether the tracker's searches try the palm detector's hands first (else only boxes near
+            the last hand and a grid, each read by DetNet).
         tracker: how the crop follows the hand.
         auto_hand_frames: readable frames both views are run on when ``hand="auto"``.
         batch_size: frames per DetNet call with ``crop="full"``.
@@ -97,6 +102,8 @@ class CaptureSettings:
     detnet: Path | None = None
     iknet: Path | None = None
     hand_model: Path | None = None
+    detector: Path | None = None
+    palm_detection: bool = True
     tracker: TrackerSettings = field(default_factory=TrackerSettings)
     auto_hand_frames: int = 10
     batch_size: int = 8
@@ -138,7 +145,12 @@ class CaptureSettings:
                 raise CaptureSettingsError(f"{output}: folder {output.parent} does not exist")
             if output.is_dir():
                 raise CaptureSettingsError(f"{output}: is a folder; name a file to write")
-        models = ((self.detnet, DETNET_MODEL), (self.iknet, IKNET_MODEL), (self.hand_model, HAND_MODEL))
+        models = (
+            (self.detnet, DETNET_MODEL),
+            (self.iknet, IKNET_MODEL),
+            (self.hand_model, HAND_MODEL),
+            (self.detector, PALM_DETECTOR_MODEL),
+        )
         inputs = [Path(self.input), *(Path(named) if named else _bundled(asset) for named, asset in models)]
         for output in filter(Path.exists, outputs):
             overwritten = [path for path in inputs if path is not None and path.exists() and output.samefile(path)]
@@ -161,14 +173,19 @@ class CaptureModels:
     detnet: DetNetRunner
     iknet: IKNetRunner
     hand_model: HandModel
+    detector: PalmDetector | None = None
 
     @classmethod
     def load(cls, settings: CaptureSettings) -> CaptureModels:
         """The models ``settings`` names (the bundled ones by default) on its provider and threads."""
+        detector = None
+        if settings.palm_detection:
+            detector = PalmDetector(settings.detector, settings.provider, settings.threads)
         return cls(
             DetNetRunner(settings.detnet, settings.provider, settings.threads),
             IKNetRunner(settings.iknet, settings.provider, settings.threads),
             HandModel.load(settings.hand_model) if settings.hand_model else default_hand_model(),
+            detector,
         )
 
 
@@ -216,6 +233,7 @@ def run_capture(
     found = detect_sequence(
         source,
         models.detnet,
+        models.detector,
         hand=settings.hand,
         crop=settings.crop,
         start=_start_box(settings, source.image_size),

@@ -10,6 +10,7 @@ that has it (``onnxruntime-gpu``).
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -18,7 +19,8 @@ import numpy as np
 
 from ..core import rotations
 from ..core.assets import DETNET_MODEL, IKNET_MODEL, asset_path
-from ..core.model_contract import DETNET_CONTRACT, IKNET_CONTRACT, check_contract
+from ..core.crop_framing import CropFraming
+from ..core.model_contract import IKNET_CONTRACT, ModelContractError, check_contract, detnet_contract
 from ..core.skeleton import NUM_JOINTS
 from .model_file import ModelFileError
 
@@ -40,13 +42,20 @@ IKNET_BATCH = 1024
 
 
 def open_session(
-    path: Path, contract: dict[str, str], inputs: tuple[str, ...], outputs: tuple[str, ...], provider: str, threads: int
+    path: Path,
+    contract: dict[str, str] | Callable[[Mapping[str, str], tuple[str, ...]], dict[str, str]],
+    inputs: tuple[str, ...],
+    outputs: tuple[str, ...] | tuple[tuple[str, ...], ...],
+    provider: str,
+    threads: int,
 ) -> onnxruntime.InferenceSession:
     """An onnxruntime session of the model at ``path``, its contract and signature checked.
 
     Args:
-        contract: the metadata fields the file must carry (``core.model_contract``).
-        inputs, outputs: the tensor names the graph must have, in order.
+        contract: the metadata fields the file must carry (``core.model_contract``), or a function of the file's
+            metadata and output names that gives them (for a contract that depends on the file's own fields).
+        inputs, outputs: the tensor names the graph must have, in order; ``outputs`` may list several allowed
+            signatures.
         provider: ``"cpu"`` or ``"cuda"``.
         threads: intra-op threads; 0 lets onnxruntime choose (one per physical core).
 
@@ -76,10 +85,14 @@ def open_session(
         session = onnxruntime.InferenceSession(str(path), options, providers=list(PROVIDERS[provider]))
     except Exception as error:  # onnxruntime raises its own untyped errors for files it cannot parse
         raise ModelFileError(f"{path}: not a readable ONNX model ({error})") from None
-    check_contract(session.get_modelmeta().custom_metadata_map, contract, str(path))
+    metadata = session.get_modelmeta().custom_metadata_map
     names = tuple(item.name for item in session.get_inputs()), tuple(item.name for item in session.get_outputs())
-    if names != (inputs, outputs):
-        expected = f"expected {inputs} and {outputs}"
+    if callable(contract):
+        contract = contract(metadata, names[1])
+    check_contract(metadata, contract, str(path))
+    signatures = outputs if outputs and isinstance(outputs[0], tuple) else (outputs,)
+    if names[0] != inputs or names[1] not in signatures:
+        expected = f"expected {inputs} and {' or '.join(map(str, signatures))}"
         raise ModelFileError(f"{path}: graph has inputs {names[0]} and outputs {names[1]}, {expected}")
     batch = session.get_inputs()[0].shape[0]
     if isinstance(batch, int):
@@ -93,36 +106,61 @@ class Detections:
     """DetNet's read-out for ``N`` crops (float32 from the runner; float64 uv, xyz from several ``crop_views``).
 
     Attributes:
-        uv: ``(N, 21, 2)`` crop pixels (u right, v down, pixel centres at integers, 0 … 127).
+        uv: ``(N, 21, 2)`` crop pixels (u right, v down, pixel centres at integers, 0 … S − 1 for S-pixel crops).
         xyz: ``(N, 21, 3)`` camera axes, relative to the middle MCP, in units of the wrist → middle-MCP length.
         confidence: ``(N, 21)`` heatmap peak per joint, in (0, 1).
+        presence: ``(N,)`` probability that the crop holds a hand, where the model has MediaPipe's heads, else None.
+        handedness: ``(N,)`` probability that it is a right hand (the crop as DetNet saw it), or None.
     """
 
     uv: np.ndarray
     xyz: np.ndarray
     confidence: np.ndarray
+    presence: np.ndarray | None = None
+    handedness: np.ndarray | None = None
+
+
+DETNET_OUTPUTS = ("uv", "xyz", "confidence")
+DETNET_HEAD_OUTPUTS = ("presence", "handedness")
+
+
+def _detnet_contract(metadata: Mapping[str, str], outputs: tuple[str, ...]) -> dict[str, str]:
+    """The contract a DetNet file must meet, given the framing its metadata states and its outputs."""
+    try:
+        framing = CropFraming.from_metadata(metadata)
+    except ValueError as error:
+        raise ModelContractError(str(error)) from None
+    return detnet_contract(framing, heads=outputs == (*DETNET_OUTPUTS, *DETNET_HEAD_OUTPUTS))
 
 
 class DetNetRunner:
-    """``detnet.onnx`` (the bundled one unless ``path`` is given): 128 × 128 RGB crops → ``Detections``."""
+    """``detnet.onnx`` (the bundled one unless ``path`` is given): RGB crops framed as its ``framing`` says →
+    ``Detections``."""
 
     def __init__(self, path: Path | None = None, provider: str = "cpu", threads: int = 0) -> None:
         self.path = path or asset_path(DETNET_MODEL)
-        self.session = open_session(
-            self.path, DETNET_CONTRACT, ("images",), ("uv", "xyz", "confidence"), provider, threads
-        )
+        signatures = (DETNET_OUTPUTS, (*DETNET_OUTPUTS, *DETNET_HEAD_OUTPUTS))
+        self.session = open_session(self.path, _detnet_contract, ("images",), signatures, provider, threads)
+        self.framing = CropFraming.from_metadata(self.session.get_modelmeta().custom_metadata_map)
+        self.has_heads = len(self.session.get_outputs()) > len(DETNET_OUTPUTS)
+
+    @property
+    def crop_size(self) -> int:
+        """Side of the crops the model reads, pixels."""
+        return self.framing.size
 
     def __call__(self, crops: np.ndarray) -> Detections:
-        """``(N, 128, 128, 3)`` RGB uint8 (right-hand view: a left hand's crop is mirrored first) → ``Detections``."""
+        """``(N, S, S, 3)`` RGB uint8 (right-hand view: a left hand's crop is mirrored first) → ``Detections``."""
         crops = np.asarray(crops)
-        if crops.ndim != 4 or crops.shape[1:] != (128, 128, 3):
-            raise ValueError(f"DetNet takes (N, 128, 128, 3) crops, got {crops.shape}")
+        size = self.crop_size
+        if crops.ndim != 4 or crops.shape[1:] != (size, size, 3):
+            raise ValueError(f"DetNet takes (N, {size}, {size}, 3) crops, got {crops.shape}")
         parts = [
             self.session.run(None, {"images": crops[i : i + DETNET_BATCH].astype(np.float32)})
             for i in range(0, len(crops), DETNET_BATCH)
         ]
-        uv, xyz, confidence = (np.concatenate(outputs) for outputs in zip(*parts, strict=True))
-        return Detections(uv, xyz, confidence)
+        outputs = [np.concatenate(output) for output in zip(*parts, strict=True)]
+        return Detections(*outputs)
 
 
 class IKNetRunner:

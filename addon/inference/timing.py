@@ -6,7 +6,9 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-STAGES: tuple[str, ...] = ("decode", "crop", "detnet", "shape", "iknet", "filter", "placement", "overlay", "save")
+STAGES: tuple[str, ...] = (
+    *("decode", "detector", "crop", "detnet", "shape", "iknet", "filter", "placement", "overlay", "save"),
+)
 
 
 class StageTimes:

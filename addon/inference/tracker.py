@@ -1,117 +1,150 @@
 """Square hand crops: the box geometry, its pixel mapping, and the tracker that moves it from frame to frame.
 
 Pixel coordinates put pixel centres at integers (pixel ``i`` covers ``[i − ½, i + ½)``), in the original frame
-and in the 128 × 128 crop alike, as DetNet's uv does. A ``CropBox`` is integer-aligned: it covers the original
-pixels ``left … left + size − 1`` and ``top … top + size − 1``, so crop pixel ``u`` maps to::
+and in the crop alike, as DetNet's uv does. A ``CropBox`` is a square of the original frame, ``side`` pixels
+across about ``centre``, turned by ``angle`` (``core.crop_framing``: the crop's axes are the frame's turned by θ,
+so an upright crop shows wrist → middle MCP pointing up), and read into ``crop_size`` pixels (DetNet's input).
+Crop pixel ``q`` and frame pixel ``p`` are related by ``crop_framing.crop_matrix``::
 
-    x = left − ½ + (u + ½) · size / 128
+    q = (crop_size / side) · R(θ) (p − centre) + (crop_size − 1) / 2
 
-(the same centre-to-centre rule ``cv2.resize`` samples by). Parts of the box outside the frame are padded
-with black.
+(unturned, that is ``x = left − ½ + (u + ½) · side / crop_size`` with ``left`` the first column the box covers,
+the centre-to-centre rule ``cv2.resize`` samples by). Parts of the box outside the frame are black.
 
-The tracker (``HandTracker``) crops each frame around the previous frame's joints: the square 1.3 × the 2D
-joint box, smoothed over time. It starts from the user's box or a search of the first frame (overlapping boxes
-at a few scales; the most confident few are cropped again around the joints DetNet found in them, and the most
-confident crop of all wins) and searches again after a few low-confidence frames, backing off while the hand
-stays lost (out of view) so that a lost hand does not multiply the work. A search once the hand has been seen
-(tracked, or boxed by the user) tries the boxes around where it was last seen first, and the whole-frame grid
-only if neither they nor their joint re-crops are confident.
+The tracker (``HandTracker``) crops each frame around the previous frame's joints, framed as its DetNet reads
+(``CropFraming``: the square of ``box_scale`` × the 2D joint box, turned upright for the MediaPipe-trunk DetNet),
+smoothed over time. It starts from the user's box or a search of the first frame, and searches again after a few
+low-confidence frames, backing off while the hand stays lost (out of view) so that a lost hand does not multiply
+the work. A search tries, in turn: the hands the palm detector proposes in the frame (``detection``), the boxes
+around where the hand was last seen (tracked, or boxed by the user), and a grid of boxes over the whole frame; the
+most confident few of each stage are cropped again around the joints found in them.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-CROP_SIZE = 128
-"""Side of DetNet's input crop, pixels."""
+from ..core.crop_framing import CropFraming, crop_matrix, joint_square, wrap_angle
+
+CROP_SIZE = CropFraming().size
+"""Side of the 128 px DetNet variants' input crop, pixels (a box's ``crop_size`` unless told otherwise)."""
+
+AREA_BEFORE_WARP = 1.5
+"""A box more than this many frame pixels per crop pixel is first averaged down (``cv2.INTER_AREA``) and then
+turned: bilinear sampling alone would skip pixels (aliasing)."""
 
 
 @dataclass(frozen=True)
 class CropBox:
-    """A square region of the original frame, integer-aligned, possibly reaching outside it.
+    """A square region of the original frame, possibly turned and reaching outside it (module docstring).
 
     Attributes:
-        left, top: the first covered column and row, pixels (may be negative).
-        size: side, pixels (≥ 1).
+        centre_x, centre_y: the square's centre, original pixels.
+        side: its side, original pixels (> 0).
+        angle: its turn θ, radians (0: axis-aligned).
+        crop_size: side of the crop it is read into, pixels.
     """
 
-    left: int
-    top: int
-    size: int
+    centre_x: float
+    centre_y: float
+    side: float
+    angle: float = 0.0
+    crop_size: int = CROP_SIZE
 
     @classmethod
-    def around(cls, centre_x: float, centre_y: float, size: float) -> CropBox:
-        """The integer-aligned box of side ``round(size)`` centred as closely as possible on the given point.
-
-        Rounding is half-to-even, which is odd-symmetric, so the box around a mirrored point is the mirrored box.
-        """
-        side = max(1, round(size))
-        return cls(round(centre_x - (side - 1) / 2), round(centre_y - (side - 1) / 2), side)
+    def around(
+        cls, centre_x: float, centre_y: float, side: float, angle: float = 0.0, crop_size: int = CROP_SIZE
+    ) -> CropBox:
+        """The box of ``side`` (at least one pixel) about the given centre, turned by ``angle``."""
+        return cls(float(centre_x), float(centre_y), max(1.0, float(side)), float(angle), crop_size)
 
     @classmethod
-    def full_frame(cls, image_size: tuple[int, int]) -> CropBox:
+    def full_frame(cls, image_size: tuple[int, int], crop_size: int = CROP_SIZE) -> CropBox:
         """The smallest square holding the whole ``(width, height)`` frame, centred (padded on the short side)."""
         width, height = image_size
-        side = max(width, height)
-        return cls((width - side) // 2, (height - side) // 2, side)
+        return cls((width - 1) / 2.0, (height - 1) / 2.0, float(max(width, height)), 0.0, crop_size)
 
     @property
     def centre(self) -> tuple[float, float]:
         """The box's centre in original pixels."""
-        half = (self.size - 1) / 2
-        return self.left + half, self.top + half
+        return self.centre_x, self.centre_y
 
     @property
     def scale(self) -> float:
         """Original pixels per crop pixel."""
-        return self.size / CROP_SIZE
+        return self.side / self.crop_size
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """``(2, 3)`` affine map of original pixels into crop pixels."""
+        return crop_matrix(np.array(self.centre), self.side, self.angle, self.crop_size)
+
+    def resized(self, crop_size: int) -> CropBox:
+        """The same square read into ``crop_size`` pixels."""
+        return CropBox(self.centre_x, self.centre_y, self.side, self.angle, crop_size)
 
     def to_frame(self, uv: np.ndarray) -> np.ndarray:
         """``(..., 2)`` crop pixels → original-frame pixels."""
-        uv = np.asarray(uv, dtype=np.float64)
-        origin = np.array([self.left, self.top], dtype=np.float64) - 0.5
-        return origin + (uv + 0.5) * self.scale
+        matrix = self.matrix
+        return (np.asarray(uv, dtype=np.float64) - matrix[:, 2]) @ np.linalg.inv(matrix[:, :2]).T
 
     def from_frame(self, xy: np.ndarray) -> np.ndarray:
         """``(..., 2)`` original-frame pixels → crop pixels (the inverse of ``to_frame``)."""
-        xy = np.asarray(xy, dtype=np.float64)
-        origin = np.array([self.left, self.top], dtype=np.float64) - 0.5
-        return (xy - origin) / self.scale - 0.5
+        matrix = self.matrix
+        return np.asarray(xy, dtype=np.float64) @ matrix[:, :2].T + matrix[:, 2]
 
     def extract(self, image: np.ndarray) -> np.ndarray:
-        """The box's pixels of ``(H, W, 3)`` uint8 ``image`` resized to ``(128, 128, 3)`` uint8, black outside.
+        """The box's pixels of ``(H, W, C)`` uint8 ``image`` as ``(crop_size, crop_size, C)`` uint8, black outside.
 
-        Downscaling averages (``INTER_AREA``), upscaling interpolates linearly.
+        Sampling is bilinear; a box much larger than its crop is first averaged down (``AREA_BEFORE_WARP``).
         """
-        height, width = image.shape[:2]
-        x0, y0 = max(self.left, 0), max(self.top, 0)
-        x1, y1 = min(self.left + self.size, width), min(self.top + self.size, height)
-        if x0 == self.left and y0 == self.top and x1 - x0 == self.size and y1 - y0 == self.size:
-            region = image[y0:y1, x0:x1]
-        else:
-            region = np.zeros((self.size, self.size, image.shape[2]), dtype=image.dtype)
-            if x1 > x0 and y1 > y0:
-                region[y0 - self.top : y1 - self.top, x0 - self.left : x1 - self.left] = image[y0:y1, x0:x1]
-        if self.size == CROP_SIZE:
-            return np.ascontiguousarray(region)
-        interpolation = cv2.INTER_AREA if self.size > CROP_SIZE else cv2.INTER_LINEAR
-        return cv2.resize(region, (CROP_SIZE, CROP_SIZE), interpolation=interpolation)
+        size, matrix, dimensions = self.crop_size, self.matrix, image.ndim
+        if self.scale > AREA_BEFORE_WARP:
+            region = self._covered_region(image.shape[1], image.shape[0])
+            if region is None:
+                return np.zeros((size, size, *image.shape[2:]), image.dtype)
+            image, to_image = self._averaged(image, region)
+            matrix = np.concatenate(
+                (matrix[:, :2] @ to_image[:, :2], matrix[:, :2] @ to_image[:, 2:] + matrix[:, 2:]), 1
+            )
+        crop = cv2.warpAffine(
+            image, matrix, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+        )
+        return crop if crop.ndim == dimensions else crop[..., None]  # OpenCV drops a single channel's axis
+
+    def _covered_region(self, width: int, height: int) -> tuple[int, int, int, int] | None:
+        """Columns ``x0 … x1 − 1`` and rows ``y0 … y1 − 1`` of a ``width`` × ``height`` frame that the (turned) box
+        reaches, as ``(x0, y0, x1, y1)``; ``None`` where it misses the frame."""
+        reach = 0.5 * self.side * (abs(math.cos(self.angle)) + abs(math.sin(self.angle))) + 1.0
+        x0, y0 = max(math.floor(self.centre_x - reach), 0), max(math.floor(self.centre_y - reach), 0)
+        x1, y1 = min(math.ceil(self.centre_x + reach) + 1, width), min(math.ceil(self.centre_y + reach) + 1, height)
+        return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
+
+    def _averaged(self, image: np.ndarray, region: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """``region`` of ``image`` averaged down to about one pixel per crop pixel, and the ``(2, 3)`` map of its
+        pixels to the original frame's."""
+        x0, y0, x1, y1 = region
+        columns = max(1, round((x1 - x0) / self.scale))
+        rows = max(1, round((y1 - y0) / self.scale))
+        small = cv2.resize(image[y0:y1, x0:x1], (columns, rows), interpolation=cv2.INTER_AREA)
+        step_x, step_y = (x1 - x0) / columns, (y1 - y0) / rows
+        return small, np.array([[step_x, 0.0, x0 - 0.5 + 0.5 * step_x], [0.0, step_y, y0 - 0.5 + 0.5 * step_y]])
 
 
-def joint_box(uv: np.ndarray, scale: float, min_size: float) -> tuple[float, float, float]:
-    """Centre and side of the square ``scale`` × the bounding box of ``(21, 2)`` frame pixels (side ≥ ``min_size``)."""
-    low, high = np.min(uv, axis=0), np.max(uv, axis=0)
-    centre = 0.5 * (low + high)
-    side = max(float(np.max(high - low)) * scale, min_size)
-    return float(centre[0]), float(centre[1]), side
+def framed_box(uv: np.ndarray, framing: CropFraming, min_size: float) -> CropBox:
+    """The box ``framing`` puts around ``(21, 2)`` frame-pixel joints (side at least ``min_size``), unsmoothed."""
+    angle = framing.angle(uv)
+    centre, side = joint_square(uv, framing.box_scale, angle)
+    return CropBox.around(float(centre[0]), float(centre[1]), max(side, min_size), angle, framing.size)
 
 
-def search_boxes(image_size: tuple[int, int], scales: tuple[float, ...]) -> list[CropBox]:
-    """Candidate boxes of a search over a whole ``(width, height)`` frame.
+def search_boxes(image_size: tuple[int, int], scales: tuple[float, ...], crop_size: int = CROP_SIZE) -> list[CropBox]:
+    """Candidate boxes of a search over a whole ``(width, height)`` frame, unturned, read at ``crop_size``.
 
     For each scale ``s``: squares of side ``s`` × the shorter side (``s ≥ 1``: the full-frame square), spread
     evenly from edge to edge (left-right symmetric) on the smallest grid whose neighbours are at most half a side
@@ -121,13 +154,13 @@ def search_boxes(image_size: tuple[int, int], scales: tuple[float, ...]) -> list
     boxes: list[CropBox] = []
     for scale in scales:
         if scale >= 1.0:
-            boxes.append(CropBox.full_frame(image_size))
+            boxes.append(CropBox.full_frame(image_size, crop_size))
             continue
-        side = max(1.0, scale * min(width, height))
+        side = float(max(1, round(scale * min(width, height))))
         columns, rows = (math.ceil(max(extent - side, 0.0) / (side / 2)) + 1 for extent in (width, height))
         for y in np.linspace(side / 2, height - side / 2, rows) if rows > 1 else [height / 2]:
             for x in np.linspace(side / 2, width - side / 2, columns) if columns > 1 else [width / 2]:
-                boxes.append(CropBox.around(x - 0.5, y - 0.5, side))
+                boxes.append(CropBox.around(x - 0.5, y - 0.5, side, 0.0, crop_size))
     return boxes
 
 
@@ -136,9 +169,8 @@ class TrackerSettings:
     """How the crop follows the hand.
 
     Attributes:
-        box_scale: crop side over the longer side of the previous frame's 2D joint box (the paper's 1.3).
         smoothing: weight of the new box against the previous one per frame (1: no smoothing); applied to the
-            centre and, in log space, to the side.
+            centre, the turn and, in log space, to the side.
         min_size: smallest crop side, pixels of the original frame.
         min_confidence: a frame whose mean joint confidence is below this counts as low.
         lost_after: consecutive low frames after which the tracker searches again.
@@ -150,7 +182,6 @@ class TrackerSettings:
             joints found in them (``joint_crop``) before the most confident crop is chosen.
     """
 
-    box_scale: float = 1.3
     smoothing: float = 0.6
     min_size: float = 32.0
     min_confidence: float = 0.3
@@ -173,55 +204,68 @@ class TrackerSettings:
 class HandTracker:
     """The crop box of each frame, from the joints DetNet found in the previous one.
 
-    Use per frame: if ``needs_search``, take the ``search_stages()`` in turn: run DetNet on every box of the stage
-    and on the ``joint_crop`` of its ``search_refinements`` most confident answers, and stop once the most
-    confident answer so far ``is_confident``; pass the most confident of all (box, joints, confidence) to
-    ``update``. Else run it on ``box`` and pass the result to ``update``.
+    Use per frame: if ``needs_search``, take the ``search_stages(proposals)`` in turn (``proposals``: the boxes the
+    palm detector puts around the hands it finds in the frame, if any): run DetNet on every box of the stage and on
+    the ``joint_crop`` of its ``search_refinements`` most confident answers, and stop once the most confident
+    answer so far ``is_confident``; pass the most confident of all (box, joints, confidence) to ``update``. Else run
+    it on ``box`` and pass the result to ``update``.
     """
 
     def __init__(
-        self, image_size: tuple[int, int], settings: TrackerSettings | None = None, start: CropBox | None = None
+        self,
+        image_size: tuple[int, int],
+        settings: TrackerSettings | None = None,
+        start: CropBox | None = None,
+        framing: CropFraming | None = None,
     ) -> None:
         """
         Args:
             image_size: ``(width, height)`` of the frames.
             settings: tracking parameters.
             start: the user's box for the first frame; ``None`` searches the first frame.
+            framing: how DetNet reads its crop (size, margin, turn); the 128 px unturned kind by default.
         """
         self.image_size = image_size
         self.settings = settings or TrackerSettings()
-        self.box: CropBox = start or CropBox.full_frame(image_size)
+        self.framing = framing or CropFraming()
+        size = self.framing.size
+        self.box: CropBox = start.resized(size) if start else CropBox.full_frame(image_size, size)
         self.needs_search = start is None
-        self._last_good: CropBox | None = start
+        self._last_good: CropBox | None = self.box if start else None
         self._low_run = 0
         self._backoff = self.settings.lost_after
 
-    def search_stages(self) -> list[list[CropBox]]:
-        """The boxes of a search, in the order they are tried, each stage non-empty and no box twice: those around
-        the last good box (``local_scales``; only once the hand has been seen), then the whole-frame grid
-        (``search_scales``)."""
+    def search_stages(self, proposals: Sequence[CropBox] = ()) -> list[list[CropBox]]:
+        """The boxes of a search, in the order they are tried, each stage non-empty and no box twice: the palm
+        detector's ``proposals``, those around the last good box (``local_scales``; only once the hand has been
+        seen), then the whole-frame grid (``search_scales``)."""
+        size = self.framing.size
         local: list[CropBox] = []
         if self._last_good is not None:
-            x, y = self._last_good.centre
-            local = [CropBox.around(x, y, self._last_good.size * k) for k in self.settings.local_scales]
-        local = list(dict.fromkeys(local))
-        grid = [
-            box for box in dict.fromkeys(search_boxes(self.image_size, self.settings.search_scales)) if box not in local
-        ]
-        return [stage for stage in (local, grid) if stage]
+            good = self._last_good
+            local = [CropBox.around(*good.centre, good.side * k, good.angle, size) for k in self.settings.local_scales]
+        grid = search_boxes(self.image_size, self.settings.search_scales, size)
+        stages, seen = [], set()
+        for stage in (list(proposals), local, grid):
+            fresh = [box for box in dict.fromkeys(stage) if box not in seen]
+            seen.update(fresh)
+            if fresh:
+                stages.append(fresh)
+        return stages
 
     def is_confident(self, confidence: np.ndarray) -> bool:
         """Whether ``(21,)`` DetNet confidence (mean ≥ ``min_confidence``) counts as the hand found."""
         return bool(self.settings.found_hand(confidence))
 
     def joint_crop(self, uv: np.ndarray) -> CropBox:
-        """The unsmoothed box around ``(21, 2)`` joints in original-frame pixels: ``box_scale`` × their 2D box
-        (side at least ``min_size``, at most twice the longer image side)."""
-        return self._capped_box(*joint_box(uv, self.settings.box_scale, self.settings.min_size))
+        """The unsmoothed box around ``(21, 2)`` joints in original-frame pixels, as the framing puts it (side at
+        least ``min_size``, at most twice the longer image side)."""
+        return self._capped(framed_box(uv, self.framing, self.settings.min_size))
 
-    def _capped_box(self, centre_x: float, centre_y: float, side: float) -> CropBox:
-        """``CropBox.around`` with the side capped at twice the longer image side."""
-        return CropBox.around(centre_x, centre_y, min(side, 2 * max(self.image_size)))
+    def _capped(self, box: CropBox) -> CropBox:
+        """``box`` with its side capped at twice the longer image side."""
+        side = min(box.side, 2 * max(self.image_size))
+        return CropBox.around(box.centre_x, box.centre_y, side, box.angle, box.crop_size)
 
     def update(self, used: CropBox, uv: np.ndarray, confidence: np.ndarray, searched: bool = False) -> None:
         """Move the box for the next frame.
@@ -244,12 +288,15 @@ class HandTracker:
             self.needs_search = self._low_run >= self._backoff
             return
         self._low_run = 0
-        centre_x, centre_y, side = joint_box(uv, settings.box_scale, settings.min_size)
+        target = framed_box(uv, self.framing, settings.min_size)
         if not searched:
-            previous_x, previous_y = used.centre
             weight = settings.smoothing
-            centre_x = previous_x + weight * (centre_x - previous_x)
-            centre_y = previous_y + weight * (centre_y - previous_y)
-            side = math.exp(math.log(used.size) + weight * (math.log(side) - math.log(used.size)))
-        self.box = self._capped_box(centre_x, centre_y, side)
+            target = CropBox.around(
+                used.centre_x + weight * (target.centre_x - used.centre_x),
+                used.centre_y + weight * (target.centre_y - used.centre_y),
+                math.exp(math.log(used.side) + weight * (math.log(target.side) - math.log(used.side))),
+                wrap_angle(used.angle + weight * wrap_angle(target.angle - used.angle)),
+                target.crop_size,
+            )
+        self.box = self._capped(target)
         self._last_good = self.box

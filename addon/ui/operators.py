@@ -183,6 +183,7 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
                 detnet=options.detnet,
                 iknet=options.iknet,
                 hand_model=options.hand_model,
+                detector=options.detector,
             )
         except USER_ERRORS as error:
             self.report({"ERROR"}, str(error))

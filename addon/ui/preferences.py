@@ -17,6 +17,7 @@ MODEL_FILES: dict[str, tuple[str, ...]] = {
     "detnet": ("detnet.onnx",),
     "iknet": ("iknet.onnx",),
     "hand_model": ("hand_model.npz", "MANO_RIGHT.pkl"),
+    "detector": ("palm_detector.onnx",),
 }
 """The files a model folder may hold, per model (the first one present is used)."""
 
@@ -37,6 +38,7 @@ class ModelOptions:
     detnet: Path | None = None
     iknet: Path | None = None
     hand_model: Path | None = None
+    detector: Path | None = None
     threads: int = 0
     provider: str = "cpu"
 
@@ -49,8 +51,8 @@ class HandMocapPreferences(bpy.types.AddonPreferences):
     model_folder: bpy.props.StringProperty(
         name="Model Folder",
         description=(
-            "A folder whose detnet.onnx, iknet.onnx and hand_model.npz (or MANO_RIGHT.pkl) replace the bundled "
-            "ones; files it lacks stay bundled. Empty: the bundled models"
+            "A folder whose detnet.onnx, iknet.onnx, palm_detector.onnx and hand_model.npz (or MANO_RIGHT.pkl) "
+            "replace the bundled ones; files it lacks stay bundled. Empty: the bundled models"
         ),
         subtype="DIR_PATH",
         options=PATH_OPTIONS,

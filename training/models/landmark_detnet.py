@@ -32,7 +32,7 @@ from addon.core.skeleton import NUM_JOINTS
 from ..convert.mediapipe_wheel import read_model
 from ..convert.tflite_graph import GraphSpec, read_tflite
 from ..convert.torch_graph import TfliteModule
-from .detnet import DetNetConfig, conv_bn, coordinate_channels, head, inverted_stage
+from .detnet import DetNetConfig, conv_bn, coordinate_channels, head, inverted_stage, readout
 
 SOURCE_MODEL = "hand_landmark_full"
 """The MediaPipe model (``training.convert.mediapipe_wheel.MODELS``) the trunk is built from."""
@@ -168,3 +168,21 @@ class LandmarkDetNet(nn.Module):
         return LandmarkDetNetOutput(
             heatmaps, deltas.reshape(shape), locations.reshape(shape), *kept_heads(self.trunk, values), frozen
         )
+
+
+class LandmarkDetNetInference(nn.Module):
+    """The exported graph: ``LandmarkDetNet`` followed by DetNet's ``readout`` at the 28 × 28 maps' stride.
+
+    ``forward(images)`` takes ``(N, 224, 224, 3)`` RGB uint8 or float in [0, 255] and returns uv ``(N, 21, 2)``
+    crop pixels, xyz ``(N, 21, 3)`` and confidence ``(N, 21)`` as ``readout`` documents, then MediaPipe's presence
+    and handedness ``(N,)``.
+    """
+
+    def __init__(self, detnet: LandmarkDetNet) -> None:
+        super().__init__()
+        self.detnet = detnet
+
+    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        output = self.detnet(images)
+        uv, xyz, confidence = readout(output, MAP_STRIDE)
+        return uv, xyz, confidence, output.presence, output.handedness
