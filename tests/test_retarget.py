@@ -1,14 +1,11 @@
-"""Retargeting without Blender: preset names, detection, bone-map files, and the transfer maths on synthetic rigs
-whose rest frames, rolls and lengths differ from the source's."""
+"""Retargeting without Blender: preset names, detection and bone-map files (the transfer maths: test_hand_transfer)."""
 
 from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
-from addon.core import rotations
 from addon.core.errors import HandMocapError
 from addon.core.retarget import (
     OUR_BONES,
@@ -17,17 +14,11 @@ from addon.core.retarget import (
     RetargetError,
     bone_map_from_json,
     bone_map_to_json,
-    clamp_angle,
     detect_bone_map,
-    posed_rotations,
     read_bone_map,
-    retarget_rotations,
-    roll_compensation,
     write_bone_map,
 )
 from addon.core.skeleton import blender_bone_names
-
-Y = np.array([0.0, 1.0, 0.0])
 
 
 def test_presets_name_every_bone_of_both_hands_after_their_family():
@@ -126,93 +117,3 @@ def test_bone_map_files_are_checked(tmp_path, bones, match):
     path.write_text(json.dumps({"bones": bones}))
     with pytest.raises(RetargetError, match=r"not a bone map"):
         read_bone_map(path)
-
-
-def random_rotations(rng, shape):
-    return rotations.to_matrix(rotations.normalize(rng.normal(size=(*shape, 4))))
-
-
-def frames_along(directions, rng):
-    """(N, 3, 3) frames with local Y along each direction and a random roll about it."""
-    directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
-    swing = rotations.from_two_vectors(np.broadcast_to(Y, directions.shape), directions)
-    roll = rotations.from_axis_angle(Y * rng.uniform(-np.pi, np.pi, (len(directions), 1)))
-    return rotations.to_matrix(rotations.multiply(swing, roll))
-
-
-def synthetic_rigs(rng, frames=9):
-    """A source chain of 4 bones posed at random, and a target with an extra root (arm), a palm bone between its
-    1st and 2nd mapped bones, and rest frames unlike the source's (other directions, random rolls)."""
-    source_parents = [-1, 0, 1, 2]
-    source_rest = random_rotations(rng, (4,))
-    source_local = rotations.normalize(rng.normal(size=(frames, 4, 4)))
-    source_posed = posed_rotations(source_rest, source_parents, source_local)
-    target_parents = [-1, 0, 1, 2, 3, 4]  # arm, hand, palm, finger 1..3
-    target_rest = frames_along(rng.normal(size=(6, 3)), rng)
-    target_basis = rotations.normalize(rng.normal(size=(1, 6, 4)))
-    target_posed = random_rotations(rng, (frames, 6))  # the evaluated arm, animated
-    return source_posed, source_rest, target_parents, target_rest, target_basis, target_posed
-
-
-def target_world_directions(quats, target_parents, target_rest, target_basis, target_posed, mapped, world):
-    """Blender's evaluation of the target written out: mapped bones get ``quats``, the palm its basis, the arm its
-    evaluated frame. Returns the world direction (local Y) of every mapped bone, ``(T, N, 3)``."""
-    frames = quats.shape[0]
-    local = np.broadcast_to(target_basis, (frames, len(target_parents), 4)).copy()
-    local[:, mapped] = quats
-    local[:, 0] = rotations.from_matrix(np.swapaxes(target_rest[0], -1, -2) @ target_posed[:, 0])
-    posed = posed_rotations(target_rest, target_parents, local)
-    return world @ posed[:, mapped] @ Y, posed
-
-
-@pytest.mark.parametrize("seed", range(4))
-def test_target_bones_point_where_the_source_bones_point(seed):
-    rng = np.random.default_rng(seed)
-    source_posed, source_rest, parents, target_rest, basis, evaluated = synthetic_rigs(rng)
-    source_world, target_world = random_rotations(rng, (2,))
-    mapped = [1, 3, 4, 5]
-    quats = retarget_rotations(
-        source_posed, source_world, source_rest, target_rest, parents, target_world, mapped, evaluated, basis
-    )
-    assert quats.shape == (9, 4, 4) and np.allclose(np.linalg.norm(quats, axis=-1), 1.0)
-    assert np.all(np.sum(quats[1:] * quats[:-1], axis=-1) >= 0.0)
-    directions, _ = target_world_directions(quats, parents, target_rest, basis, evaluated, mapped, target_world)
-    assert np.max(np.abs(directions - source_world @ source_posed @ Y)) < 1e-6
-
-
-def test_roll_compensation_turns_about_the_bone_only_and_keeps_the_targets_roll():
-    rng = np.random.default_rng(7)
-    source = random_rotations(rng, (20,))
-    target = random_rotations(rng, (20,))
-    keep = rotations.to_matrix(roll_compensation(source, target))
-    assert np.allclose(keep @ Y, Y)
-    # Identical directions: the compensated frame is the target's own frame.
-    same_direction = source @ rotations.to_matrix(rotations.from_axis_angle(Y * rng.uniform(-3, 3, (20, 1))))
-    assert np.allclose(source @ rotations.to_matrix(roll_compensation(source, same_direction)), same_direction)
-    # Otherwise the target's X, carried onto our direction along the shortest arc.
-    carried = rotations.rotate(rotations.from_two_vectors(target @ Y, source @ Y), target[..., 0])
-    assert np.allclose((source @ keep)[..., 0], carried, atol=1e-9)
-
-
-def test_limits_cut_the_angle_and_bones_below_still_follow():
-    rng = np.random.default_rng(3)
-    source_posed, source_rest, parents, target_rest, basis, evaluated = synthetic_rigs(rng)
-    source_world, target_world = random_rotations(rng, (2,))
-    mapped = [1, 3, 4, 5]
-    limits = np.array([np.inf, np.radians(10.0), np.inf, np.radians(5.0)])
-    quats = retarget_rotations(
-        source_posed, source_world, source_rest, target_rest, parents, target_world, mapped, evaluated, basis, limits
-    )
-    angles = np.linalg.norm(rotations.to_axis_angle(quats), axis=-1)
-    assert np.all(angles[:, 1] <= np.radians(10.0) + 1e-9) and np.all(angles[:, 3] <= np.radians(5.0) + 1e-9)
-    assert np.any(np.isclose(angles[:, 1], np.radians(10.0)))
-    directions, _ = target_world_directions(quats, parents, target_rest, basis, evaluated, mapped, target_world)
-    wanted = source_world @ source_posed @ Y
-    assert np.max(np.abs(directions[:, [0, 2]] - wanted[:, [0, 2]])) < 1e-6  # unlimited, below a limited bone
-    assert np.max(np.abs(directions[:, 1] - wanted[:, 1])) > 1e-3
-
-
-def test_clamp_angle_keeps_the_axis():
-    q = rotations.from_axis_angle(np.array([[0.0, 0.0, 2.0], [0.1, 0.0, 0.0]]))
-    clamped = clamp_angle(q, np.array([1.0, 1.0]))
-    assert np.allclose(rotations.to_axis_angle(clamped), [[0.0, 0.0, 1.0], [0.1, 0.0, 0.0]])

@@ -1,22 +1,25 @@
 """A capture on one of our hand rigs, baked onto the user's own rig (Rigify, Mixamo, Unreal, VRM or a custom map).
 
 ``retarget_capture`` reads both armatures' rest frames, evaluates our rig's action from its F-curves at every
-frame of its range (``core.retarget.posed_rotations``, no ``frame_set``), solves the target's pose rotations with
-``core.retarget.retarget_rotations`` and writes them as a **new** Action (one slot for the target object, linear
-keys at every frame, written in bulk by ``keyframes.write_fcurve``). Only mapped bones get curves and have their
-rotation mode set to quaternions; the target's existing actions, keys and other bones are never written. The new
-Action becomes the target's active one (its previous one kept with a fake user), or goes into a new NLA track with
-the active action left as it was; either way the FBX exporter bakes it like any other action.
+frame of its range (``core.hand_transfer.posed_rotations``, no ``frame_set``), solves the target's pose rotations
+with ``core.hand_transfer.transfer_rotations`` and writes them as a **new** Action (one slot for the target object,
+linear keys at every frame, written in bulk by ``keyframes.write_fcurve``). The rest poses are matched by full frames
+(``hand_frames``): each finger bone takes the direction and flexion axis ours has in the palm frame, whatever the
+target's rolls, rest pose or object transform. The wrist mode says what the hand bone does: nothing (``fingers``, the
+default), the capture's turn since its first frame on top of the target's own pose (``relative``), or the capture's
+camera-space orientation (``camera``). Only keyed bones get curves and have their rotation mode set to quaternions;
+the target's existing actions, keys and other bones are never written. The new Action becomes the target's active
+one (its previous one kept with a fake user), or goes into a new NLA track with the active action left as it was;
+either way the FBX exporter bakes it like any other action.
 
-Bones the map leaves out keep their own motion: those above the mapped ones (the arm) are evaluated per frame when
-the target has NLA tracks or drivers, or under the active action when it stays active (``push_to_nla``); those
-below a mapped bone (Rigify's palm bones) keep their pose rotation. Constraints on mapped bones override the keys
-(a generated Rigify rig's ``ORG-``/``DEF-`` bones follow its FK controls, which the ``rigify`` preset maps). When
-constraints make the unmapped bones above a mapped one follow other mapped bones (a generated Rigify rig's fingers
-hang below ``DEF-hand.R``, which follows ``hand_fk.R``), the solve is repeated with the keys in place until those
-bones stop moving. The keys on ``hand_fk.R`` turn the hand only while the arm's IK-FK switch
-(``upper_arm_parent.R["IK_FK"]``) is at 1 (FK); a generated rig starts at 0 (IK), where the fingers follow the capture
-and the hand follows ``hand_ik.R``.
+Bones the bake does not key keep their own motion: those above the keyed ones (the arm, the hand in ``fingers``
+mode) are evaluated per frame when the target has NLA tracks or drivers, or under the active action when it stays
+active (``push_to_nla``); those below a keyed bone (Unreal's metacarpals) keep their pose rotation. Constraints on
+keyed bones override the keys (a generated Rigify rig's ``ORG-``/``DEF-`` bones follow its controls, which the
+``rigify`` preset maps). When constraints make the bones the fingers hang from follow the keys (a generated Rigify
+rig's fingers hang below ``DEF-hand.R``, which follows the hand control), the solve is repeated with the keys in
+place until those bones stop moving. On a Rigify arm the hand is keyed on the control its IK-FK switch shows
+(``rigify_arm``: ``hand_ik.R`` in IK, as generated, ``hand_fk.R`` in FK), and the report says so.
 
 Bone maps are saved as JSON in the extension's user folder (``bone_map_folder``) or at any given path.
 """
@@ -30,9 +33,12 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..core import retarget, rotations
+from ..core import hand_transfer, palm, retarget, rotations
+from ..core.hand_transfer import WRIST_MODES
 from ..core.retarget import BoneMap, RetargetError
 from ..core.skeleton import blender_bone_names
+from ..inference.report import Report, log_report
+from . import hand_frames, rigify_arm
 from .keyframes import assign_action, rest_axes, rotation_path, set_keys, write_fcurve
 from .writable import refuse_unwritable
 
@@ -91,12 +97,13 @@ def retarget_capture(
     source_rig: bpy.types.Object,
     target_rig: bpy.types.Object,
     bone_map: BoneMap | str | None = None,
-    include_wrist: bool = True,
+    wrist: str = "fingers",
     limits: Mapping[str, float] | None = None,
     action_name: str | None = None,
     *,
     frame_range: tuple[int, int] | None = None,
     push_to_nla: bool = False,
+    report: Report = log_report,
 ) -> bpy.types.Action:
     """Bake the active action of our hand rig ``source_rig`` onto ``target_rig`` as a new Action (module docstring).
 
@@ -105,12 +112,14 @@ def retarget_capture(
             action's slot for it assigned.
         target_rig: the user's armature.
         bone_map: a ``BoneMap``, a preset key or saved map name (``load_bone_map``), or ``None`` to detect one.
-        include_wrist: key the hand bone too; without it the fingers get the keys of the whole-hand bake, so they
-            move relative to the target's own hand as ours do relative to our hand bone.
+        wrist: ``"fingers"`` (the target's hand bone untouched), ``"relative"`` (the capture's hand turn since the
+            first frame, on the target's hand from where its arm holds it) or ``"camera"`` (the capture's hand
+            orientation copied in world space); ``core.hand_transfer.WRIST_MODES``.
         limits: ``{our bone name: largest angle of the target bone's pose rotation, radians}``.
         action_name: the new Action's name (default ``<source action>_<target>``).
         frame_range: first and last frame (default: the source action's range); a key on every frame.
         push_to_nla: put the Action in a new NLA track named after it instead of making it the active action.
+        report: ``report(level, message)``: which bones get keys, and warnings (a Rigify switch hiding them).
 
     Returns:
         The new Action. On failure it is removed (even when putting the rest back fails) and the target's animation
@@ -118,7 +127,8 @@ def retarget_capture(
 
     Raises:
         RetargetError: before anything is created, when the source is not one of our rigs, its action or slot is
-        missing, the target's NLA is in tweak mode, or the map does not fit the target.
+        missing, the target's NLA is in tweak mode, the wrist mode is unknown, or the map does not fit the target
+        (a missing bone, fewer than two knuckles, no hand bone for a wrist mode that keys it).
     """
     hand = source_hand(source_rig)
     if target_rig is None or target_rig.type != "ARMATURE" or target_rig == source_rig:
@@ -126,12 +136,19 @@ def retarget_capture(
             f"{getattr(target_rig, 'name', 'nothing')} cannot take the capture: choose another armature"
         )
     refuse_unwritable(target_rig, RetargetError)
+    if wrist not in WRIST_MODES:
+        raise RetargetError(f"wrist mode {wrist!r}: expected one of {', '.join(WRIST_MODES)}")
     if bone_map is None:
         bone_map = detect_bone_map(target_rig, hand)
     elif isinstance(bone_map, str):
         bone_map = load_bone_map(bone_map)
-    pairs = _checked_pairs(target_rig, bone_map, hand)
-    keyed = [ours for ours in pairs if include_wrist or ours != blender_bone_names(hand)[0]]
+    keys_hand = wrist != "fingers"
+    our_hand = blender_bone_names(hand)[0]
+    pairs = rigify_arm.hand_control(target_rig, _checked_pairs(target_rig, bone_map, hand), hand, keys_hand, report)
+    if keys_hand and our_hand not in pairs:
+        raise RetargetError(f"bone map {bone_map.name} maps no hand bone ({our_hand}); wrist mode {wrist!r} keys it")
+    layout = hand_frames.hand_layout(pairs, hand, target_rig.name)
+    keyed = [our_hand] * keys_hand + list(layout.fingers)
     source_action = source_rig.animation_data.action if source_rig.animation_data else None
     if source_action is None:
         raise RetargetError(f"{source_rig.name} has no active action to retarget")
@@ -143,19 +160,19 @@ def retarget_capture(
     frames = np.arange(int(start), int(end) + 1, dtype=np.float64)
     if len(frames) == 0:
         raise RetargetError(f"frame range {start}–{end} is empty")
-    angle_limits = _limit_array(limits, pairs)
-    source_posed = _source_posed(source_rig, hand, frames)[:, [blender_bone_names(hand).index(o) for o in pairs]]
+    angle_limits = _limit_array(limits, pairs, keyed)
+    source_palm, source_fingers = _source_frames(source_rig, hand, layout, frames)
+    source_world = hand_frames.world_rotation(source_rig)
 
     target_names = [bone.name for bone in sorted(target_rig.data.bones, key=lambda bone: len(bone.parent_recursive))]
-    index = {name: position for position, name in enumerate(target_names)}
-    bones = target_rig.data.bones
-    target_parents = [index[bones[name].parent.name] if bones[name].parent else -1 for name in target_names]
-    mapped = [index[pairs[ours]] for ours in pairs]
+    target = hand_frames.target_hand(target_rig, target_names, pairs, layout, hand)
+    keyed_bones = [pairs[ours] for ours in keyed]
+    read = sorted({target_names.index(name) for name in keyed_bones} | {target.palm_bone})
 
     animation = target_rig.animation_data
     previous = None if animation is None else (animation.action, animation.action_slot)
     fake_user = None if previous is None or previous[0] is None else previous[0].use_fake_user
-    modes = {ours: target_rig.pose.bones[pairs[ours]].rotation_mode for ours in keyed}
+    modes = {name: target_rig.pose.bones[name].rotation_mode for name in keyed_bones}
     action = bpy.data.actions.new(action_name or f"{source_action.name}_{target_rig.name}")
     track = None
     try:
@@ -163,31 +180,28 @@ def retarget_capture(
         channelbag = action.layers.new("Layer").strips.new(type="KEYFRAME").channelbag(slot, ensure=True)
         if not push_to_nla:
             assign_action(target_rig, action, slot)  # before evaluating: the user's action stops driving the arm
-        target_posed, target_basis = _target_pose(target_rig, target_names, mapped, frames, action)
-        rests = (rest_axes(source_rig, tuple(pairs)), rest_axes(target_rig, tuple(target_names)))
-        worlds = (_world_rotation(source_rig), _world_rotation(target_rig))
-        columns = [list(pairs).index(ours) for ours in keyed]
+        target_posed, target_basis = _target_pose(target_rig, target_names, read, frames, action)
+        hand_basis = target_basis[:, target.hand] if keys_hand else None  # the hand's own pose, before the keys
 
         def solve(posed: np.ndarray, basis: np.ndarray) -> np.ndarray:
             """``(T, K, 4)`` the keyed bones' pose rotations, given ``_target_pose``'s evaluation."""
-            quats = retarget.retarget_rotations(
-                source_posed, worlds[0], rests[0], rests[1], target_parents, worlds[1], mapped, posed, basis,
-                angle_limits,
-            )  # fmt: skip
-            return quats[:, columns]
+            if hand_basis is not None:
+                basis = basis.copy()
+                basis[:, target.hand] = hand_basis
+            return hand_transfer.transfer_rotations(
+                source_palm, source_fingers, source_world, target, wrist, posed, basis, angle_limits
+            )
 
-        fcurves = _write_rotations(
-            channelbag, [pairs[ours] for ours in keyed], frames, solve(target_posed, target_basis)
-        )
-        for ours in keyed:
-            target_rig.pose.bones[pairs[ours]].rotation_mode = "QUATERNION"
+        fcurves = _write_rotations(channelbag, keyed_bones, frames, solve(target_posed, target_basis))
+        for name in keyed_bones:
+            target_rig.pose.bones[name].rotation_mode = "QUATERNION"
         if push_to_nla:
             track = (target_rig.animation_data or target_rig.animation_data_create()).nla_tracks.new()
             track.name = action.name
             track.strips.new(action.name, int(frames[0]), action).action_slot = slot
         if _has_constraints(target_rig):
             for solves in range(2, MAX_SOLVES + 2):  # the number the next solve would be; the first is done
-                posed, basis = _target_pose(target_rig, target_names, mapped, frames, action, every_frame=True)
+                posed, basis = _target_pose(target_rig, target_names, read, frames, action, every_frame=True)
                 if _settled(posed, target_posed) and _settled(basis, target_basis):
                     break
                 if solves > MAX_SOLVES:
@@ -199,20 +213,31 @@ def retarget_capture(
                 _overwrite_rotations(fcurves, frames, solve(posed, basis))
     except BaseException:
         try:
-            _undo(target_rig, previous, fake_user, track, modes, pairs)
+            _undo(target_rig, previous, fake_user, track, modes)
         finally:
             bpy.data.actions.remove(action)
         raise
-    log.info(
-        "%s → %s: %d bones, frames %d–%d, map %s",
-        source_rig.name,
-        target_rig.name,
-        len(keyed),
-        start,
-        end,
-        bone_map.name,
+    hand_note = f"the hand on {pairs[our_hand]} ({wrist})" if keys_hand else "the hand untouched"
+    report(
+        "INFO",
+        f"{target_rig.name}: {len(layout.fingers)} finger bones keyed ({pairs[layout.fingers[0]]} …), {hand_note}, "
+        f"frames {start}–{end}, bone map {bone_map.name}",
     )
     return action
+
+
+def _source_frames(
+    rig: bpy.types.Object, hand: str, layout: hand_frames.HandLayout, frames: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Our posed palm frame ``(T, 3, 3)`` and the posed anatomical frames of ``layout.fingers`` ``(T, N, 3, 3)``,
+    our armature space, at ``frames``."""
+    names = blender_bone_names(hand)
+    posed = _source_posed(rig, hand, frames)
+    rest = rest_axes(rig, names)
+    palm_rest = hand_frames.rest_palm(rig, names[0], layout.knuckles, hand)
+    columns = [names.index(name) for name in layout.fingers]
+    finger_rest = hand_frames.rest_finger_frames(rig, list(layout.fingers), layout.fingers, palm_rest, hand)
+    return palm.carried(posed[:, 0], rest[0], palm_rest), palm.carried(posed[:, columns], rest[columns], finger_rest)
 
 
 def _checked_pairs(target: bpy.types.Object, bone_map: BoneMap, hand: str) -> dict[str, str]:
@@ -226,17 +251,13 @@ def _checked_pairs(target: bpy.types.Object, bone_map: BoneMap, hand: str) -> di
     return pairs
 
 
-def _limit_array(limits: Mapping[str, float] | None, pairs: dict[str, str]) -> np.ndarray:
+def _limit_array(limits: Mapping[str, float] | None, pairs: dict[str, str], keyed: list[str]) -> np.ndarray:
+    """``(K,)`` the angle limit of each keyed bone (``keyed``, our names), ``inf`` where none is given."""
     limits = dict(limits or {})
     unknown = [name for name in limits if name not in pairs]
     if unknown:
         raise RetargetError(f"limits name bones the map does not carry: {', '.join(unknown)}")
-    return np.array([limits.get(ours, np.inf) for ours in pairs], dtype=np.float64)
-
-
-def _world_rotation(obj: bpy.types.Object) -> np.ndarray:
-    """``(3, 3)`` the rotation of an object's world matrix, its scale taken out."""
-    return np.array(obj.matrix_world.decompose()[1].to_matrix())
+    return np.array([limits.get(ours, np.inf) for ours in keyed], dtype=np.float64)
 
 
 def _channelbag(action: bpy.types.Action, slot: bpy.types.ActionSlot) -> bpy.types.ActionChannelbag | None:
@@ -272,7 +293,7 @@ def _source_posed(rig: bpy.types.Object, hand: str, frames: np.ndarray) -> np.nd
                 local[:, column, component] = [fcurve.evaluate(frame) for frame in frames]
     rest = rest_axes(rig, names)
     parents = [names.index(rig.data.bones[name].parent.name) if rig.data.bones[name].parent else -1 for name in names]
-    return retarget.posed_rotations(rest, parents, rotations.normalize(local))
+    return hand_transfer.posed_rotations(rest, parents, rotations.normalize(local))
 
 
 def _write_rotations(
@@ -314,19 +335,18 @@ def _settled(now: np.ndarray, before: np.ndarray) -> bool:
 def _target_pose(
     target: bpy.types.Object,
     names: list[str],
-    mapped: list[int],
+    read: list[int],
     frames: np.ndarray,
     action: bpy.types.Action,
     every_frame: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The target's evaluated posed frames ``(T or 1, M, 3, 3)`` and pose rotations ``(T or 1, M, 4)``, read for the
-    unmapped bones above or between mapped ones: per frame when ``every_frame`` or when its animation (NLA tracks,
-    drivers, an active action other than the new ``action``) can move them, once otherwise; the other rows hold
-    identities."""
-    index = {name: position for position, name in enumerate(names)}
+    bones ``read`` (indices into ``names``: the keyed bones and the fingers' palm bone) and their ancestors: per frame
+    when ``every_frame`` or when its animation (NLA tracks, drivers, an active action other than the new ``action``)
+    can move them, once otherwise; the other rows hold identities."""
     bones = target.data.bones
-    needed = {ancestor.name for position in mapped for ancestor in bones[names[position]].parent_recursive}
-    needed -= {names[position] for position in mapped}
+    needed = {names[position] for position in read}
+    needed |= {ancestor.name for name in list(needed) for ancestor in bones[name].parent_recursive}
     animation = target.animation_data
     moving = every_frame or (
         animation is not None
@@ -335,16 +355,18 @@ def _target_pose(
     scene = bpy.context.scene
     current = (scene.frame_current, scene.frame_subframe)
     steps = frames if moving else frames[:1]
+    if not moving:
+        bpy.context.view_layer.update()  # pose matrices as the present channels give them (a script may have set some)
     posed = np.tile(np.eye(3), (len(steps), len(names), 1, 1))
     basis = np.tile(rotations.identity_quat(), (len(steps), len(names), 1))
+    rows = [(names.index(name), target.pose.bones[name]) for name in needed]
     try:
         for step, frame in enumerate(steps):
             if moving:
                 scene.frame_set(int(frame))
-            for name in needed:
-                pose_bone = target.pose.bones[name]
-                posed[step, index[name]] = np.array(pose_bone.matrix.to_quaternion().to_matrix())
-                basis[step, index[name]] = pose_bone.matrix_basis.to_quaternion()
+            for row, pose_bone in rows:
+                posed[step, row] = np.array(pose_bone.matrix.to_quaternion().to_matrix())
+                basis[step, row] = pose_bone.matrix_basis.to_quaternion()
     finally:
         if moving:
             scene.frame_set(current[0], subframe=current[1])
@@ -357,12 +379,11 @@ def _undo(
     fake_user: bool | None,
     track: bpy.types.NlaTrack | None,
     modes: dict[str, str],
-    pairs: dict[str, str],
 ) -> None:
-    """Put back the target's rotation modes, NLA tracks and action assignment, in that order (the later steps touch
-    the animation data, which is what can refuse)."""
-    for ours, mode in modes.items():
-        target.pose.bones[pairs[ours]].rotation_mode = mode
+    """Put back the target's rotation modes (``{bone: mode}``), NLA tracks and action assignment, in that order (the
+    later steps touch the animation data, which is what can refuse)."""
+    for name, mode in modes.items():
+        target.pose.bones[name].rotation_mode = mode
     if track is not None:
         target.animation_data.nla_tracks.remove(track)
     if previous is None:

@@ -1,4 +1,4 @@
-"""Retargeting a captured hand onto another rig: bone maps as data, their detection and files, and the maths (no bpy).
+"""Retargeting a captured hand onto another rig: bone maps as data, their detection and their files (no bpy).
 
 A **bone map** pairs our 16 bones (``skeleton.blender_bone_names``, both sides: ``hand.R``, ``index.01.L`` …) with a
 target rig's bone names. The presets are derived from each rig family's naming pattern (finger × segment × side):
@@ -8,21 +8,17 @@ Unreal Mannequin (``index_01_l``) and VRM / VRoid (``J_Bip_L_Index1``). Segment 
 finger's first articulated joint: the thumb's CMC (the thumb metacarpal, every family's ``thumb 1``) and the
 proximal phalanx of the others.
 
-**Transfer.** Rotations are ``(3, 3)`` matrices acting on column vectors or (w, x, y, z) quaternions; a bone's
-frame has its local Y running head → tail (Blender's rule). See ``retarget_rotations`` for the derivation.
+The transfer of the rotations through a map is ``core.hand_transfer``'s.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from . import rotations
 from .errors import HandMocapError
 from .skeleton import ARTICULATED_JOINTS, FINGERS, JOINTS, blender_bone_names
 
@@ -253,128 +249,3 @@ def read_bone_map(path: str | Path) -> BoneMap:
     except (OSError, UnicodeDecodeError) as error:
         raise RetargetError(f"{path}: cannot read the bone map ({error})") from None
     return bone_map_from_json(text, str(path))
-
-
-# --- transfer maths -----------------------------------------------------------------------------------------------
-
-
-def roll_compensation(source_rest: np.ndarray, target_rest: np.ndarray) -> np.ndarray:
-    """``(N, 4)`` the turn ``K`` about local Y that carries our rest bone frame to the target's roll.
-
-    ``D = S⁻¹ T`` is the target rest frame seen from ours; its swing–twist split ``D = swing · twist(Y)`` (twist =
-    the normalised (w, 0, y, 0) part) leaves ``K = twist``: ``S · K`` keeps our bone direction and takes the
-    target's X axis carried onto our direction along the shortest arc (undefined for opposite directions, where
-    ``K`` is the identity).
-
-    Args:
-        source_rest: ``(N, 3, 3)`` our bones' rest frames in world space.
-        target_rest: ``(N, 3, 3)`` the mapped target bones' rest frames in world space.
-    """
-    relative = rotations.from_matrix(np.swapaxes(source_rest, -1, -2) @ target_rest)
-    return rotations.normalize(relative * np.array([1.0, 0.0, 1.0, 0.0]))
-
-
-def clamp_angle(q: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """``(..., 4)`` rotations with their angle cut to ``limit`` (``(...,)`` radians, ``inf`` for none), same axis."""
-    q = rotations.canonical(rotations.normalize(q))
-    half = np.minimum(np.arccos(np.clip(q[..., 0], -1.0, 1.0)), 0.5 * np.asarray(limit, dtype=np.float64))
-    axis = q[..., 1:] / np.maximum(np.linalg.norm(q[..., 1:], axis=-1, keepdims=True), 1e-12)
-    return np.concatenate((np.cos(half)[..., None], np.sin(half)[..., None] * axis), axis=-1)
-
-
-def posed_rotations(rest: np.ndarray, parents: Sequence[int], local: np.ndarray) -> np.ndarray:
-    """Blender's pose evaluation, rotations only: ``(T, M, 3, 3)`` armature-space posed bone frames.
-
-    ``P_b = P_p · B_p⁻¹ B_b · L_b`` (``P_b = B_b L_b`` at a root), with ``B`` the rest frames (``Bone.matrix_local``).
-
-    Args:
-        rest: ``(M, 3, 3)`` rest frames, armature space.
-        parents: ``(M,)`` parent index, ``-1`` for a root; parents precede children.
-        local: ``(T, M, 4)`` pose-bone rotations (``rotation_quaternion``).
-    """
-    local = rotations.to_matrix(local)
-    posed = np.empty_like(local)
-    for bone, parent in enumerate(parents):
-        offset = rest[bone] if parent < 0 else posed[:, parent] @ rest[parent].T @ rest[bone]
-        posed[:, bone] = offset @ local[:, bone]
-    return posed
-
-
-def retarget_rotations(
-    source_posed: np.ndarray,
-    source_world: np.ndarray,
-    source_rest: np.ndarray,
-    target_rest: np.ndarray,
-    target_parents: Sequence[int],
-    target_world: np.ndarray,
-    mapped: Sequence[int],
-    target_posed: np.ndarray,
-    target_basis: np.ndarray,
-    limits: np.ndarray | None = None,
-) -> np.ndarray:
-    """Pose-bone quaternions for the mapped target bones so that each points where its source bone points.
-
-    Derivation. ``W_s``, ``W_t`` are the rigs' world rotations, ``R_b(t)`` our posed bone frame and ``S_b = W_s B^s_b``,
-    ``T_b = W_t B^t_b`` the rest frames in world space. Rest poses differ (curl, rolls, lengths), so the target cannot
-    copy our turn from rest; it copies our posed frame instead, corrected only about the bone's own axis:
-    world posed target frame ``= W_s R_b(t) K_b`` with ``K_b`` the roll compensation (``roll_compensation`` of
-    ``S_b``, ``T_b``). ``K_b`` turns about local Y, so the target's Y (head → tail) is ``W_s R_b(t) e_y``: our
-    direction exactly, on every frame, whatever the lengths. In the target's armature space that frame is
-    ``P*_b = W_t⁻¹ W_s R_b(t) K_b``, and Blender's ``P_b = P_p B_p⁻¹ B_b L_b`` gives the pose rotation
-    ``L_b = B_b⁻¹ B_p P_p⁻¹ P*_b``, with ``P_p`` the parent's actual posed frame: solved before it when mapped,
-    ``P_p = P_q B_q⁻¹ B_p L_p`` from its own pose rotation when it hangs below a mapped bone (a Rigify palm bone),
-    or the evaluated frame when nothing above it is mapped (an arm). A limit cuts ``L_b``'s angle; the bone's
-    frame is then recomputed from the cut ``L_b``, so the bones below still point where ours do.
-
-    Args:
-        source_posed: ``(T, N, 3, 3)`` our posed frame of the source bone of each pair, our armature space.
-        source_world: ``(3, 3)`` our rig's world rotation.
-        source_rest: ``(N, 3, 3)`` our rest frames of those bones, armature space.
-        target_rest: ``(M, 3, 3)`` the target's rest frames of all its bones, armature space.
-        target_parents: ``(M,)`` parent index, ``-1`` for a root; parents precede children.
-        target_world: ``(3, 3)`` the target's world rotation.
-        mapped: ``(N,)`` target bone index of each pair (the pairs are the columns of ``source_posed``).
-        target_posed: ``(T or 1, M, 3, 3)`` evaluated posed frames; read for unmapped bones with no mapped ancestor.
-        target_basis: ``(T or 1, M, 4)`` pose-bone rotations; read for unmapped bones below a mapped bone.
-        limits: ``(N,)`` the largest angle (radians) of each pair's pose rotation, ``inf`` for none.
-
-    Returns:
-        ``(T, N, 4)`` unit (w, x, y, z) pose rotations in pair order, ``w ≥ 0`` on the first frame and continuous in
-        time (``rotations.make_continuous``).
-    """
-    source_posed = np.asarray(source_posed, dtype=np.float64)
-    frames = source_posed.shape[0]
-    limits = np.full(len(mapped), np.inf) if limits is None else np.asarray(limits, dtype=np.float64)
-    keep = rotations.to_matrix(roll_compensation(source_world @ source_rest, target_world @ target_rest[list(mapped)]))
-    wanted = target_world.T @ source_world @ source_posed @ keep
-    column = {int(bone): pair for pair, bone in enumerate(mapped)}
-    needed = _with_ancestors(mapped, target_parents)
-    basis = rotations.to_matrix(np.broadcast_to(target_basis, (frames, *np.shape(target_basis)[1:])))
-    evaluated = np.broadcast_to(target_posed, (frames, *np.shape(target_posed)[1:]))
-    below_mapped = np.zeros(len(target_parents), dtype=bool)
-    posed: dict[int, np.ndarray] = {}
-    result = np.empty((frames, len(mapped), 4))
-    for bone, parent in enumerate(target_parents):
-        if bone not in needed:
-            continue
-        below_mapped[bone] = parent >= 0 and (below_mapped[parent] or parent in column)
-        offset = target_rest[bone] if parent < 0 else posed[parent] @ target_rest[parent].T @ target_rest[bone]
-        if bone in column:
-            pair = column[bone]
-            local = rotations.from_matrix(np.swapaxes(offset, -1, -2) @ wanted[:, pair])
-            result[:, pair] = clamp_angle(local, limits[pair])
-            posed[bone] = offset @ rotations.to_matrix(result[:, pair])
-        elif below_mapped[bone]:
-            posed[bone] = offset @ basis[:, bone]
-        else:
-            posed[bone] = evaluated[:, bone]
-    return rotations.make_continuous(rotations.canonical(result), axis=0)
-
-
-def _with_ancestors(bones: Sequence[int], parents: Sequence[int]) -> set[int]:
-    needed: set[int] = set()
-    for bone in bones:
-        while bone >= 0 and bone not in needed:
-            needed.add(int(bone))
-            bone = int(parents[bone])
-    return needed

@@ -74,7 +74,7 @@ class VIEW3D_PT_handmocap_retarget(_HandMocapPanel, bpy.types.Panel):  # noqa: N
         layout.use_property_split = True
         layout.use_property_decorate = False
         layout.prop(settings, "target_rig")
-        layout.prop(settings, "include_wrist")
+        layout.prop(settings, "wrist")
         layout.prop(settings, "push_to_nla")
 
         layout.label(text=f"Bone map: {settings.map_name}" if len(settings.pairs) else "Bone map: detected on retarget")

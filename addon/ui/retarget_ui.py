@@ -3,8 +3,9 @@
 ``HANDMOCAP_PG_retarget`` holds the target rig, the pairs and the options; ``retarget_settings`` is the one place
 that says where it lives (``Scene.handmocap_retarget``, added by ``register``). The operators are thin: Detect fills
 the pairs from the preset that fits the target (``blender.retarget.detect_bone_map``), Save and Load write and read
-the pairs as a JSON bone map, Retarget bakes the active hand rig's action onto the target
-(``blender.retarget.retarget_capture``). A ``HandMocapError`` becomes ``self.report({'ERROR'}, ...)`` and
+the pairs as a JSON bone map, Retarget bakes the active hand rig's action onto the target in the chosen wrist mode
+(``blender.retarget.retarget_capture``), its report lines (the bones keyed, a Rigify switch hiding them) shown as the
+operator's. A ``HandMocapError`` becomes ``self.report({'ERROR'}, ...)`` and
 ``{'CANCELLED'}``. Panels draw ``HANDMOCAP_UL_bone_pairs`` over ``pairs`` with ``active_pair`` as its index.
 """
 
@@ -43,8 +44,15 @@ class HANDMOCAP_PG_retarget(bpy.types.PropertyGroup):  # noqa: N801
     pairs: bpy.props.CollectionProperty(type=HANDMOCAP_PG_bone_pair)
     active_pair: bpy.props.IntProperty(name="Active Pair", default=0, min=0)
     map_name: bpy.props.StringProperty(name="Map Name", description="The bone map's name", default="custom")
-    include_wrist: bpy.props.BoolProperty(
-        name="Wrist", description="Key the hand bone too; otherwise only the fingers move", default=True
+    wrist: bpy.props.EnumProperty(
+        name="Wrist",
+        description="What the target's hand bone does",
+        items=(
+            ("FINGERS", "Fingers Only", "Key the fingers only; the target's hand stays as its arm holds it"),
+            ("RELATIVE", "Wrist Relative", "Turn the target's hand as the captured hand turns after its first frame"),
+            ("CAMERA", "Camera Space", "Copy the captured hand's orientation as the camera saw it (a floating hand)"),
+        ),
+        default="FINGERS",
     )
     push_to_nla: bpy.props.BoolProperty(
         name="Push to NLA",
@@ -239,8 +247,9 @@ class HANDMOCAP_OT_retarget(bpy.types.Operator):  # noqa: N801
                 context.active_object,
                 settings.target_rig,
                 bone_map,
-                include_wrist=settings.include_wrist,
+                wrist=settings.wrist.lower(),
                 push_to_nla=settings.push_to_nla,
+                report=lambda level, message: self.report({level}, message),
             )
             return f"{settings.target_rig.name}: new action {action.name}"
 
