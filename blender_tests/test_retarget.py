@@ -332,3 +332,25 @@ def test_a_source_rig_whose_action_has_no_slot_is_refused():
     with pytest.raises(RetargetError, match=r"its action grab holds no keys for its slot spare"):
         retarget_capture(other, target)
     assert len(bpy.data.actions) == actions and target.animation_data is None
+
+
+def reparent(rig: bpy.types.Object, bone: str, parent: str | None) -> None:
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    edit = rig.data.edit_bones[bone]
+    edit.use_connect = False
+    edit.parent = rig.data.edit_bones[parent] if parent else None
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def test_fingers_that_hang_from_no_hand_or_from_another_finger_are_refused_before_anything_is_created():
+    source = captured_rig("left")
+    target = build_character(UNREAL, 10)
+    actions = len(bpy.data.actions)
+    reparent(target, "pinky_01_l", "index_03_l")
+    with pytest.raises(RetargetError, match=r"^pelvis_rig: finger bone pinky_01_l hangs from index_03_l, another"):
+        retarget_capture(source, target)
+    reparent(target, "pinky_01_l", None)
+    with pytest.raises(RetargetError, match=r"^pelvis_rig: finger bone pinky_01_l has no parent, so no hand to hang"):
+        retarget_capture(source, target)
+    assert len(bpy.data.actions) == actions and target.animation_data is None

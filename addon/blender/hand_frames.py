@@ -44,7 +44,7 @@ def hand_layout(pairs: Mapping[str, str], hand: str, rig_name: str) -> HandLayou
     """The palm's bones of ``pairs`` (``{our bone: target bone}``, one side).
 
     Raises:
-        RetargetError: fewer than two knuckles mapped, or no finger mapped.
+        RetargetError: fewer than two knuckles mapped.
     """
     suffix = SIDE_SUFFIX[hand]
     knuckles = [f"{finger}.01.{suffix}" for finger in KNUCKLE_FINGERS if f"{finger}.01.{suffix}" in pairs]
