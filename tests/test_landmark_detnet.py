@@ -96,3 +96,17 @@ def test_a_tiny_training_moves_only_what_it_should(tmp_path, toy, one_thread):
     rebuilt.load_state_dict(checkpoint["model"])
     pairs = zip(rebuilt.state_dict().values(), result.model.state_dict().values(), strict=True)
     assert all(torch.equal(a, b) for a, b in pairs)
+
+
+def test_a_cut_at_14_freezes_the_14_stage_too_and_distils_from_there(toy):
+    torch.manual_seed(0)
+    model = LandmarkDetNet(DetNetConfig(variant="mediapipe", frozen_until=14)).eval()
+    assert len(model.frozen_parameters()) > len(LandmarkDetNet(CONFIG).frozen_parameters())
+    images = toy.batch(np.random.default_rng(2), 2)["images"]
+    with torch.no_grad():
+        output = model(images)
+        assert output.frozen_features.shape == (2, 112, 14, 14)
+        terms = distillation_losses(output, FrozenOriginal(), DistillationWeights())
+    assert all(abs(float(value)) < 1e-6 for value in terms.values())
+    with pytest.raises(ValueError, match="frozen_until"):
+        LandmarkDetNet(DetNetConfig(variant="mediapipe", frozen_until=7))

@@ -3,8 +3,8 @@
 While ``training.models.landmark_detnet`` learns DetNet's heads on renders, its kept MediaPipe heads (landmarks,
 presence, handedness, world landmarks) are held to what the original, frozen network says on the same training
 image, so what MediaPipe learnt from real photographs is not trained away by renders (Li & Hoiem, 2016). The
-original runs from the fine-tuned net's own features at ``FROZEN_UNTIL``, which the two share (that part of the
-trunk is frozen), so only the trained part is run twice.
+original runs from the fine-tuned net's own features where its frozen part ends, which the two share, so only the
+trained part is run twice.
 
 Terms, each averaged over the batch (and joints), all unit weight by default (``DistillationWeights``):
 
@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812 (torch's own idiom)
 
 from .convert.torch_graph import TfliteModule
-from .models.landmark_detnet import FROZEN_UNTIL, MAP_STRIDE, LandmarkDetNetOutput, kept_heads, landmark_graph
+from .models.landmark_detnet import MAP_STRIDE, TAPS, LandmarkDetNetOutput, kept_heads, landmark_graph
 
 
 @dataclass(frozen=True)
@@ -41,14 +41,15 @@ class FrozenOriginal:
     def __init__(self) -> None:
         spec, constants = landmark_graph()
         self.network = TfliteModule(spec, constants).eval().requires_grad_(False)
-        self._start = spec.tensor(FROZEN_UNTIL)
+        self._starts = {spec.shapes[spec.tensor(name)][1]: spec.tensor(name) for name in TAPS.values()}
 
     @torch.no_grad()
     def outputs(self, frozen_features: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """``(N, 40, 28, 28)`` trunk features at ``FROZEN_UNTIL`` → landmarks, presence, handedness, world, shaped as
-        ``LandmarkDetNetOutput`` holds them."""
+        """Trunk features where the fine-tuned net's frozen part ends (``(N, 40, 28, 28)`` or ``(N, 112, 14, 14)``) →
+        landmarks, presence, handedness, world, shaped as ``LandmarkDetNetOutput`` holds them."""
         self.network.to(frozen_features.device)
-        values = self.network.run({self._start: frozen_features.float()}, self.network.spec.outputs)
+        start = self._starts[frozen_features.shape[-1]]
+        values = self.network.run({start: frozen_features.float()}, self.network.spec.outputs)
         return kept_heads(self.network, values)
 
 

@@ -34,7 +34,7 @@ from .loop import LoopConfig, load_checkpoint
 from .loop_cli import add_loop_arguments, train_from_arguments
 from .lwf import DistillationWeights, FrozenOriginal, distillation_losses
 from .models.detnet import DetNetConfig, readout
-from .models.landmark_detnet import LandmarkDetNetOutput
+from .models.landmark_detnet import FROZEN_SIDES, LandmarkDetNetOutput
 from .models.variants import DETNET_VARIANTS, build_detnet, variant_framing
 from .onnx_import import detnet_checkpoint_from_onnx
 from .render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, render_split
@@ -159,6 +159,13 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line of ``main``: the data, the loss weights, and the loop options (``training.loop_cli``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", choices=DETNET_VARIANTS, default=DetNetConfig.variant)
+    parser.add_argument(
+        "--frozen-until",
+        type=int,
+        choices=FROZEN_SIDES,
+        default=DetNetConfig.frozen_until,
+        help="mediapipe variant: the last trunk stage (map side) kept as MediaPipe trained it",
+    )
     parser.add_argument("--data", choices=DATASETS, default="toy", help="where the batches come from")
     parser.add_argument("--data-dir", type=Path, nargs="+", help="render folders, for --data rendered")
     parser.add_argument("--backgrounds", type=Path, help="background folder (training.backgrounds), --data rendered")
@@ -186,7 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
 def build_task(args: argparse.Namespace, parser: argparse.ArgumentParser) -> DetNetTask:
     """The task ``build_parser``'s ``args`` describe (a bad data folder ends the command, naming it)."""
     weights = DetNetLossWeights(heatmap=args.heatmap_weight, heatmap_bce=args.heatmap_bce)
-    return DetNetTask(DetNetConfig(variant=args.variant), build_dataset(args, parser), weights)
+    config = DetNetConfig(variant=args.variant, frozen_until=args.frozen_until)
+    return DetNetTask(config, build_dataset(args, parser), weights)
 
 
 def main(argv: list[str] | None = None) -> None:

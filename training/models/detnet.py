@@ -55,10 +55,13 @@ class DetNetConfig:
         variant: a key of ``VARIANTS``: ``"lite"`` (real time on CPU) or ``"paper"`` (the paper's trunk).
         heatmap_prior: initial heatmap value everywhere (the bias of the sigmoid's input), so training
             starts near the mostly-zero targets instead of at 0.5.
+        frozen_until: the ``mediapipe`` variant only: the side of the last trunk stage whose weights stay
+            MediaPipe's (28 or 14; ``landmark_detnet.TAPS``).
     """
 
     variant: str = "lite"
     heatmap_prior: float = 0.01
+    frozen_until: int = 28
 
 
 class DetNetMaps(NamedTuple):

@@ -11,9 +11,10 @@ hand presence, handedness, 21 world landmarks in metres). Here:
   the two coordinate channels) read that 28 × 28 volume, one cell covering 8 × 8 crop pixels;
 - its own heads stay, so the fine-tuned net still says whether a hand is there and which one, and its landmarks
   can be held to the frozen original's on every training image (learning without forgetting, ``training.lwf``);
-- the layers up to ``FROZEN_UNTIL`` (the stem and the stages to 28 × 28) keep MediaPipe's weights: they are not
-  trained, which also makes a training step cheaper (no gradient through the 112 and 56 stages) and lets the
-  frozen original's forward pass start from the features this net computed there.
+- the layers up to the stage ``DetNetConfig.frozen_until`` names (by default the stem and the stages to 28 × 28;
+  or also the 14 × 14 stage) keep MediaPipe's weights: they are not trained, which also makes a training step
+  cheaper (no gradient through them) and lets the frozen original's forward pass start from the features this net
+  computed there.
 
 Contract: input ``(N, 224, 224, 3)`` RGB, NHWC, uint8 or float in [0, 255] (÷ 255 inside); the crop framed
 upright at ``FRAMING`` (``addon.core.crop_framing``). Joints in DESIGN.md order; xyz as ``detnet``'s.
@@ -42,9 +43,9 @@ most accurate on held-out renders (PCK@0.1 of the 1.3× box: 0.54 at 1.3, 0.58 a
 MAP_SIZE = 28
 MAP_STRIDE = FRAMING.size // MAP_SIZE
 TAPS = {28: "model_1/model/add_1/add", 14: "model_1/model/add_5/add", 7: "model_1/model/add_8/add"}
-"""The trunk's feature tensors the heads read, by map side."""
-FROZEN_UNTIL = TAPS[28]
-"""The last tensor of the frozen part of the trunk."""
+"""The trunk's feature tensors the heads read, by map side; the frozen part of the trunk ends at one of the first
+two (``DetNetConfig.frozen_until``)."""
+FROZEN_SIDES = (28, 14)
 FEATURE_CHANNELS = 64
 HEAD_CHANNELS = 64
 TRUNK_LEARNING_RATE_SCALE = 0.1
@@ -55,8 +56,8 @@ class LandmarkDetNetOutput(NamedTuple):
     """The net's raw output for ``N`` crops (``heatmaps``, ``delta_maps`` and ``location_maps`` as ``DetNetMaps``,
     28 × 28), then MediaPipe's heads: ``landmarks`` ``(N, 21, 3)`` (crop pixels x, y and a relative depth in the
     same scale), ``presence`` ``(N,)`` and ``handedness`` ``(N,)`` probabilities (a right hand, the crop
-    unmirrored), ``world`` ``(N, 21, 3)`` metres; and ``frozen_features`` ``(N, 40, 28, 28)``, the trunk's
-    features at ``FROZEN_UNTIL`` (for the distillation targets)."""
+    unmirrored), ``world`` ``(N, 21, 3)`` metres; and ``frozen_features``, the trunk's features where its frozen
+    part ends (``(N, 40, 28, 28)`` or ``(N, 112, 14, 14)``; the distillation starts there)."""
 
     heatmaps: torch.Tensor
     delta_maps: torch.Tensor
@@ -95,10 +96,12 @@ class LandmarkDetNet(nn.Module):
     def __init__(self, config: DetNetConfig | None = None, pretrained: bool = True) -> None:
         super().__init__()
         self.config = config or DetNetConfig(variant="mediapipe")
+        if self.config.frozen_until not in FROZEN_SIDES:
+            raise ValueError(f"frozen_until is {self.config.frozen_until}; expected one of {FROZEN_SIDES}")
         spec, constants = landmark_graph()
         self.trunk = TfliteModule(spec, constants if pretrained else None)
         self._taps = {side: spec.tensor(name) for side, name in TAPS.items()}
-        self._frozen = spec.tensor(FROZEN_UNTIL)
+        self._frozen = self._taps[self.config.frozen_until]
         for parameter in self.frozen_parameters():
             parameter.requires_grad_(False)
         channels = {side: spec.shapes[index][3] for side, index in self._taps.items()}
@@ -125,8 +128,13 @@ class LandmarkDetNet(nn.Module):
         prior = torch.tensor(self.config.heatmap_prior)
         nn.init.constant_(self.heatmap_head[-1].bias, float(torch.log(prior / (1 - prior))))
 
+    @property
+    def frozen_tensor(self) -> int:
+        """The trunk tensor where its frozen part ends (``DetNetConfig.frozen_until``)."""
+        return self._frozen
+
     def frozen_parameters(self) -> list[nn.Parameter]:
-        """The trunk's parameters up to ``FROZEN_UNTIL`` (the ops before it in graph order, it included)."""
+        """The trunk's parameters up to ``frozen_tensor`` (the ops before it in graph order, it included)."""
         last = next(k for k, op in enumerate(self.trunk.spec.ops) if self._frozen in op.outputs)
         frozen = [str(k) for k in range(last + 1)]
         return [p for name, p in self.trunk.named_parameters() if name.split(".")[1] in frozen]
@@ -148,11 +156,12 @@ class LandmarkDetNet(nn.Module):
             raise ValueError(f"DetNet expects (N, {size}, {size}, 3) RGB crops, got {tuple(images.shape)}")
         x = images.to(torch.float32) / 255.0
         spec = self.trunk.spec
+        frozen_taps = [self._taps[side] for side in TAPS if side >= self.config.frozen_until]
         with torch.no_grad():
-            frozen = self.trunk.run({spec.inputs[0]: x}, [self._frozen], nhwc_inputs=True)[self._frozen]
-        wanted = [*self._taps.values(), *spec.outputs]
-        values = self.trunk.run({self._frozen: frozen}, [i for i in wanted if i != self._frozen])
-        values[self._frozen] = frozen
+            early = self.trunk.run({spec.inputs[0]: x}, frozen_taps, nhwc_inputs=True)
+        wanted = [i for i in (*self._taps.values(), *spec.outputs) if i not in early]
+        values = {**self.trunk.run({self._frozen: early[self._frozen]}, wanted), **early}
+        frozen = early[self._frozen]
         laterals = {side: self.laterals[str(side)](values[index]) for side, index in self._taps.items()}
         pyramid = laterals[7]
         for side in (14, 28):
