@@ -3,7 +3,7 @@ import re
 import numpy as np
 import pytest
 
-from addon.core import rotations
+from addon.core import capture_result, rotations
 from addon.core.capture_result import CaptureResult, CaptureResultError
 from addon.core.skeleton import JOINT_NAMES
 
@@ -85,11 +85,11 @@ def test_failed_save_leaves_no_partial_file_and_keeps_the_old_one(tmp_path, monk
     path = make_result().save(tmp_path / "take.npz")
     before = path.read_bytes()
 
-    def broken_savez(file, **arrays):
-        file.write(b"PK\x03\x04 half an archive")
+    def broken_write(path, arrays):
+        path.write_bytes(b"PK\x03\x04 half an archive")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(np, "savez_compressed", broken_savez)
+    monkeypatch.setattr(capture_result, "write_npz", broken_write)
     with pytest.raises(CaptureResultError, match=re.escape("take.npz: could not write (No space left on device)")):
         make_result(frames=3).save(path)
     with pytest.raises(CaptureResultError, match=re.escape("new.npz: could not write")):
@@ -121,7 +121,7 @@ def test_load_errors_name_the_file(tmp_path):
     arrays = make_result().arrays()
     arrays["fps"] = np.array([30.0, 30.0])
     np.savez(tmp_path / "two_rates.npz", **arrays)
-    with pytest.raises(CaptureResultError, match=re.escape("two_rates.npz: fps holds float64 of shape (2,)")):
+    with pytest.raises(CaptureResultError, match=re.escape("two_rates.npz: capture member fps declares 2 float64")):
         CaptureResult.load(tmp_path / "two_rates.npz")
     arrays = make_result().arrays()
     del arrays["beta"], arrays["fps"]

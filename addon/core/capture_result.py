@@ -29,13 +29,42 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import replacing
+from .atomic import StagedFiles, joining
 from .errors import HandMocapError
 from .hand_model import NUM_BETAS
-from .npz_file import read_npz
+from .npz_file import read_npz, write_npz
 from .skeleton import JOINT_NAMES, NUM_JOINTS
 
 HANDS: tuple[str, ...] = ("right", "left")
+
+MAX_FRAMES = 108_000
+"""Most frames one capture holds: an hour at 30 fps, whose arrays take about 190 MB. The limit the ``.npz`` reader
+checks each member's declared size against, before inflating it, so that a small file cannot fill the memory."""
+
+MAX_SOURCE_CHARS = 4096
+"""Longest ``source`` (a path) a capture file may hold."""
+
+_FRAME_MEMBERS: dict[str, int] = {
+    "joints_uv": NUM_JOINTS * 2,
+    "joints_xyz": NUM_JOINTS * 3,
+    "quat_global": NUM_JOINTS * 4,
+    "confidence": NUM_JOINTS,
+    "frame_index": 1,
+    "root_cam": 3,
+}
+"""Per-frame members of the file and the numbers each frame holds in it."""
+
+_MEMBER_LIMITS: dict[str, int] = {
+    **{name: 8 * numbers * MAX_FRAMES for name, numbers in _FRAME_MEMBERS.items()},
+    "beta": 8 * NUM_BETAS,
+    "fps": 8,
+    "focal": 8,
+    "image_size": 8 * 2,
+    "hand": 4 * max(map(len, HANDS)),
+    "joint_names": 4 * NUM_JOINTS * max(map(len, JOINT_NAMES)),
+    "source": 4 * MAX_SOURCE_CHARS,
+}
+"""Most bytes each member of a capture file may hold (8 per number, 4 per character); other members are not read."""
 
 _REQUIRED_FIELDS: tuple[str, ...] = (
     "joints_uv",
@@ -49,10 +78,20 @@ _REQUIRED_FIELDS: tuple[str, ...] = (
     "hand",
     "joint_names",
 )
+_TEXT_FIELDS: tuple[str, ...] = ("hand", "joint_names", "source")
+_KIND_NAMES: dict[str, str] = {"iu": "integers", "US": "text", "biuf": "numbers"}
 
 
 class CaptureResultError(HandMocapError, ValueError):
-    """A capture result is inconsistent, or its file is missing or malformed; the message names the file."""
+    """A capture result is inconsistent, or its file is missing or malformed; the message names the file.
+
+    Attributes:
+        problem: the message without the name in front (so that a file's reader can name the file instead).
+    """
+
+    def __init__(self, label: str, problem: str | None = None) -> None:
+        super().__init__(label if problem is None else f"{label}: {problem}")
+        self.problem = problem or label
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,27 +141,29 @@ class CaptureResult:
         for name, shape in expected.items():
             actual = np.shape(getattr(self, name))
             if actual != shape:
-                raise CaptureResultError(f"{label}: {name} has shape {actual}, expected {shape}")
+                raise CaptureResultError(label, f"{name} has shape {actual}, expected {shape}")
         if frames == 0:
-            raise CaptureResultError(f"{label}: holds no frames")
+            raise CaptureResultError(label, "holds no frames")
+        if frames > MAX_FRAMES:
+            raise CaptureResultError(label, f"holds {frames} frames, over the limit of {MAX_FRAMES} (1 h at 30 fps)")
         for name in ("joints_uv", "joints_xyz", "quat_global", "beta", "confidence", "root_cam"):
             value = getattr(self, name)
             if value is not None and not np.all(np.isfinite(value)):
-                raise CaptureResultError(f"{label}: {name} has non-finite values")
+                raise CaptureResultError(label, f"{name} has non-finite values")
         if not np.allclose(np.linalg.norm(self.quat_global, axis=-1), 1.0, atol=1e-4):
-            raise CaptureResultError(f"{label}: quat_global holds quaternions that are not unit")
+            raise CaptureResultError(label, "quat_global holds quaternions that are not unit")
         if frames > 1 and np.any(np.diff(self.frame_index) <= 0):
-            raise CaptureResultError(f"{label}: frame_index is not strictly increasing")
+            raise CaptureResultError(label, "frame_index is not strictly increasing")
         if not (np.isfinite(self.fps) and self.fps > 0.0):
-            raise CaptureResultError(f"{label}: fps is {self.fps}, expected a positive number")
+            raise CaptureResultError(label, f"fps is {self.fps}, expected a positive number")
         if self.focal is not None and not (np.isfinite(self.focal) and self.focal > 0.0):
-            raise CaptureResultError(f"{label}: focal is {self.focal}, expected a length in pixels > 0")
+            raise CaptureResultError(label, f"focal is {self.focal}, expected a length in pixels > 0")
         if len(self.image_size) != 2 or min(self.image_size) <= 0:
-            raise CaptureResultError(f"{label}: image_size is {self.image_size}, expected (width, height) > 0")
+            raise CaptureResultError(label, f"image_size is {self.image_size}, expected (width, height) > 0")
         if self.hand not in HANDS:
-            raise CaptureResultError(f"{label}: hand is {self.hand!r}, expected 'right' or 'left'")
+            raise CaptureResultError(label, f"hand is {self.hand!r}, expected 'right' or 'left'")
         if self.joint_names != JOINT_NAMES:
-            raise CaptureResultError(f"{label}: joint_names differ from this version's order {JOINT_NAMES}")
+            raise CaptureResultError(label, f"joint_names differ from this version's order {JOINT_NAMES}")
 
     @property
     def num_frames(self) -> int:
@@ -155,8 +196,13 @@ class CaptureResult:
             arrays["source"] = np.str_(self.source)
         return arrays
 
-    def save(self, path: str | os.PathLike) -> Path:
+    def save(self, path: str | os.PathLike, files: StagedFiles | None = None) -> Path:
         """Write the ``.npz`` atomically: a temporary file in the same folder, then a rename.
+
+        Args:
+            path: the ``.npz`` to write.
+            files: a set of staged files to join (``atomic.StagedFiles``): the file is then written under its
+                temporary name only, and renamed over ``path`` when the set's owner commits it with the others.
 
         On any failure the temporary file is removed and an existing file at ``path`` is left as it was.
 
@@ -169,35 +215,46 @@ class CaptureResult:
         if not path.parent.is_dir():
             raise CaptureResultError(f"{path}: folder {path.parent} does not exist")
         try:
-            with replacing(path) as temporary, open(temporary, "wb") as file:
-                np.savez_compressed(file, **self.arrays())
+            with joining(files) as staged:
+                write_npz(staged.stage(path), self.arrays())
         except OSError as error:
             raise CaptureResultError(f"{path}: could not write ({error.strerror or error})") from None
         return path
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> CaptureResult:
-        """Read a ``.npz`` written by ``save``; errors name the file and the missing or malformed field."""
+        """Read a ``.npz`` written by ``save``; errors name the file and the missing or malformed field.
+
+        Only the members a capture has are read, each refused before it is inflated when it declares more than
+        ``MAX_FRAMES`` frames of data.
+        """
         path = Path(path)
-        arrays = read_npz(path, CaptureResultError, "capture")
+        arrays = read_npz(path, CaptureResultError, "capture", _MEMBER_LIMITS)
         missing = [name for name in _REQUIRED_FIELDS if name not in arrays]
         if missing:
             raise CaptureResultError(f"{path}: capture lacks {', '.join(missing)}")
-        return cls(
-            joints_uv=arrays["joints_uv"],
-            joints_xyz=arrays["joints_xyz"],
-            quat_global=arrays["quat_global"],
-            beta=arrays["beta"],
-            confidence=arrays["confidence"],
-            frame_index=arrays["frame_index"],
-            fps=_scalar(arrays, "fps", path),
-            image_size=tuple(arrays["image_size"]),
-            hand=str(arrays["hand"]),
-            root_cam=arrays.get("root_cam"),
-            joint_names=tuple(arrays["joint_names"]),
-            source=str(arrays.get("source", path)),
-            focal=_scalar(arrays, "focal", path) if "focal" in arrays else None,
-        )
+        for name, value in arrays.items():
+            kinds = "iu" if name in ("frame_index", "image_size") else "US" if name in _TEXT_FIELDS else "biuf"
+            if value.dtype.kind not in kinds:
+                raise CaptureResultError(str(path), f"{name} holds {value.dtype}, expected {_KIND_NAMES[kinds]}")
+        try:
+            return cls(
+                joints_uv=arrays["joints_uv"],
+                joints_xyz=arrays["joints_xyz"],
+                quat_global=arrays["quat_global"],
+                beta=arrays["beta"],
+                confidence=arrays["confidence"],
+                frame_index=arrays["frame_index"],
+                fps=_scalar(arrays, "fps", path),
+                image_size=tuple(arrays["image_size"].reshape(-1)),
+                hand=str(arrays["hand"]),
+                root_cam=arrays.get("root_cam"),
+                joint_names=tuple(arrays["joint_names"].reshape(-1)),
+                source=str(arrays.get("source", path)),
+                focal=_scalar(arrays, "focal", path) if "focal" in arrays else None,
+            )
+        except CaptureResultError as error:  # named after the footage inside; the file at fault is this one
+            raise CaptureResultError(str(path), error.problem) from None
 
 
 def _scalar(arrays: dict[str, np.ndarray], name: str, path: Path) -> float:

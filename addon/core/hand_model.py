@@ -20,9 +20,10 @@ import numpy as np
 
 from . import kinematics
 from .assets import HAND_MODEL, asset_path
+from .atomic import replacing
 from .errors import HandMocapError
 from .mano_pickle import load_mano_pickle
-from .npz_file import read_npz
+from .npz_file import read_npz, write_npz
 from .skeleton import (
     ARTICULATED_JOINTS,
     FINGERS,
@@ -33,13 +34,49 @@ from .skeleton import (
 
 NUM_BETAS = 10
 
+MAX_VERTICES = 100_000
+MAX_FACES = 200_000
+MAX_SHAPE_DIRS = 32
+"""Largest hand model accepted (MANO has 778 vertices, 1538 faces and 10 shape directions; the bundled hand about
+twice that): limits a model file's members are checked against before they are inflated (under 120 MB in all)."""
+
+_FLOAT_FIELDS: tuple[str, ...] = (
+    "vertices",
+    "skin_weights",
+    "joint_template",
+    "joint_shapedirs",
+    "shapedirs",
+    "face_uvs",
+)
+_MEMBER_LIMITS: dict[str, int] = {
+    "vertices": 8 * 3 * MAX_VERTICES,
+    "faces": 8 * 3 * MAX_FACES,
+    "skin_weights": 8 * len(ARTICULATED_JOINTS) * MAX_VERTICES,
+    "joint_template": 8 * 3 * NUM_JOINTS,
+    "joint_shapedirs": 8 * 3 * NUM_JOINTS * MAX_SHAPE_DIRS,
+    "shapedirs": 8 * 3 * MAX_VERTICES * MAX_SHAPE_DIRS,
+    "fingertip_vertex_ids": 8 * len(FINGERS),
+    "face_uvs": 8 * 6 * MAX_FACES,
+    "hand": 4 * len("right"),
+    "source": 4 * 4096,
+}
+"""Most bytes each member of a hand model ``.npz`` may hold (8 per number, 4 per character)."""
+
 MANO_TIP_VERTICES: dict[str, int] = {"thumb": 744, "index": 333, "middle": 444, "ring": 555, "little": 672}
 """Fingertip vertices of MANO's 778-vertex mesh, as labelled by minimal-hand (CalciferZh/minimal-hand,
 ``kinematics.py``, ``MANOHandJoints.mesh_mapping``)."""
 
 
 class HandModelError(HandMocapError, ValueError):
-    """A hand-model file is missing, malformed, or inconsistent; the message names the file and field."""
+    """A hand-model file is missing, malformed, or inconsistent; the message names the file and field.
+
+    Attributes:
+        problem: the message without the name in front (so that a file's reader can name the file instead).
+    """
+
+    def __init__(self, label: str, problem: str | None = None) -> None:
+        super().__init__(label if problem is None else f"{label}: {problem}")
+        self.problem = problem or label
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,9 +124,23 @@ class HandModel:
         for name, shape in expected.items():
             actual = np.shape(getattr(self, name))
             if actual != shape:
-                raise HandModelError(f"{label}: {name} has shape {actual}, expected {shape}")
+                raise HandModelError(label, f"{name} has shape {actual}, expected {shape}")
+        if num_vertices > MAX_VERTICES or len(self.faces) > MAX_FACES or self.num_betas > MAX_SHAPE_DIRS:
+            raise HandModelError(
+                label,
+                f"{num_vertices} vertices, {len(self.faces)} faces, {self.num_betas} shape directions: over the limits "
+                f"of {MAX_VERTICES}, {MAX_FACES} and {MAX_SHAPE_DIRS}",
+            )
+        for name in _FLOAT_FIELDS:
+            value = getattr(self, name)
+            if value is not None and not np.all(np.isfinite(value)):
+                raise HandModelError(label, f"{name} has non-finite values")
+        for name in ("faces", "fingertip_vertex_ids"):
+            ids = np.asarray(getattr(self, name))
+            if ids.dtype.kind not in "iu" or (ids.size and not 0 <= ids.min() <= ids.max() < num_vertices):
+                raise HandModelError(label, f"{name} holds values that are not vertex ids below {num_vertices}")
         if self.hand not in ("right", "left"):
-            raise HandModelError(f"{label}: hand is {self.hand!r}, expected 'right' or 'left'")
+            raise HandModelError(label, f"hand is {self.hand!r}, expected 'right' or 'left'")
 
     @property
     def num_betas(self) -> int:
@@ -125,7 +176,8 @@ class HandModel:
         """Write the model as ``.npz`` in the layout ``from_npz`` reads."""
         arrays = {field.name: getattr(self, field.name) for field in fields(self)}
         arrays = {name: np.asarray(value) for name, value in arrays.items() if value is not None}
-        np.savez_compressed(path, **arrays)
+        with replacing(Path(path)) as temporary:
+            write_npz(temporary, arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> HandModel:
@@ -138,18 +190,23 @@ class HandModel:
     @classmethod
     def from_npz(cls, path: str | os.PathLike) -> HandModel:
         path = Path(path)
-        arrays = read_npz(path, HandModelError, "hand model")
-        known = {field.name for field in fields(cls)}
-        required = known - {"face_uvs", "hand", "source"}
-        missing = sorted(required - arrays.keys())
+        values = read_npz(path, HandModelError, "hand model", _MEMBER_LIMITS)
+        required = _MEMBER_LIMITS.keys() - {"face_uvs", "hand", "source"}
+        missing = sorted(required - values.keys())
         if missing:
             raise HandModelError(f"{path}: hand model lacks {', '.join(missing)}")
-        values = {name: value for name, value in arrays.items() if name in known}
+        for name, value in values.items():
+            text = name in ("hand", "source")
+            if value.dtype.kind not in ("US" if text else "biuf"):
+                raise HandModelError(str(path), f"{name} holds {value.dtype}, expected {'text' if text else 'numbers'}")
         for text_field in ("hand", "source"):
             if text_field in values:
                 values[text_field] = str(values[text_field])
         values.setdefault("source", str(path))
-        return cls(**values)
+        try:
+            return cls(**values)
+        except HandModelError as error:  # named after the provenance inside; the file at fault is this one
+            raise HandModelError(str(path), error.problem) from None
 
     @classmethod
     def from_mano_pickle(cls, path: str | os.PathLike) -> HandModel:
@@ -176,17 +233,20 @@ class HandModel:
 
         origin, axes = kinematics.hand_frame(joints)
         hand = "left" if "LEFT" in Path(path).name.upper() else "right"
-        return cls(
-            vertices=(vertices - origin) @ axes.T,
-            faces=np.asarray(mano["f"], dtype=np.int64),
-            skin_weights=weights,
-            joint_template=(joints - origin) @ axes.T,
-            joint_shapedirs=np.einsum("ij,kjs->kis", axes, joint_shapedirs),
-            shapedirs=np.einsum("ij,kjs->kis", axes, shapedirs),
-            fingertip_vertex_ids=tip_ids,
-            hand=hand,
-            source=f"MANO pickle {Path(path).name}",
-        )
+        try:
+            return cls(
+                vertices=(vertices - origin) @ axes.T,
+                faces=np.asarray(mano["f"], dtype=np.int64),
+                skin_weights=weights,
+                joint_template=(joints - origin) @ axes.T,
+                joint_shapedirs=np.einsum("ij,kjs->kis", axes, joint_shapedirs),
+                shapedirs=np.einsum("ij,kjs->kis", axes, shapedirs),
+                fingertip_vertex_ids=tip_ids,
+                hand=hand,
+                source=f"MANO pickle {Path(path).name}",
+            )
+        except HandModelError as error:
+            raise HandModelError(str(path), error.problem) from None
 
 
 @functools.cache
