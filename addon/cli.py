@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .core.assets import SAMPLE_CLIP, asset_path
+from .core.atomic import staged_files
 from .core.errors import HandMocapError
 from .core.filters import DEFAULT_SMOOTH
 from .core.hand_model import HandModel, default_hand_model
@@ -261,16 +262,16 @@ def _capture(args: argparse.Namespace) -> int:
 
     models = CaptureModels.load(settings)
     try:
-        result = run_capture(settings, report=report, progress=progress, models=models)
-    finally:
-        progress.clear()
-    if save_blender is not None:
-        try:
-            save_blender(result, args.output, models.hand_model, root_motion=args.root_motion)
-        except BaseException:
-            if args.overlay is not None:  # the preview was written with the capture; it goes with the failure
-                args.overlay.unlink(missing_ok=True)
-            raise
+        # Every output is written under a temporary name first; none replaces an earlier file until all are whole.
+        with staged_files() as files:
+            try:
+                result = run_capture(settings, report=report, progress=progress, models=models, outputs=files)
+            finally:
+                progress.clear()
+            if save_blender is not None:
+                save_blender(result, args.output, models.hand_model, root_motion=args.root_motion, outputs=files)
+    except OSError as error:  # the final flush or rename of one of them
+        raise HandMocapError(f"{error.filename}: could not write ({error.strerror or error})") from None
     written = f"{args.output}" + (f" and {args.overlay}" if args.overlay else "")
     rate = f" at {progress.fps():.1f} fps" if progress.fps() > 0.0 else ""
     summary = f"captured {result.num_frames} frames ({result.hand} hand){rate}"

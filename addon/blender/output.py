@@ -31,7 +31,7 @@ from pathlib import Path
 
 import bpy
 
-from ..core.atomic import replacing
+from ..core.atomic import StagedFiles, check_can_write, joining
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel
@@ -51,10 +51,9 @@ def check_output_path(path: str | os.PathLike) -> Path:
     """Raise ``OutputError`` unless ``path`` can take Blender output; cheap: no Blender data touched, no file written.
 
     For callers that should refuse before a long capture what ``save_capture_output`` would refuse after it (it
-    checks the same first): the suffix is one of ``FORMATS``, the folder exists, is a folder and is writable
-    (``os.access``, which sees a read-only mount even as root, but not a folder a chmod made read-only to root),
-    and ``path`` is not itself a folder. A write can still fail later (a full disk); that is an ``OutputError``
-    too.
+    checks the same first): the suffix is one of ``FORMATS``, the folder exists, is a folder and takes a new entry
+    (``atomic.check_can_write``, tried for real), and ``path`` is not itself a folder. A write can still fail later
+    (a full disk); that is an ``OutputError`` too.
 
     Returns:
         ``path`` as a ``Path``.
@@ -69,8 +68,10 @@ def check_output_path(path: str | os.PathLike) -> Path:
         raise OutputError(f"{path}: {folder} is not a folder")
     if path.is_dir():
         raise OutputError(f"{path} is a folder; name a file to write")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise OutputError(f"{path}: folder {folder} is not writable")
+    try:
+        check_can_write(path)
+    except OSError as error:
+        raise OutputError(f"{path}: folder {folder} is not writable ({error.strerror or error})") from None
     return path
 
 
@@ -81,6 +82,7 @@ def save_capture_output(
     frame_offset: int = 1,
     root_motion: bool = False,
     focal: float | None = None,
+    outputs: StagedFiles | None = None,
 ) -> Path:
     """Build a rig for ``result`` in a fresh empty scene and write it, animated, to ``path``.
 
@@ -90,6 +92,8 @@ def save_capture_output(
             mesh with shape keys, the animation baked per frame) or ``.bvh`` (the armature's animation).
         hand_model: the model the rig is built from (the bundled one by default).
         frame_offset, root_motion, focal: as for ``apply.apply_capture`` (``frame_offset`` 0 or later).
+        outputs: a set of staged files to join (``atomic.StagedFiles``): the file is then renamed over ``path`` when
+            the set's owner commits it with the others (the command line's preview).
 
     Returns:
         The path written.
@@ -108,8 +112,8 @@ def save_capture_output(
     rig.select_set(True)
     writer = {".blend": write_blend, ".fbx": export_fbx, ".bvh": export_bvh}[path.suffix.lower()]
     try:
-        with replacing(path) as temporary:
-            writer(rig, temporary)
+        with joining(outputs) as files:
+            writer(rig, files.stage(path))
     except OSError as error:
         raise OutputError(f"{path}: could not write ({error.strerror or error})") from None
     log.info("wrote %s (%d frames, %s hand)", path, result.num_frames, result.hand)

@@ -1,20 +1,22 @@
 """A preview video of a capture: each source frame with the captured 2D skeleton drawn on it, for checking by eye.
 
 One output frame per ``CaptureResult`` entry (frames the source could not read come out black with a note),
-at the result's fps, written to a temporary file beside the target and renamed when complete. Bones are
-coloured by finger; joints below ``LOW_CONFIDENCE`` are drawn grey.
+at the result's fps, written to a temporary file beside the target and renamed when complete; OpenCV's writer
+says nothing when the disk fills up, so the file is opened again and its last frame read before it counts as
+written. Bones are coloured by finger; joints below ``LOW_CONFIDENCE`` are drawn grey.
 """
 
 from __future__ import annotations
 
 import logging
+import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ..core.atomic import replacing
+from ..core.atomic import StagedFiles, joining
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.skeleton import JOINTS
@@ -69,7 +71,11 @@ def _caption(canvas: np.ndarray, text: str) -> None:
 
 
 def write_overlay(
-    frames: Iterable[Frame], result: CaptureResult, path: Path, should_cancel: ShouldCancel = never_cancel
+    frames: Iterable[Frame],
+    result: CaptureResult,
+    path: Path,
+    should_cancel: ShouldCancel = never_cancel,
+    files: StagedFiles | None = None,
 ) -> Path:
     """Write the preview of ``result`` over ``frames`` (the same source and range the capture read) to ``path``.
 
@@ -78,9 +84,15 @@ def write_overlay(
         result: the capture.
         path: ``.mp4``, ``.m4v``, ``.mov``, ``.mkv`` or ``.avi``.
         should_cancel: checked between frames; when it returns ``True`` nothing is left at ``path``.
+        files: a set of staged files to join (``atomic.StagedFiles``): the video is then renamed over ``path`` when
+            the set's owner commits it, with the files written beside it.
 
     Returns:
         ``path``, holding exactly ``result.num_frames`` frames.
+
+    Raises:
+        OverlayError: an unsupported suffix, a missing folder, a video OpenCV cannot write there, or one that does not
+            play back whole once written (a full disk); ``path`` is then left as it was.
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -89,18 +101,48 @@ def write_overlay(
     if not path.parent.is_dir():
         raise OverlayError(f"{path}: folder {path.parent} does not exist")
     width, height = result.image_size
-    with replacing(path) as temporary:
-        writer = cv2.VideoWriter(str(temporary), cv2.VideoWriter_fourcc(*CODECS[suffix]), result.fps, (width, height))
-        try:
-            if not writer.isOpened():
-                raise OverlayError(f"{path}: OpenCV cannot write {suffix} video here")
-            written = _write_frames(writer, frames, result, path, should_cancel)
-        finally:
-            writer.release()
-        if written != result.num_frames:
-            raise OverlayError(f"{path}: the source gave {written} of the capture's {result.num_frames} frames")
+    try:
+        with joining(files) as staged:
+            temporary = staged.stage(path)
+            writer = cv2.VideoWriter(
+                str(temporary), cv2.VideoWriter_fourcc(*CODECS[suffix]), result.fps, (width, height)
+            )
+            try:
+                if not writer.isOpened():
+                    raise OverlayError(f"{path}: OpenCV cannot write {suffix} video here{_free_space(path)}")
+                written = _write_frames(writer, frames, result, path, should_cancel)
+            finally:
+                writer.release()
+            if written != result.num_frames:
+                raise OverlayError(f"{path}: the source gave {written} of the capture's {result.num_frames} frames")
+            if not _plays_back(temporary, written):
+                raise OverlayError(f"{path}: the written video does not play back whole{_free_space(path)}")
+    except OSError as error:
+        raise OverlayError(f"{path}: could not write ({error.strerror or error})") from None
     log.debug("wrote %s (%d frames)", path, written)
     return path
+
+
+def _plays_back(path: Path, frames: int) -> bool:
+    """Whether the video at ``path`` opens, states ``frames`` frames and decodes its last one (a write cut short by
+    a full disk loses the index at the end of an .mp4 or .avi, and the last frames of an .mkv)."""
+    capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    try:
+        if not capture.isOpened() or round(capture.get(cv2.CAP_PROP_FRAME_COUNT)) != frames:
+            return False
+        capture.set(cv2.CAP_PROP_POS_FRAMES, frames - 1)
+        return bool(capture.read()[0])
+    finally:
+        capture.release()
+
+
+def _free_space(path: Path) -> str:
+    """``" (its disk is full)"`` when the folder of ``path`` has under a megabyte free, else ``""``."""
+    try:
+        full = shutil.disk_usage(path.parent).free < 1 << 20
+    except OSError:
+        full = False
+    return " (its disk is full)" if full else ""
 
 
 def _write_frames(

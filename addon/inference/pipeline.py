@@ -27,6 +27,7 @@ import numpy as np
 
 from ..core import filters, kinematics, rotations
 from ..core.assets import DETNET_MODEL, HAND_MODEL, IKNET_MODEL, asset_path
+from ..core.atomic import StagedFiles, check_can_write, joining
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel, default_hand_model
@@ -127,8 +128,9 @@ class CaptureSettings:
         self._check_outputs()
 
     def _check_outputs(self) -> None:
-        """Each output goes into an existing folder, is not a folder, and is none of the capture's inputs (the footage
-        and the model files, bundled ones included) under any name: a link, or another case on such file systems.
+        """Each output goes into an existing folder that takes new files, is not a folder, and is none of the capture's
+        inputs (the footage and the model files, bundled ones included) under any name: a link, or another case on
+        such file systems. Checked here, before any work, so that a long capture does not end in a refusal.
 
         (The result and the preview cannot be one file: their suffixes differ.)
         """
@@ -138,6 +140,12 @@ class CaptureSettings:
                 raise CaptureSettingsError(f"{output}: folder {output.parent} does not exist")
             if output.is_dir():
                 raise CaptureSettingsError(f"{output}: is a folder; name a file to write")
+            try:
+                check_can_write(output)
+            except OSError as error:
+                raise CaptureSettingsError(
+                    f"{output}: folder {output.parent} is not writable ({error.strerror or error})"
+                ) from None
         models = ((self.detnet, DETNET_MODEL), (self.iknet, IKNET_MODEL), (self.hand_model, HAND_MODEL))
         inputs = [Path(self.input), *(Path(named) if named else _bundled(asset) for named, asset in models)]
         for output in filter(Path.exists, outputs):
@@ -193,6 +201,7 @@ def run_capture(
     should_cancel: ShouldCancel = never_cancel,
     times: StageTimes | None = None,
     models: CaptureModels | None = None,
+    outputs: StagedFiles | None = None,
 ) -> CaptureResult:
     """Capture the hand in ``settings.input`` (see the module docstring for the steps).
 
@@ -203,6 +212,9 @@ def run_capture(
         should_cancel: checked between frames; ``True`` raises ``CaptureCancelledError`` and writes nothing.
         times: accumulates seconds per stage (for ``handmocap bench``).
         models: loaded models to reuse (``CaptureModels.load(settings)`` when omitted).
+        outputs: staged files to write ``settings.output`` (``.npz``) and ``settings.overlay`` into, for a caller
+            that writes more files with them and commits them all together (the command line's Blender output);
+            when omitted they are committed here, together, once both are whole.
 
     Raises:
         HandMocapError: unreadable input, a model that breaks its contract, a setting out of range, or
@@ -263,20 +275,15 @@ def run_capture(
     )
     if should_cancel():
         raise CaptureCancelledError(f"{settings.input}: capture cancelled")
-    saved = settings.output is not None and Path(settings.output).suffix.lower() == ".npz"
-    if saved:
-        with times.stage("save"):
-            result.save(settings.output)
-    if settings.overlay is not None:
-        # The command's outputs appear together or not at all: a failed preview takes the result with it.
-        try:
+    # The outputs appear together or not at all, and earlier files stay until both new ones are whole.
+    with joining(outputs) as files:
+        if settings.output is not None and Path(settings.output).suffix.lower() == ".npz":
+            with times.stage("save"):
+                result.save(settings.output, files)
+        if settings.overlay is not None:
             with times.stage("overlay"):
                 replay = open_frame_source(settings.input, settings.frame_range, settings.fps, report=_quiet)
-                write_overlay(replay.frames(), result, settings.overlay, should_cancel)
-        except BaseException:
-            if saved:
-                Path(settings.output).unlink(missing_ok=True)
-            raise
+                write_overlay(replay.frames(), result, settings.overlay, should_cancel, files)
     return result
 
 
