@@ -39,6 +39,22 @@ IKNET_BATCH = 1024
 """Frames per IKNet call."""
 
 
+class ModelOutputError(ModelFileError):
+    """A model gave non-finite outputs: its weights are broken (the message names the file and the output)."""
+
+
+def check_finite(path: Path, outputs: dict[str, np.ndarray]) -> None:
+    """Raise ``ModelOutputError`` naming ``path`` and the first output (name → ``(N, ...)`` array) that holds a NaN or
+    an infinity, with how many of the ``N`` items do; a sound model gives finite outputs for every input."""
+    for name, values in outputs.items():
+        bad = ~np.isfinite(values).all(axis=tuple(range(1, values.ndim)))
+        if bad.any():
+            raise ModelOutputError(
+                f"{path}: output {name!r} is not finite (NaN or infinity) for {int(bad.sum())} of {len(values)} "
+                "inputs; the model's weights are broken (re-export it, or use the bundled one)"
+            )
+
+
 def open_session(
     path: Path, contract: dict[str, str], inputs: tuple[str, ...], outputs: tuple[str, ...], provider: str, threads: int
 ) -> onnxruntime.InferenceSession:
@@ -122,6 +138,7 @@ class DetNetRunner:
             for i in range(0, len(crops), DETNET_BATCH)
         ]
         uv, xyz, confidence = (np.concatenate(outputs) for outputs in zip(*parts, strict=True))
+        check_finite(self.path, {"uv": uv, "xyz": xyz, "confidence": confidence})
         return Detections(uv, xyz, confidence)
 
 
@@ -131,6 +148,9 @@ class IKNetRunner:
     def __init__(self, path: Path | None = None, provider: str = "cpu", threads: int = 0) -> None:
         self.path = path or asset_path(IKNET_MODEL)
         self.session = open_session(self.path, IKNET_CONTRACT, ("features",), ("quat_global",), provider, threads)
+        # One run on zeros at load: broken weights give NaN for every input, and would otherwise be found only
+        # after DetNet's pass over the whole sequence.
+        self(np.zeros((1, 4 * NUM_JOINTS, 3)))
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         """``(N, 84, 3)`` ``kinematics.iknet_input`` → ``(N, 21, 4)`` float64 unit (w, x, y, z) global rotations."""
@@ -141,4 +161,6 @@ class IKNetRunner:
             self.session.run(None, {"features": features[i : i + IKNET_BATCH]})[0]
             for i in range(0, len(features), IKNET_BATCH)
         ]
-        return rotations.normalize(np.concatenate(parts))
+        quat = np.concatenate(parts)
+        check_finite(self.path, {"quat_global": quat})
+        return rotations.normalize(quat)
