@@ -13,7 +13,8 @@ Commands arrive with the issues that build them; today:
   user names) and prints what it holds;
 - ``handmocap info MODEL.onnx`` prints the contract and provenance an exported model carries.
 
-Errors are one line naming the file, with exit status 1 (130 when interrupted); nothing partial is written.
+Errors are one line naming the file, with exit status 1 (130 after Ctrl-C, 143 after SIGTERM, which is handled as
+Ctrl-C); nothing partial is written, and no earlier file is replaced until every new one is whole.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from .core.atomic import staged_files
 from .core.errors import HandMocapError
 from .core.filters import DEFAULT_SMOOTH
 from .core.hand_model import HandModel, default_hand_model
+from .core.interrupts import interrupt_status, terminate_as_interrupt
 from .core.kinematics import bone_vectors, reference_length
 from .core.skeleton import BONES, JOINT_NAMES, PARENTS
 from .inference.crop_views import CROP_VIEW_COUNTS, DEFAULT_CROP_VIEWS
@@ -143,13 +145,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return args.handler(args)
+        with terminate_as_interrupt():
+            return args.handler(args)
     except (HandMocapError, FileNotFoundError) as error:
         log.error("%s", error)
         return 1
-    except KeyboardInterrupt:
-        log.error("interrupted; nothing written")
-        return 130
+    except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM: the staged files are gone, earlier ones kept
+        status, word = interrupt_status(interrupt)
+        outputs = [str(path) for path in (getattr(args, "output", None), getattr(args, "overlay", None)) if path]
+        log.error("%s; nothing written%s", word, f" to {' or '.join(outputs)}" if outputs else "")
+        return status
 
 
 def _describe_hand_model(args: argparse.Namespace) -> int:
@@ -321,9 +326,10 @@ def _batch(args: argparse.Namespace) -> int:
         raise
     try:
         summary = run_batch(jobs, args.workers, args.scheduler, args.retries, on_result=ProgressLine(sys.stderr))
-    except KeyboardInterrupt:
-        log.error("interrupted; finished files are kept and the same command resumes the batch")
-        return 130
+    except KeyboardInterrupt as interrupt:
+        status, word = interrupt_status(interrupt)
+        log.error("%s; finished files are kept and the same command resumes the batch", word)
+        return status
     sys.stdout.write(summary.text() + "\n")
     return 0 if summary.ok else 1
 

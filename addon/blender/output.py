@@ -35,6 +35,7 @@ from ..core.atomic import StagedFiles, check_can_write, joining
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel
+from ..core.interrupts import interrupt_status, terminate_as_interrupt
 from .apply import apply_capture, check_frame_offset
 
 log = logging.getLogger(__name__)
@@ -209,12 +210,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     try:
-        result = CaptureResult.load(args.capture)
-        model = HandModel.load(args.hand_model) if args.hand_model else None
-        save_capture_output(result, args.output, model, args.frame_offset, args.root_motion)
+        with terminate_as_interrupt():
+            result = CaptureResult.load(args.capture)
+            model = HandModel.load(args.hand_model) if args.hand_model else None
+            save_capture_output(result, args.output, model, args.frame_offset, args.root_motion)
     except HandMocapError as error:
         log.error("%s", error)
         return 1
+    except KeyboardInterrupt as interrupt:  # Ctrl-C or SIGTERM: the temporary file is gone, an earlier one kept
+        status, word = interrupt_status(interrupt)
+        log.error("%s; %s not written", word, args.output)
+        return status
     return 0
 
 
