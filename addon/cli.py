@@ -304,14 +304,20 @@ def _batch(args: argparse.Namespace) -> int:
     import importlib.util
 
     from .batch.jobs import collect_inputs, plan_jobs
-    from .batch.runner import ProgressLine, run_batch
 
     if (args.workers is not None and args.workers < 1) or args.retries < 0:
         raise HandMocapError("--workers must be ≥ 1 and --retries ≥ 0")
     if args.format != "npz" and args.scheduler is None and importlib.util.find_spec("bpy") is None:
         raise HandMocapError(f"--format {args.format} needs Blender's bpy module (bash scripts/setup.sh blender)")
-    if not args.verbose:  # Dask's own notes (scheduler, nanny and worker start and stop) only with -v
-        logging.getLogger("distributed").setLevel(logging.WARNING)
+    if not args.verbose:
+        # Dask's own notes and traces (a task that failed and is retried, workers stopped by Ctrl-C) only with -v:
+        # each failure is in its file's report and the summary. The variable reaches the local workers too.
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+        logging.getLogger("distributed").setLevel(logging.ERROR)
+    from .batch.runner import ProgressLine, check_scheduler_address, run_batch
+
+    if args.scheduler is not None:
+        check_scheduler_address(args.scheduler)
     # The settings are checked here, once, before the cluster starts; each job sets its own input and output.
     template = _capture_settings(args, Path(), None, None)
     inputs = collect_inputs(args.inputs)
@@ -319,19 +325,24 @@ def _batch(args: argparse.Namespace) -> int:
     created = _make_out_dir(out_dir)
     try:
         jobs = plan_jobs(inputs, out_dir, args.format, template, args.root_motion)
-    except BaseException:
-        for folder in created:  # a refused batch leaves no trace
-            with contextlib.suppress(OSError):
-                folder.rmdir()
-        raise
-    try:
         summary = run_batch(jobs, args.workers, args.scheduler, args.retries, on_result=ProgressLine(sys.stderr))
     except KeyboardInterrupt as interrupt:
+        _remove_empty(created)
         status, word = interrupt_status(interrupt)
         log.error("%s; finished files are kept and the same command resumes the batch", word)
         return status
+    except BaseException:
+        _remove_empty(created)  # a refused batch (no cluster, clashing names) leaves no trace
+        raise
     sys.stdout.write(summary.text() + "\n")
     return 0 if summary.ok else 1
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """Remove those of ``folders`` (innermost first) that hold nothing."""
+    for folder in folders:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
 
 
 def _make_out_dir(out_dir: Path) -> list[Path]:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Any, TextIO
 
 from distributed import Client, LocalCluster, as_completed
-from distributed.comm import get_address_host
+from distributed.comm import get_address_host, get_address_host_port
 
 from .jobs import BatchError, BatchJob, JobReport, JobResult
 from .worker import run_job, usable_cores
@@ -89,7 +89,7 @@ def run_batch(
 
     Args:
         jobs: the jobs (``jobs.plan_jobs``).
-        workers: worker processes of the local cluster (default: one per core, at most one per job).
+        workers: worker processes of the local cluster (default: one per core); never more than there are jobs.
         scheduler: the address of an existing scheduler (``tcp://HOST:8786``) instead of a local cluster.
         retries: extra attempts of a task that raised an unexpected error.
         on_result: called with each result as it arrives.
@@ -101,7 +101,7 @@ def run_batch(
     results: list[JobResult] = []
     if not jobs:
         return BatchSummary((), 0.0, 0)
-    with _client(workers or min(len(jobs), usable_cores()), scheduler) as client:
+    with _client(min(workers or usable_cores(), len(jobs)), scheduler) as client:
         workers_info = client.scheduler_info(n_workers=-1)["workers"]
         slots = host_slots(workers_info)
         # Unique keys: two batches on one shared scheduler must not share a task for a same-named input.
@@ -121,6 +121,17 @@ def run_batch(
             if on_result is not None:
                 on_result(result, len(results), len(jobs))
         return BatchSummary(tuple(results), time.perf_counter() - start, len(workers_info))
+
+
+def check_scheduler_address(address: str) -> None:
+    """Raise ``BatchError`` unless ``address`` reads as a scheduler's address with a host and a port
+    (``tcp://HOST:8786``), without connecting; called before anything is created."""
+    try:
+        get_address_host_port(address)
+    except ValueError as error:
+        raise BatchError(
+            f"--scheduler {address}: not a Dask scheduler address like tcp://HOST:8786 ({error})"
+        ) from None
 
 
 def host_slots(workers: Mapping[str, Mapping[str, Any]]) -> dict[str, int]:
@@ -148,7 +159,7 @@ def _client(workers: int, scheduler: str | None) -> Iterator[Client]:
         return
     try:
         client = Client(scheduler, timeout="20s")
-    except (OSError, TimeoutError) as error:
+    except (OSError, TimeoutError, ValueError) as error:
         raise BatchError(f"cannot reach the Dask scheduler at {scheduler} ({error})") from None
     with client:
         try:
