@@ -70,12 +70,12 @@ def test_passing_over_frames_before_a_late_start_can_be_cancelled(tmp_path):
 def test_image_folder_natural_order_and_pixel_formats(tmp_path):
     folder = tmp_path / "shots"
     folder.mkdir()
-    base = np.zeros((8, 12, 3), dtype=np.uint8)
-    grey = np.full((8, 12), 77, dtype=np.uint8)
-    rgba = np.zeros((8, 12, 4), dtype=np.uint8)
+    base = np.zeros((32, 48, 3), dtype=np.uint8)
+    grey = np.full((32, 48), 77, dtype=np.uint8)
+    rgba = np.zeros((32, 48, 4), dtype=np.uint8)
     rgba[..., :3] = (10, 20, 30)  # BGR as OpenCV writes it
     rgba[..., 3] = 0  # fully transparent: alpha is dropped, colour kept
-    deep = np.zeros((8, 12, 3), dtype=np.uint16)
+    deep = np.zeros((32, 48, 3), dtype=np.uint16)
     deep[..., 0], deep[..., 1], deep[..., 2] = 257 * 200, 257 * 100, 65535  # BGR
     cv2.imwrite(str(folder / "shot10.png"), base + 10)
     cv2.imwrite(str(folder / "shot2.png"), grey)
@@ -85,7 +85,7 @@ def test_image_folder_natural_order_and_pixel_formats(tmp_path):
     (folder / "notes.txt").write_text("not an image")
 
     source = open_frame_source(folder)
-    assert source.fps == DEFAULT_FPS and source.image_size == (12, 8) and source.frame_count == 5
+    assert source.fps == DEFAULT_FPS and source.image_size == (48, 32) and source.frame_count == 5
     frames = list(source.frames())
     assert [f.name.rsplit("/", 1)[-1] for f in frames] == [
         "shot1.png",
@@ -94,7 +94,7 @@ def test_image_folder_natural_order_and_pixel_formats(tmp_path):
         "shot4.jpg",
         "shot10.png",
     ]
-    assert all(f.image.shape == (8, 12, 3) and f.image.dtype == np.uint8 for f in frames)
+    assert all(f.image.shape == (32, 48, 3) and f.image.dtype == np.uint8 for f in frames)
     assert tuple(frames[0].image[0, 0]) == (30, 20, 10)  # RGBA → RGB
     assert tuple(frames[1].image[0, 0]) == (77, 77, 77)  # grey → RGB
     assert tuple(frames[2].image[0, 0]) == (255, 100, 200)  # 16-bit → 8-bit RGB

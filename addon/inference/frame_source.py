@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from ..core.errors import HandMocapError
+from .image_header import MAX_PIXELS, declared_size
 from .report import CaptureCancelledError, Report, ShouldCancel, log_report, never_cancel
 
 IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
@@ -34,9 +35,10 @@ VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4
 DEFAULT_FPS = 30.0
 """Frame rate of an image folder, or of a video whose container states none, unless the user gives one."""
 
-MAX_PIXELS = 40_000_000
-"""Largest frame accepted, width × height (8K UHD, 7680 × 4320, is 33 MP). Larger frames are declined:
-a hand crop is 128 × 128, and one such frame alone would take over 100 MB as RGB."""
+MIN_SIDE = 32
+"""Smallest frame side accepted, pixels: DetNet reads a hand from a 128 × 128 crop, and in frames much smaller than
+that (a 1 × 1 frame, say) there is no hand to read, only noise that places the wrist anywhere, even behind the
+camera."""
 
 SKIPPED_PER_CANCEL_CHECK = 16
 """How many passed-over video frames (grabbed, not decoded: a few ms each at 720p) go between two cancel checks."""
@@ -108,6 +110,10 @@ def to_rgb8(image: np.ndarray, name: str) -> np.ndarray:
 def _check_size(width: int, height: int, name: str) -> None:
     if width <= 0 or height <= 0:
         raise FrameSourceError(f"{name}: frames have no size ({width} x {height})")
+    if min(width, height) < MIN_SIDE:
+        raise FrameSourceError(
+            f"{name}: {width} x {height} frames are under the {MIN_SIDE}-pixel minimum side; no hand can be read there"
+        )
     if width * height > MAX_PIXELS:
         raise FrameSourceError(
             f"{name}: {width} x {height} frames exceed the {MAX_PIXELS / 1e6:.0f}-megapixel limit; "
@@ -185,16 +191,32 @@ class ImageSequenceSource(FrameSource):
         selected = [i for i in range(self.frame_count) if frame_range.selects(i)]
         if not selected:
             raise FrameSourceError(f"{path}: the frame range selects none of its {self.frame_count} images")
-        first = self._read(self.files[selected[0]])
-        if first is None:
+        # The first image that decodes sets the frame size; unreadable ones before it are skipped as in the middle.
+        first = next((image for image in map(self._read, (self.files[i] for i in selected)) if image is not None), None)
+        if first is None and len(selected) == 1:
             raise FrameSourceError(f"{self.files[selected[0]]}: not a readable image")
+        if first is None:
+            raise FrameSourceError(f"{path}: none of the {len(selected)} images the range selects is readable")
         height, width = first.shape[:2]
         self.image_size = (width, height)
 
     def _read(self, file: Path) -> np.ndarray | None:
-        """``(H, W, 3)`` RGB uint8, or ``None`` when the file does not decode; unsupported formats raise."""
-        data = np.fromfile(file, dtype=np.uint8)
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        """``(H, W, 3)`` RGB uint8, or ``None`` when the file does not decode; unsupported formats and frames over
+        ``MAX_PIXELS`` raise, the size read from the file's header before anything is decoded."""
+        with open(file, "rb") as stream:
+            size = declared_size(stream)
+            if size is not None:
+                _check_size(*size, str(file))
+            stream.seek(0)
+            data = np.frombuffer(stream.read(), dtype=np.uint8)
+        try:
+            image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        except cv2.error as error:  # OPENCV_IO_MAX_IMAGE_PIXELS held a format whose header is not read here
+            if "CV_IO_MAX_IMAGE_PIXELS" in str(error):
+                raise FrameSourceError(
+                    f"{file}: its frame exceeds the {MAX_PIXELS / 1e6:.0f}-megapixel limit"
+                ) from None
+            return None
         if image is None:
             return None
         _check_size(image.shape[1], image.shape[0], str(file))
