@@ -5,16 +5,16 @@ is a ``scipy.sparse`` CSC matrix and ``shapedirs`` a chumpy expression: a ``chum
 of the first 10 of 20 shape directions of a ``chumpy.ch.Ch`` holding a (778, 3, 20) array.
 
 A pickle can call any importable function, so the file is read by an unpickler that resolves only the
-globals listed in ``_ALLOWED`` and refuses every other one with :class:`ManoPickleError`. The scipy and
-chumpy classes resolve to stand-ins defined here that merely keep their pickled state; after loading,
-each value is turned into a dense numpy array the way scipy's ``toarray()`` and chumpy's
-``Select.compute_r`` would.
+globals listed in ``_ALLOWED`` and refuses every other one with :class:`ManoPickleError`. The numpy, scipy and
+chumpy classes resolve to stand-ins that merely keep their pickled state; after loading, each value is turned
+into a dense numpy array the way scipy's ``toarray()`` and chumpy's ``Select.compute_r`` would. The reading is
+bounded (``bounded_pickle``): the file's size, the opcodes it runs, every array's size checked against what the
+file holds or declares before it is allocated (a CSC matrix's shape among them), and nested lists counted first.
 """
 
 from __future__ import annotations
 
 import codecs
-import copyreg
 import logging
 import os
 import pickle
@@ -23,6 +23,16 @@ from typing import Any
 
 import numpy as np
 
+from .bounded_pickle import (
+    BoundedUnpickler,
+    LimitError,
+    PickledArray,
+    bounded_array,
+    bounded_numpy_globals,
+    bounded_set,
+    check_elements,
+    read_bounded,
+)
 from .errors import HandMocapError
 
 log = logging.getLogger(__name__)
@@ -109,61 +119,75 @@ def _scipy_globals() -> dict[tuple[str, str], object]:
     return table
 
 
+def _reconstructor(cls: Any, base: Any, state: Any) -> _PickledState:
+    """``copyreg._reconstructor`` as protocols 0 and 1 use it for a plain object: one of the stand-ins, built
+    without its constructor; anything else (``numpy.ndarray`` with a shape, say) is refused."""
+    if not (isinstance(cls, type) and issubclass(cls, _PickledState)) or base is not object or state is not None:
+        raise LimitError(f"copyreg._reconstructor of {getattr(cls, '__name__', cls)!r}: not part of a MANO pickle")
+    return object.__new__(cls)
+
+
 _ALLOWED: dict[tuple[str, str], object] = {
-    **numpy_globals(),
+    **bounded_numpy_globals(),
     **_scipy_globals(),
     ("chumpy.ch", "Ch"): _ChumpyCh,
     ("chumpy.reordering", "Select"): _ChumpySelect,
     # Protocols 0 and 1 rebuild new-style objects through copy_reg._reconstructor(cls, object, state).
-    ("copy_reg", "_reconstructor"): copyreg._reconstructor,
-    ("copyreg", "_reconstructor"): copyreg._reconstructor,
+    ("copy_reg", "_reconstructor"): _reconstructor,
+    ("copyreg", "_reconstructor"): _reconstructor,
     ("__builtin__", "object"): object,
     ("builtins", "object"): object,
     # chumpy's state carries its ``_dirty_vars`` set.
-    ("__builtin__", "set"): set,
-    ("builtins", "set"): set,
+    ("__builtin__", "set"): bounded_set,
+    ("builtins", "set"): bounded_set,
     # Python 3 writes bytes at protocol 2 as _codecs.encode(text, 'latin1') (a re-saved file).
     ("_codecs", "encode"): _latin1_encode,
 }
 """Every global a MANO pickle may name, as ``(module, name)`` written in the file, and what it resolves to."""
 
 
-class _ManoUnpickler(pickle.Unpickler):
-    """Resolves only :data:`_ALLOWED`; any other global is refused before it is imported."""
+def _refuse(path: str) -> Any:
+    def refuse(module: str, name: str) -> None:
+        raise ManoPickleError(f"{path}: refusing to load global {module}.{name}: not part of a MANO model pickle")
 
-    def __init__(self, file: Any, path: str) -> None:
-        super().__init__(file, encoding="latin1")
-        self._path = path
-
-    def find_class(self, module: str, name: str) -> object:
-        """The allowed object for ``module.name``; :class:`ManoPickleError` for anything else."""
-        try:
-            return _ALLOWED[module, name]
-        except KeyError:
-            raise ManoPickleError(
-                f"{self._path}: refusing to load global {module}.{name}: not part of a MANO model pickle"
-            ) from None
+    return refuse
 
 
 def _sparse_to_dense(state: dict[str, Any], by_columns: bool) -> np.ndarray:
-    """Dense (rows, cols) float array of a pickled CSC (``by_columns``) or CSR matrix; duplicates are summed."""
+    """Dense (rows, cols) float array of a pickled CSC (``by_columns``) or CSR matrix; duplicates are summed.
+
+    The declared shape is checked against ``MAX_ELEMENTS`` and the index arrays against it before the dense array is
+    allocated: a 100-byte matrix can declare terabytes.
+    """
     shape = tuple(int(n) for n in state.get("_shape", state.get("shape")))
-    data = np.asarray(state["data"])
-    indices = np.asarray(state["indices"], dtype=np.intp)
-    indptr = np.asarray(state["indptr"], dtype=np.intp)
-    major = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+    if len(shape) != 2 or min(shape) < 0:
+        raise LimitError(f"a sparse matrix of shape {shape}: not two sizes")
+    check_elements(shape[0] * shape[1], f"a {shape[0]} x {shape[1]} sparse matrix")
+    data = bounded_array(state["data"], _evaluate).ravel()
+    indices = bounded_array(state["indices"], _evaluate).astype(np.intp).ravel()
+    indptr = bounded_array(state["indptr"], _evaluate).astype(np.intp).ravel()
+    majors, minors = (shape[1], shape[0]) if by_columns else shape
+    if len(indptr) != majors + 1 or indptr[0] != 0 or np.any(np.diff(indptr) < 0) or indptr[-1] != len(data):
+        raise LimitError(f"a {shape[0]} x {shape[1]} sparse matrix whose index pointers do not fit its data")
+    if len(indices) != len(data) or (len(indices) and not 0 <= indices.min() <= indices.max() < minors):
+        raise LimitError(f"a {shape[0]} x {shape[1]} sparse matrix whose indices lie outside it")
+    major = np.repeat(np.arange(majors), np.diff(indptr))
     dense = np.zeros(shape, dtype=data.dtype)
     np.add.at(dense, (indices, major) if by_columns else (major, indices), data)
     return dense
 
 
 def _evaluate(value: Any) -> Any:
-    """A stand-in as the array scipy or chumpy would compute for it; any other value unchanged."""
+    """A stand-in as the array numpy, scipy or chumpy would compute for it; any other value unchanged."""
+    if isinstance(value, PickledArray):
+        if value.array is None:
+            raise LimitError("an array whose state is missing")
+        return value.array
     if isinstance(value, _ChumpyCh):
-        return np.asarray(_evaluate(value.state["x"]))
+        return bounded_array(value.state["x"], _evaluate)
     if isinstance(value, _ChumpySelect):
         state = value.state
-        selected = np.asarray(_evaluate(state["a"])).ravel()[np.asarray(state["idxs"])]
+        selected = bounded_array(state["a"], _evaluate).ravel()[bounded_array(state["idxs"], _evaluate)]
         return selected.reshape(state["preferred_shape"]) if "preferred_shape" in state else selected
     if isinstance(value, (_CscMatrix, _CsrMatrix)):
         return _sparse_to_dense(value.state, by_columns=isinstance(value, _CscMatrix))
@@ -177,7 +201,7 @@ def _as_array(value: Any) -> np.ndarray | None:
         value = value.decode("latin1")
     if not isinstance(value, (np.ndarray, np.generic, str, int, float, bool, tuple, list)):
         return None
-    array = np.asarray(value)
+    array = bounded_array(value)
     return array if array.dtype.kind in "biufcU" else None
 
 
@@ -187,12 +211,13 @@ def _shape_matches(shape: tuple[int, ...], expected: tuple[int | None, ...]) -> 
 
 def _unpickle(path: str) -> Any:
     try:
-        with open(path, "rb") as file:
-            return _ManoUnpickler(file, path).load()
+        return BoundedUnpickler(read_bounded(path), _ALLOWED, _refuse(path)).load()
     except FileNotFoundError:
         raise ManoPickleError(f"{path}: no such file") from None
     except ManoPickleError:
         raise
+    except LimitError as exc:
+        raise ManoPickleError(f"{path}: not a MANO model pickle: {exc}") from None
     except OSError as exc:
         raise ManoPickleError(f"{path}: cannot be read: {exc.strerror or exc}") from exc
     # Garbage fed to the unpickler fails in many ways; all of them mean "not a MANO pickle".
@@ -232,6 +257,8 @@ def load_mano_pickle(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
         key = raw_key.decode("latin1") if isinstance(raw_key, bytes) else str(raw_key)
         try:
             array = _as_array(value)
+        except LimitError as exc:
+            raise ManoPickleError(f"{path}: {key!r}: {exc}") from None
         except (LookupError, TypeError, ValueError, AttributeError, RecursionError) as exc:
             raise ManoPickleError(f"{path}: {key!r} cannot be evaluated: {type(exc).__name__}: {exc}") from exc
         if array is None:
@@ -250,4 +277,7 @@ def load_mano_pickle(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     directions = arrays["shapedirs"].shape[2]
     if directions < MANO_MIN_SHAPE_DIRS:
         raise ManoPickleError(f"{path}: 'shapedirs' has {directions} directions, fewer than {MANO_MIN_SHAPE_DIRS}")
+    for key in _EXPECTED_SHAPES:
+        if arrays[key].dtype.kind not in "biuf" or not np.all(np.isfinite(arrays[key])):
+            raise ManoPickleError(f"{path}: {key!r} holds values that are not finite numbers")
     return arrays
