@@ -1,6 +1,8 @@
 """Keyframes in real Blender: the convention test (evaluated bones and skinned mesh = FK of known poses, right
 and left), keys read back as written, the user's actions untouched, and all-or-nothing ``apply_capture``."""
 
+import dataclasses
+
 import bpy
 import numpy as np
 import pytest
@@ -203,6 +205,19 @@ def test_keys_read_back_as_written():
         assert np.all(interpolation == LINEAR)
     # Hemisphere continuity survives the round trip: consecutive keys of a bone never flip sign.
     assert np.all(np.sum(quats[1:] * quats[:-1], axis=-1) >= 0.0)
+
+
+def test_a_variable_rate_capture_is_keyed_at_its_times():
+    result, _, _ = fk_capture("right", frames=6, fps=20.0)
+    times = np.array([0.0, 0.1, 0.2, 0.3, 0.325, 0.35])  # 10 fps, then 40 fps: 20 fps on average over 0.35 s
+    result = dataclasses.replace(result, frame_time=times)
+    frames = capture_frames(result, frame_offset=1)
+    assert np.allclose(frames, [1.0, 3.0, 5.0, 7.0, 7.5, 8.0])
+    rig = apply_capture(bpy.context.scene, result)
+    (bag,) = channelbags(rig.animation_data.action)
+    co = np.empty(2 * len(frames), dtype=np.float32)
+    bag.fcurves[0].keyframe_points.foreach_get("co", co)
+    assert np.allclose(co[0::2], frames) and (bpy.context.scene.frame_start, bpy.context.scene.frame_end) == (1, 8)
 
 
 def test_existing_actions_and_keys_are_untouched():

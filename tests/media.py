@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import struct
 from pathlib import Path
 
 import cv2
@@ -41,6 +42,45 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float = 25.0, fourcc:
         writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
     writer.release()
     return path
+
+
+def write_variable_rate_video(path: Path, frames: list[np.ndarray], times: list[float]) -> Path:
+    """An ``.mp4`` whose frames are shown at ``times`` (seconds, increasing, from 0), as a phone records at a
+    variable rate: OpenCV writes it at the average rate and its time-to-sample table (``stts``) is rewritten.
+
+    The last frame lasts until the video's original end (``len(frames) / average``), so ``times[-1]`` must come
+    before that; the boxes around the table (``moov`` … ``stbl``) grow with it (OpenCV puts ``moov`` after the
+    frames' data, so no data offset moves).
+    """
+    duration = len(frames) * (times[-1] - times[0]) / (len(frames) - 1)
+    write_video(path, frames, fps=len(frames) / duration)
+    data = bytearray(path.read_bytes())
+    *_, mdhd = _box_path(data, (b"moov", b"trak", b"mdia", b"mdhd"))
+    timescale, length = struct.unpack(">II", data[mdhd + 20 : mdhd + 28])
+    ticks = np.round(np.asarray(times) * timescale).astype(np.int64)
+    assert np.all(np.diff(ticks) > 0) and ticks[-1] < length
+    deltas = np.diff(ticks, append=length)
+    *parents, stts = _box_path(data, (b"moov", b"trak", b"mdia", b"minf", b"stbl", b"stts"))
+    body = struct.pack(">II", 0, len(deltas)) + b"".join(struct.pack(">II", 1, int(delta)) for delta in deltas)
+    box = struct.pack(">I4s", 8 + len(body), b"stts") + body
+    old_size = struct.unpack(">I", data[stts : stts + 4])[0]
+    for parent in parents:
+        struct.pack_into(">I", data, parent, struct.unpack(">I", data[parent : parent + 4])[0] + len(box) - old_size)
+    data[stts : stts + old_size] = box
+    path.write_bytes(bytes(data))
+    return path
+
+
+def _box_path(data: bytearray, kinds: tuple[bytes, ...]) -> list[int]:
+    """Offsets of the nested MP4 boxes ``kinds`` (outermost first) in ``data``."""
+    offsets, start, end = [], 0, len(data)
+    for kind in kinds:
+        while start + 8 <= end and data[start + 4 : start + 8] != kind:
+            start += struct.unpack(">I", data[start : start + 4])[0]
+        assert start + 8 <= end, f"no {kind} box"
+        offsets.append(start)
+        start, end = start + 8, start + struct.unpack(">I", data[start : start + 4])[0]
+    return offsets
 
 
 def write_image_folder(folder: Path, frames: list[np.ndarray], pattern: str = "frame{:d}.png") -> Path:

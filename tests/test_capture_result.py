@@ -141,3 +141,12 @@ def test_focal_and_source_round_trip_when_present(tmp_path):
     assert loaded.focal == 512.5 and loaded.source == "clips/take 3.mp4"
     bare = CaptureResult.load(make_result().save(tmp_path / "bare.npz"))
     assert bare.focal is None and bare.source.endswith("bare.npz")
+
+
+def test_frame_times_of_a_variable_rate_capture_round_trip(tmp_path):
+    times = np.array([0.0, 0.1, 0.2, 0.225, 0.25])
+    loaded = CaptureResult.load(make_result(frame_time=times, frame_index=np.arange(5)).save(tmp_path / "vfr.npz"))
+    assert np.array_equal(loaded.frame_time, times) and np.array_equal(loaded.times, times)
+    assert CaptureResult.load(make_result().save(tmp_path / "cfr.npz")).frame_time is None
+    with pytest.raises(CaptureResultError, match="frame_time is not strictly increasing"):
+        make_result(frame_time=times[::-1])

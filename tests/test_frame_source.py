@@ -13,7 +13,7 @@ from addon.inference.frame_source import (
     open_frame_source,
 )
 from addon.inference.report import CaptureCancelledError
-from tests.media import write_image_folder, write_video
+from tests.media import write_image_folder, write_variable_rate_video, write_video
 
 
 def flat_frames(count, size=(96, 64)):
@@ -140,3 +140,24 @@ def test_a_range_that_selects_nothing_is_an_error(tmp_path):
         open_frame_source(folder, FrameRange(start=5))
     with pytest.raises(FrameSourceError, match="need 0 ≤ start < end"):
         FrameRange(start=4, end=2)
+
+
+def test_a_variable_rate_video_is_timed_by_its_timestamps(tmp_path):
+    # 16 frames at 15 fps, then 8 at 60 fps: 19 fps on average, which would put frame 16 at 0.83 s, not 1.08 s.
+    times = [index / 15 for index in range(16)] + [16 / 15 + index / 60 for index in range(1, 9)]
+    path = write_variable_rate_video(tmp_path / "phone.mp4", flat_frames(24), times)
+    warnings = []
+    source = open_frame_source(path, report=lambda level, message: warnings.append(message))
+    indices = np.array([frame.index for frame in source.frames()])
+    assert indices.tolist() == list(range(24)) and abs(source.fps - 24 / (24 * times[-1] / 23)) < 1e-3
+    assert np.allclose(source.frame_times(indices), times, atol=1e-3)
+    assert np.allclose(source.frame_times(np.array([0, 30])), [0.0, times[-1] + 7 / source.fps], atol=1e-3)
+    rate = "frames 17–83 ms apart, 19.2 fps on average"
+    assert warnings[0] == f"{path}: variable frame rate ({rate}); keyed at its timestamps"
+    assert open_frame_source(path, fps=25.0).frame_times(indices) is None  # the user's rate wins
+
+
+def test_a_constant_rate_video_keeps_index_over_fps(tmp_path):
+    source = open_frame_source(write_video(tmp_path / "steady.mp4", flat_frames(12), fps=24.0))
+    indices = np.array([frame.index for frame in source.frames()])
+    assert len(source.stamps) == 12 and source.frame_times(indices) is None

@@ -103,7 +103,7 @@ def apply_capture(
         if root_motion:
             _add_camera(scene, target, result, focal if focal is not None else result.focal)
         frames = capture_frames(result, frame_offset)
-        scene.frame_start, scene.frame_end = int(frames[0]), int(frames[-1])
+        scene.frame_start, scene.frame_end = int(frames[0]), math.ceil(frames[-1])  # a variable rate's last key
         scene.render.fps = max(1, round(result.fps))
         scene.render.fps_base = scene.render.fps / result.fps
     except BaseException:

@@ -4,7 +4,9 @@ Each of the 16 bones (``skeleton.blender_bone_names(result.hand)``) gets four ``
 holding ``bone_space.pose_quaternions`` (global → parent-local → the bone's rest axes, continuous in time);
 with root motion the hand bone also gets three ``location`` curves that put its head at ``root_cam``. Keys sit on
 Blender frames ``frame_offset + (frame_index − frame_index[0])``: one Blender frame per source frame, so the
-scene's rate should be the source's (``apply.apply_capture`` sets it), and linear between keys.
+scene's rate should be the source's (``apply.apply_capture`` sets it), and linear between keys. A variable-rate
+capture (``frame_time`` set) is keyed at its times instead, ``frame_offset + (frame_time − frame_time[0]) · fps``:
+between whole frames where the footage was.
 
 The Action is always new, with one slot for the rig's object, a layer, a keyframe strip and its channelbag
 (Blender 4.4+ / 5.x); keys go in with ``keyframe_points.add`` and ``foreach_set``, never one by one. The rig's
@@ -47,7 +49,10 @@ def location_path(bone_name: str) -> str:
 
 
 def capture_frames(result: CaptureResult, frame_offset: int = 1) -> np.ndarray:
-    """``(T,)`` Blender frame of each capture entry: ``frame_offset + frame_index − frame_index[0]``."""
+    """``(T,)`` Blender frame of each capture entry: ``frame_offset + frame_index − frame_index[0]``, or for a
+    variable-rate capture ``frame_offset + (frame_time − frame_time[0]) · fps`` (not whole numbers)."""
+    if result.frame_time is not None:
+        return frame_offset + (result.frame_time - result.frame_time[0]) * result.fps
     return frame_offset + (result.frame_index - result.frame_index[0]).astype(np.float64)
 
 

@@ -16,7 +16,9 @@ Fields (DESIGN.md, CaptureResult), ``T`` frames, joints in DESIGN.md order (``sk
 - ``focal`` or absent: the focal length, pixels, of the pinhole ``root_cam`` was placed with (principal point
   at the image centre), so a camera built later matches it;
 - ``joint_names`` ``(21,)``: the joint order the arrays use;
-- ``source`` or absent: the footage the capture came from (a path or name), for naming and messages.
+- ``source`` or absent: the footage the capture came from (a path or name), for naming and messages;
+- ``frame_time`` ``(T,)`` or absent: seconds of each entry from the container's timestamps, for a video whose
+  frame rate varies (then ``fps`` is its average rate); absent, an entry's time is ``frame_index / fps``.
 
 Every float array is float64 in memory and in the file.
 """
@@ -51,6 +53,7 @@ _FRAME_MEMBERS: dict[str, int] = {
     "confidence": NUM_JOINTS,
     "frame_index": 1,
     "root_cam": 3,
+    "frame_time": 1,
 }
 """Per-frame members of the file and the numbers each frame holds in it."""
 
@@ -111,14 +114,16 @@ class CaptureResult:
     joint_names: tuple[str, ...] = JOINT_NAMES
     source: str = ""
     focal: float | None = None
+    frame_time: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         label = self.source or "capture result"
         set_field = object.__setattr__
         for name in ("joints_uv", "joints_xyz", "quat_global", "beta", "confidence"):
             set_field(self, name, np.asarray(getattr(self, name), dtype=np.float64))
-        if self.root_cam is not None:
-            set_field(self, "root_cam", np.asarray(self.root_cam, dtype=np.float64))
+        for name in ("root_cam", "frame_time"):
+            if getattr(self, name) is not None:
+                set_field(self, name, np.asarray(getattr(self, name), dtype=np.float64))
         set_field(self, "frame_index", np.asarray(self.frame_index, dtype=np.int64))
         set_field(self, "fps", float(self.fps))
         if self.focal is not None:
@@ -138,6 +143,8 @@ class CaptureResult:
         }
         if self.root_cam is not None:
             expected["root_cam"] = (frames, 3)
+        if self.frame_time is not None:
+            expected["frame_time"] = (frames,)
         for name, shape in expected.items():
             actual = np.shape(getattr(self, name))
             if actual != shape:
@@ -146,7 +153,7 @@ class CaptureResult:
             raise CaptureResultError(label, "holds no frames")
         if frames > MAX_FRAMES:
             raise CaptureResultError(label, f"holds {frames} frames, over the limit of {MAX_FRAMES} (1 h at 30 fps)")
-        for name in ("joints_uv", "joints_xyz", "quat_global", "beta", "confidence", "root_cam"):
+        for name in ("joints_uv", "joints_xyz", "quat_global", "beta", "confidence", "root_cam", "frame_time"):
             value = getattr(self, name)
             if value is not None and not np.all(np.isfinite(value)):
                 raise CaptureResultError(label, f"{name} has non-finite values")
@@ -154,6 +161,8 @@ class CaptureResult:
             raise CaptureResultError(label, "quat_global holds quaternions that are not unit")
         if frames > 1 and np.any(np.diff(self.frame_index) <= 0):
             raise CaptureResultError(label, "frame_index is not strictly increasing")
+        if self.frame_time is not None and frames > 1 and np.any(np.diff(self.frame_time) <= 0.0):
+            raise CaptureResultError(label, "frame_time is not strictly increasing")
         if not (np.isfinite(self.fps) and self.fps > 0.0):
             raise CaptureResultError(label, f"fps is {self.fps}, expected a positive number")
         if self.focal is not None and not (np.isfinite(self.focal) and self.focal > 0.0):
@@ -171,11 +180,13 @@ class CaptureResult:
 
     @property
     def times(self) -> np.ndarray:
-        """``(T,)`` seconds of each entry from the source's frame 0: ``frame_index / fps``."""
-        return self.frame_index / self.fps
+        """``(T,)`` seconds of each entry: ``frame_time`` where the rate varies, else ``frame_index / fps`` (from the
+        source's frame 0)."""
+        return self.frame_index / self.fps if self.frame_time is None else self.frame_time
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The fields as the ``.npz`` stores them (``root_cam``, ``focal`` and ``source`` only when present)."""
+        """The fields as the ``.npz`` stores them (``root_cam``, ``focal``, ``source`` and ``frame_time`` only when
+        present)."""
         arrays = {
             "joints_uv": self.joints_uv,
             "joints_xyz": self.joints_xyz,
@@ -194,6 +205,8 @@ class CaptureResult:
             arrays["focal"] = np.float64(self.focal)
         if self.source:
             arrays["source"] = np.str_(self.source)
+        if self.frame_time is not None:
+            arrays["frame_time"] = self.frame_time
         return arrays
 
     def save(self, path: str | os.PathLike, files: StagedFiles | None = None) -> Path:
@@ -252,6 +265,7 @@ class CaptureResult:
                 joint_names=tuple(arrays["joint_names"].reshape(-1)),
                 source=str(arrays.get("source", path)),
                 focal=_scalar(arrays, "focal", path) if "focal" in arrays else None,
+                frame_time=arrays.get("frame_time"),
             )
         except CaptureResultError as error:  # named after the footage inside; the file at fault is this one
             raise CaptureResultError(str(path), error.problem) from None

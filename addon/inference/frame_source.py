@@ -1,7 +1,8 @@
 """Frames from a video file or an image folder, streamed one at a time as RGB uint8.
 
 - Videos: whatever OpenCV's FFmpeg backend decodes (mp4, mov, avi, mkv, webm where the codec exists);
-  fps from the container unless given.
+  fps from the container unless given; each decoded frame's timestamp is kept, and a video whose timestamps
+  depart from a constant rate is timed by them (``frame_times(indices)``, with a warning).
 - Image folders (or a single image): png, jpg/jpeg, tif/tiff; 8- or 16-bit (16-bit is scaled to 8-bit),
   grey, RGB or RGBA (alpha dropped); numbered names in natural order (``frame2`` before ``frame10``); hidden
   files (``.name``, such as the ``._frame0001.png`` that macOS leaves on other drives) are not frames.
@@ -26,6 +27,7 @@ import cv2
 import numpy as np
 
 from ..core.errors import HandMocapError
+from .frame_times import describe_rate, variable_frame_times
 from .image_header import MAX_PIXELS, declared_size
 from .report import CaptureCancelledError, Report, ShouldCancel, log_report, never_cancel
 
@@ -159,6 +161,11 @@ class FrameSource:
         """Frames the range selects, as far as the source's header knows."""
         return self.frame_range.count(self.frame_count)
 
+    def frame_times(self, indices: np.ndarray) -> np.ndarray | None:
+        """``(T,)`` seconds of the frames ``indices`` where they are not ``index / fps`` (a variable-rate video,
+        after ``frames()`` has gone over them), else ``None``."""
+        return None
+
     def frames(self, should_cancel: ShouldCancel = never_cancel) -> Iterator[Frame]:
         """Yield the selected frames in order, decoding one at a time.
 
@@ -259,6 +266,9 @@ class VideoSource(FrameSource):
         self.path = path
         self.frame_range = frame_range
         self.report = report
+        self.stated_fps = fps is None
+        self.stamps: dict[int, float] = {}
+        """Seconds from the container of each selected frame ``frames()`` decoded, by index."""
         capture = self._open()
         try:
             width = int(capture.get(cv2.CAP_PROP_FRAME_WIDTH))
@@ -279,6 +289,16 @@ class VideoSource(FrameSource):
         else:
             report("WARNING", f"{path}: the file states no frame rate; using {DEFAULT_FPS:g} fps (set --fps)")
             self.fps = DEFAULT_FPS
+
+    def frame_times(self, indices: np.ndarray) -> np.ndarray | None:
+        """The container's times of ``indices`` where they vary from the stated rate (``variable_frame_times``), with a
+        warning; ``None`` for constant-rate footage or when the user gave the fps."""
+        times = variable_frame_times(indices, self.stamps, self.fps) if self.stated_fps else None
+        if times is not None and len(times) > 1:
+            self.report(
+                "WARNING", f"{self.path}: variable frame rate ({describe_rate(times)}); keyed at its timestamps"
+            )
+        return times
 
     def _open(self) -> cv2.VideoCapture:
         capture = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
@@ -310,6 +330,7 @@ class VideoSource(FrameSource):
                         yield Frame(failed, None, name, f"{name}: frame {failed} does not decode")
                 failures = []
                 if wanted:
+                    self.stamps[index] = capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
                     yield Frame(index, cv2.cvtColor(image, cv2.COLOR_BGR2RGB), name)
                 index += 1
             end = failures[0] if failures else index

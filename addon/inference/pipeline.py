@@ -253,7 +253,8 @@ def run_capture(
         if mirrored:
             quat = rotations.mirror_x(quat)
         quat = rotations.make_continuous(rotations.canonical(quat), axis=0)
-    seconds = frame_index / source.fps
+    frame_time = source.frame_times(frame_index)  # a variable-rate video's timestamps, else None
+    seconds = frame_index / source.fps if frame_time is None else frame_time
     with times.stage("filter"):
         uv, xyz, quat = _smooth(uv, xyz, quat, seconds, settings.smooth)
     focal = settings.focal or focal_from_fov(source.image_size)
@@ -272,6 +273,7 @@ def run_capture(
         root_cam=root,
         source=str(settings.input),
         focal=focal,
+        frame_time=frame_time,
     )
     if should_cancel():
         raise CaptureCancelledError(f"{settings.input}: capture cancelled")
