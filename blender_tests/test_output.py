@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from addon import cli
-from addon.blender import output
+from addon.blender import output, written
 from addon.blender.keyframes import KeyframeError, capture_frames, rest_axes, rotation_path
 from addon.blender.output import OutputError, check_output_path, main, save_capture_output
 from addon.core import bone_space, kinematics, rotations
@@ -222,3 +222,16 @@ def test_capture_command_writes_a_blend(tmp_path):
     bpy.ops.wm.open_mainfile(filepath=str(out))
     (action,) = bpy.data.actions
     assert action.name == "shots" and {len(fcurve.keyframe_points) for fcurve in curves(action)} == {3}
+
+
+@pytest.mark.parametrize("suffix", [".blend", ".fbx", ".bvh"])
+def test_a_file_cut_short_is_seen_as_such(tmp_path, capture, suffix):
+    # Blender's .blend writer can return FINISHED on a full disk; the output checks each file's ending first.
+    result, _ = capture
+    path = save_capture_output(result, tmp_path / f"grab{suffix}")
+    data = path.read_bytes()
+    assert written.is_whole(path)
+    for keep in (0.5, 0.9, 0.99):
+        cut = tmp_path / f"cut{suffix}"
+        cut.write_bytes(data[: int(len(data) * keep)])
+        assert not written.is_whole(cut), keep

@@ -26,6 +26,7 @@ import contextlib
 import logging
 import os
 import sys
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -37,6 +38,7 @@ from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel
 from ..core.interrupts import interrupt_status, terminate_as_interrupt
 from .apply import apply_capture, check_frame_offset
+from .written import is_whole
 
 log = logging.getLogger(__name__)
 
@@ -165,13 +167,48 @@ def export_bvh(rig: bpy.types.Object, path: Path) -> None:
 
 
 def _run(path: Path, operator: Callable[..., set[str]], **options: object) -> None:
-    """Call an export operator and turn its failure (a return value, or an exception) into ``OutputError``."""
-    try:
-        outcome = operator(**options)
-    except RuntimeError as error:
-        raise OutputError(f"{path.name}: Blender could not write it ({error})") from None
+    """Call an export operator and turn its failure (a return value, an exception, or a file cut short) into a
+    one-line ``OutputError``; what Blender prints meanwhile (its own trace of a failed exporter, notes naming the
+    temporary file) goes to the debug log instead of the terminal."""
+    with _captured_output() as printed:
+        try:
+            outcome = operator(**options)
+        except RuntimeError as error:  # Blender's text: the exporter's whole traceback; its last line says why
+            reason = next((line.strip() for line in reversed(str(error).splitlines()) if "Error" in line), "")
+            raise OutputError(f"{path.name}: Blender could not write it ({reason or 'no reason given'})") from None
+        finally:
+            log.debug("%s: Blender printed: %s", path.name, printed())
     if outcome != {"FINISHED"} or not path.is_file():
         raise OutputError(f"{path.name}: Blender's exporter returned {sorted(outcome)} and wrote nothing")
+    if not is_whole(path):
+        raise OutputError(f"{path.name}: Blender's file was cut short (a full disk?); nothing written")
+
+
+@contextlib.contextmanager
+def _captured_output() -> Iterator[Callable[[], str]]:
+    """Standard output and error, at the descriptor level (Blender's C code writes there too), into a temporary file
+    for the block; yields a function giving what was printed so far."""
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    saved = [os.dup(1), os.dup(2)]
+    with tempfile.TemporaryFile() as sink:
+
+        def printed() -> str:
+            for stream in (sys.stdout, sys.stderr):
+                stream.flush()
+            sink.seek(0)
+            return sink.read().decode("utf-8", errors="replace").strip()
+
+        os.dup2(sink.fileno(), 1)
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield printed
+        finally:
+            for stream in (sys.stdout, sys.stderr):
+                stream.flush()
+            for descriptor, copy in zip((1, 2), saved, strict=True):
+                os.dup2(copy, descriptor)
+                os.close(copy)
 
 
 @contextlib.contextmanager
