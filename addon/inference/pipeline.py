@@ -28,7 +28,7 @@ import numpy as np
 from ..core import filters, kinematics, rotations
 from ..core.assets import DETNET_MODEL, HAND_MODEL, IKNET_MODEL, asset_path
 from ..core.atomic import StagedFiles, check_can_write, joining
-from ..core.capture_result import CaptureResult
+from ..core.capture_result import MAX_FRAMES, CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel, default_hand_model
 from ..core.shape_fit import fit_shape_to_sequence
@@ -222,6 +222,11 @@ def run_capture(
     """
     times = times or StageTimes()
     source = open_frame_source(settings.input, settings.frame_range, settings.fps, report)
+    if source.selected_count > MAX_FRAMES:  # as the header counts them: refused before, not after, the capture
+        raise CaptureSettingsError(
+            f"{settings.input}: the range selects {source.selected_count} frames, over the {MAX_FRAMES} a capture "
+            "holds; capture it in parts with --start and --end"
+        )
     models = models or CaptureModels.load(settings)
     model = models.hand_model
 
