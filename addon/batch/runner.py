@@ -151,7 +151,14 @@ def _client(workers: int, scheduler: str | None) -> Iterator[Client]:
         log.info("starting a local Dask cluster of %d worker processes", workers)
         with (
             LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+                # The scheduler serves its HTTP routes even without a dashboard, by default on 8787: any free port
+                # instead, so that a second cluster on this machine starts without a warning about it.
+                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
             ) as cluster,
             Client(cluster) as client,
         ):

@@ -115,9 +115,21 @@ def _frombuffer(buffer: Any, dtype: Any, shape: Any, order: Any) -> np.ndarray:
     return _array_from_bytes(buffer, dtype, tuple(shape), "F" if order == "F" else "C")
 
 
+def _empty_bytes(*args: Any) -> bytes:
+    """``bytes()``, as Python 3 pickles an empty array's data at protocol 2; ``bytes(n)`` (n zero bytes) refused."""
+    if args:
+        raise LimitError("bytes with arguments: not part of an array's pickle")
+    return b""
+
+
 def bounded_numpy_globals() -> dict[tuple[str, str], object]:
     """(module, name) → stand-in for what numpy's pickles name, under numpy 1's and numpy 2's module paths."""
-    table: dict[tuple[str, str], object] = {("numpy", "ndarray"): PickledArray, ("numpy", "dtype"): _dtype}
+    table: dict[tuple[str, str], object] = {
+        ("numpy", "ndarray"): PickledArray,
+        ("numpy", "dtype"): _dtype,
+        ("__builtin__", "bytes"): _empty_bytes,
+        ("builtins", "bytes"): _empty_bytes,
+    }
     for core in ("numpy.core", "numpy._core"):
         table[f"{core}.multiarray", "_reconstruct"] = _reconstruct
         table[f"{core}.multiarray", "scalar"] = _scalar
