@@ -13,7 +13,8 @@ Commands arrive with the issues that build them; today:
   user names) and prints what it holds;
 - ``handmocap info MODEL.onnx`` prints the contract and provenance an exported model carries.
 
-Errors are one line naming the file, with exit status 1 (130 when interrupted); nothing partial is written.
+Errors are one line naming the file, with exit status 1 (130 after Ctrl-C, 143 after SIGTERM, which is handled as
+Ctrl-C); nothing partial is written, and no earlier file is replaced until every new one is whole.
 """
 
 from __future__ import annotations
@@ -31,9 +32,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .core.assets import SAMPLE_CLIP, asset_path
+from .core.atomic import staged_files
 from .core.errors import HandMocapError
 from .core.filters import DEFAULT_SMOOTH
 from .core.hand_model import HandModel, default_hand_model
+from .core.interrupts import interrupt_status, terminate_as_interrupt
 from .core.kinematics import bone_vectors, reference_length
 from .core.skeleton import BONES, JOINT_NAMES, PARENTS
 from .inference.crop_views import CROP_VIEW_COUNTS, DEFAULT_CROP_VIEWS
@@ -148,13 +151,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return args.handler(args)
+        with terminate_as_interrupt():
+            return args.handler(args)
     except (HandMocapError, FileNotFoundError) as error:
         log.error("%s", error)
         return 1
-    except KeyboardInterrupt:
-        log.error("interrupted; nothing written")
-        return 130
+    except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM: the staged files are gone, earlier ones kept
+        status, word = interrupt_status(interrupt)
+        outputs = [str(path) for path in (getattr(args, "output", None), getattr(args, "overlay", None)) if path]
+        log.error("%s; nothing written%s", word, f" to {' or '.join(outputs)}" if outputs else "")
+        return status
 
 
 def _describe_hand_model(args: argparse.Namespace) -> int:
@@ -269,16 +275,16 @@ def _capture(args: argparse.Namespace) -> int:
 
     models = CaptureModels.load(settings)
     try:
-        result = run_capture(settings, report=report, progress=progress, models=models)
-    finally:
-        progress.clear()
-    if save_blender is not None:
-        try:
-            save_blender(result, args.output, models.hand_model, root_motion=args.root_motion)
-        except BaseException:
-            if args.overlay is not None:  # the preview was written with the capture; it goes with the failure
-                args.overlay.unlink(missing_ok=True)
-            raise
+        # Every output is written under a temporary name first; none replaces an earlier file until all are whole.
+        with staged_files() as files:
+            try:
+                result = run_capture(settings, report=report, progress=progress, models=models, outputs=files)
+            finally:
+                progress.clear()
+            if save_blender is not None:
+                save_blender(result, args.output, models.hand_model, root_motion=args.root_motion, outputs=files)
+    except OSError as error:  # the final flush or rename of one of them
+        raise HandMocapError(f"{error.filename}: could not write ({error.strerror or error})") from None
     written = f"{args.output}" + (f" and {args.overlay}" if args.overlay else "")
     rate = f" at {progress.fps():.1f} fps" if progress.fps() > 0.0 else ""
     summary = f"captured {result.num_frames} frames ({result.hand} hand){rate}"
@@ -306,14 +312,20 @@ def _batch(args: argparse.Namespace) -> int:
     import importlib.util
 
     from .batch.jobs import collect_inputs, plan_jobs
-    from .batch.runner import ProgressLine, run_batch
 
     if (args.workers is not None and args.workers < 1) or args.retries < 0:
         raise HandMocapError("--workers must be ≥ 1 and --retries ≥ 0")
     if args.format != "npz" and args.scheduler is None and importlib.util.find_spec("bpy") is None:
         raise HandMocapError(f"--format {args.format} needs Blender's bpy module (bash scripts/setup.sh blender)")
-    if not args.verbose:  # Dask's own notes (scheduler, nanny and worker start and stop) only with -v
-        logging.getLogger("distributed").setLevel(logging.WARNING)
+    if not args.verbose:
+        # Dask's own notes and traces (a task that failed and is retried, workers stopped by Ctrl-C) only with -v:
+        # each failure is in its file's report and the summary. The variable reaches the local workers too.
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+        logging.getLogger("distributed").setLevel(logging.ERROR)
+    from .batch.runner import ProgressLine, check_scheduler_address, run_batch
+
+    if args.scheduler is not None:
+        check_scheduler_address(args.scheduler)
     # The settings are checked here, once, before the cluster starts; each job sets its own input and output.
     template = _capture_settings(args, Path(), None, None)
     inputs = collect_inputs(args.inputs)
@@ -321,18 +333,24 @@ def _batch(args: argparse.Namespace) -> int:
     created = _make_out_dir(out_dir)
     try:
         jobs = plan_jobs(inputs, out_dir, args.format, template, args.root_motion)
-    except BaseException:
-        for folder in created:  # a refused batch leaves no trace
-            with contextlib.suppress(OSError):
-                folder.rmdir()
-        raise
-    try:
         summary = run_batch(jobs, args.workers, args.scheduler, args.retries, on_result=ProgressLine(sys.stderr))
-    except KeyboardInterrupt:
-        log.error("interrupted; finished files are kept and the same command resumes the batch")
-        return 130
+    except KeyboardInterrupt as interrupt:
+        _remove_empty(created)
+        status, word = interrupt_status(interrupt)
+        log.error("%s; finished files are kept and the same command resumes the batch", word)
+        return status
+    except BaseException:
+        _remove_empty(created)  # a refused batch (no cluster, clashing names) leaves no trace
+        raise
     sys.stdout.write(summary.text() + "\n")
     return 0 if summary.ok else 1
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """Remove those of ``folders`` (innermost first) that hold nothing."""
+    for folder in folders:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
 
 
 def _make_out_dir(out_dir: Path) -> list[Path]:

@@ -13,7 +13,7 @@ from addon.inference.frame_source import (
     open_frame_source,
 )
 from addon.inference.report import CaptureCancelledError
-from tests.media import write_image_folder, write_video
+from tests.media import write_image_folder, write_variable_rate_video, write_video
 
 
 def flat_frames(count, size=(96, 64)):
@@ -70,12 +70,12 @@ def test_passing_over_frames_before_a_late_start_can_be_cancelled(tmp_path):
 def test_image_folder_natural_order_and_pixel_formats(tmp_path):
     folder = tmp_path / "shots"
     folder.mkdir()
-    base = np.zeros((8, 12, 3), dtype=np.uint8)
-    grey = np.full((8, 12), 77, dtype=np.uint8)
-    rgba = np.zeros((8, 12, 4), dtype=np.uint8)
+    base = np.zeros((32, 48, 3), dtype=np.uint8)
+    grey = np.full((32, 48), 77, dtype=np.uint8)
+    rgba = np.zeros((32, 48, 4), dtype=np.uint8)
     rgba[..., :3] = (10, 20, 30)  # BGR as OpenCV writes it
     rgba[..., 3] = 0  # fully transparent: alpha is dropped, colour kept
-    deep = np.zeros((8, 12, 3), dtype=np.uint16)
+    deep = np.zeros((32, 48, 3), dtype=np.uint16)
     deep[..., 0], deep[..., 1], deep[..., 2] = 257 * 200, 257 * 100, 65535  # BGR
     cv2.imwrite(str(folder / "shot10.png"), base + 10)
     cv2.imwrite(str(folder / "shot2.png"), grey)
@@ -85,7 +85,7 @@ def test_image_folder_natural_order_and_pixel_formats(tmp_path):
     (folder / "notes.txt").write_text("not an image")
 
     source = open_frame_source(folder)
-    assert source.fps == DEFAULT_FPS and source.image_size == (12, 8) and source.frame_count == 5
+    assert source.fps == DEFAULT_FPS and source.image_size == (48, 32) and source.frame_count == 5
     frames = list(source.frames())
     assert [f.name.rsplit("/", 1)[-1] for f in frames] == [
         "shot1.png",
@@ -94,7 +94,7 @@ def test_image_folder_natural_order_and_pixel_formats(tmp_path):
         "shot4.jpg",
         "shot10.png",
     ]
-    assert all(f.image.shape == (8, 12, 3) and f.image.dtype == np.uint8 for f in frames)
+    assert all(f.image.shape == (32, 48, 3) and f.image.dtype == np.uint8 for f in frames)
     assert tuple(frames[0].image[0, 0]) == (30, 20, 10)  # RGBA → RGB
     assert tuple(frames[1].image[0, 0]) == (77, 77, 77)  # grey → RGB
     assert tuple(frames[2].image[0, 0]) == (255, 100, 200)  # 16-bit → 8-bit RGB
@@ -140,3 +140,24 @@ def test_a_range_that_selects_nothing_is_an_error(tmp_path):
         open_frame_source(folder, FrameRange(start=5))
     with pytest.raises(FrameSourceError, match="need 0 ≤ start < end"):
         FrameRange(start=4, end=2)
+
+
+def test_a_variable_rate_video_is_timed_by_its_timestamps(tmp_path):
+    # 16 frames at 15 fps, then 8 at 60 fps: 19 fps on average, which would put frame 16 at 0.83 s, not 1.08 s.
+    times = [index / 15 for index in range(16)] + [16 / 15 + index / 60 for index in range(1, 9)]
+    path = write_variable_rate_video(tmp_path / "phone.mp4", flat_frames(24), times)
+    warnings = []
+    source = open_frame_source(path, report=lambda level, message: warnings.append(message))
+    indices = np.array([frame.index for frame in source.frames()])
+    assert indices.tolist() == list(range(24)) and abs(source.fps - 24 / (24 * times[-1] / 23)) < 1e-3
+    assert np.allclose(source.frame_times(indices), times, atol=1e-3)
+    assert np.allclose(source.frame_times(np.array([0, 30])), [0.0, times[-1] + 7 / source.fps], atol=1e-3)
+    rate = "frames 17–83 ms apart, 19.2 fps on average"
+    assert warnings[0] == f"{path}: variable frame rate ({rate}); keyed at its timestamps"
+    assert open_frame_source(path, fps=25.0).frame_times(indices) is None  # the user's rate wins
+
+
+def test_a_constant_rate_video_keeps_index_over_fps(tmp_path):
+    source = open_frame_source(write_video(tmp_path / "steady.mp4", flat_frames(12), fps=24.0))
+    indices = np.array([frame.index for frame in source.frames()])
+    assert len(source.stamps) == 12 and source.frame_times(indices) is None

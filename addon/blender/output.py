@@ -26,16 +26,19 @@ import contextlib
 import logging
 import os
 import sys
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import bpy
 
-from ..core.atomic import replacing
+from ..core.atomic import StagedFiles, check_can_write, joining
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel
+from ..core.interrupts import interrupt_status, terminate_as_interrupt
 from .apply import apply_capture, check_frame_offset
+from .written import is_whole
 
 log = logging.getLogger(__name__)
 
@@ -51,10 +54,9 @@ def check_output_path(path: str | os.PathLike) -> Path:
     """Raise ``OutputError`` unless ``path`` can take Blender output; cheap: no Blender data touched, no file written.
 
     For callers that should refuse before a long capture what ``save_capture_output`` would refuse after it (it
-    checks the same first): the suffix is one of ``FORMATS``, the folder exists, is a folder and is writable
-    (``os.access``, which sees a read-only mount even as root, but not a folder a chmod made read-only to root),
-    and ``path`` is not itself a folder. A write can still fail later (a full disk); that is an ``OutputError``
-    too.
+    checks the same first): the suffix is one of ``FORMATS``, the folder exists, is a folder and takes a new entry
+    (``atomic.check_can_write``, tried for real), and ``path`` is not itself a folder. A write can still fail later
+    (a full disk); that is an ``OutputError`` too.
 
     Returns:
         ``path`` as a ``Path``.
@@ -69,8 +71,10 @@ def check_output_path(path: str | os.PathLike) -> Path:
         raise OutputError(f"{path}: {folder} is not a folder")
     if path.is_dir():
         raise OutputError(f"{path} is a folder; name a file to write")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise OutputError(f"{path}: folder {folder} is not writable")
+    try:
+        check_can_write(path)
+    except OSError as error:
+        raise OutputError(f"{path}: folder {folder} is not writable ({error.strerror or error})") from None
     return path
 
 
@@ -81,6 +85,7 @@ def save_capture_output(
     frame_offset: int = 1,
     root_motion: bool = False,
     focal: float | None = None,
+    outputs: StagedFiles | None = None,
 ) -> Path:
     """Build a rig for ``result`` in a fresh empty scene and write it, animated, to ``path``.
 
@@ -90,6 +95,8 @@ def save_capture_output(
             mesh with shape keys, the animation baked per frame) or ``.bvh`` (the armature's animation).
         hand_model: the model the rig is built from (the bundled one by default).
         frame_offset, root_motion, focal: as for ``apply.apply_capture`` (``frame_offset`` 0 or later).
+        outputs: a set of staged files to join (``atomic.StagedFiles``): the file is then renamed over ``path`` when
+            the set's owner commits it with the others (the command line's preview).
 
     Returns:
         The path written.
@@ -108,8 +115,8 @@ def save_capture_output(
     rig.select_set(True)
     writer = {".blend": write_blend, ".fbx": export_fbx, ".bvh": export_bvh}[path.suffix.lower()]
     try:
-        with replacing(path) as temporary:
-            writer(rig, temporary)
+        with joining(outputs) as files:
+            writer(rig, files.stage(path))
     except OSError as error:
         raise OutputError(f"{path}: could not write ({error.strerror or error})") from None
     log.info("wrote %s (%d frames, %s hand)", path, result.num_frames, result.hand)
@@ -160,13 +167,48 @@ def export_bvh(rig: bpy.types.Object, path: Path) -> None:
 
 
 def _run(path: Path, operator: Callable[..., set[str]], **options: object) -> None:
-    """Call an export operator and turn its failure (a return value, or an exception) into ``OutputError``."""
-    try:
-        outcome = operator(**options)
-    except RuntimeError as error:
-        raise OutputError(f"{path.name}: Blender could not write it ({error})") from None
+    """Call an export operator and turn its failure (a return value, an exception, or a file cut short) into a
+    one-line ``OutputError``; what Blender prints meanwhile (its own trace of a failed exporter, notes naming the
+    temporary file) goes to the debug log instead of the terminal."""
+    with _captured_output() as printed:
+        try:
+            outcome = operator(**options)
+        except RuntimeError as error:  # Blender's text: the exporter's whole traceback; its last line says why
+            reason = next((line.strip() for line in reversed(str(error).splitlines()) if "Error" in line), "")
+            raise OutputError(f"{path.name}: Blender could not write it ({reason or 'no reason given'})") from None
+        finally:
+            log.debug("%s: Blender printed: %s", path.name, printed())
     if outcome != {"FINISHED"} or not path.is_file():
         raise OutputError(f"{path.name}: Blender's exporter returned {sorted(outcome)} and wrote nothing")
+    if not is_whole(path):
+        raise OutputError(f"{path.name}: Blender's file was cut short (a full disk?); nothing written")
+
+
+@contextlib.contextmanager
+def _captured_output() -> Iterator[Callable[[], str]]:
+    """Standard output and error, at the descriptor level (Blender's C code writes there too), into a temporary file
+    for the block; yields a function giving what was printed so far."""
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    saved = [os.dup(1), os.dup(2)]
+    with tempfile.TemporaryFile() as sink:
+
+        def printed() -> str:
+            for stream in (sys.stdout, sys.stderr):
+                stream.flush()
+            sink.seek(0)
+            return sink.read().decode("utf-8", errors="replace").strip()
+
+        os.dup2(sink.fileno(), 1)
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield printed
+        finally:
+            for stream in (sys.stdout, sys.stderr):
+                stream.flush()
+            for descriptor, copy in zip((1, 2), saved, strict=True):
+                os.dup2(copy, descriptor)
+                os.close(copy)
 
 
 @contextlib.contextmanager
@@ -205,12 +247,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     try:
-        result = CaptureResult.load(args.capture)
-        model = HandModel.load(args.hand_model) if args.hand_model else None
-        save_capture_output(result, args.output, model, args.frame_offset, args.root_motion)
+        with terminate_as_interrupt():
+            result = CaptureResult.load(args.capture)
+            model = HandModel.load(args.hand_model) if args.hand_model else None
+            save_capture_output(result, args.output, model, args.frame_offset, args.root_motion)
     except HandMocapError as error:
         log.error("%s", error)
         return 1
+    except KeyboardInterrupt as interrupt:  # Ctrl-C or SIGTERM: the temporary file is gone, an earlier one kept
+        status, word = interrupt_status(interrupt)
+        log.error("%s; %s not written", word, args.output)
+        return status
     return 0
 
 

@@ -16,7 +16,9 @@ Fields (DESIGN.md, CaptureResult), ``T`` frames, joints in DESIGN.md order (``sk
 - ``focal`` or absent: the focal length, pixels, of the pinhole ``root_cam`` was placed with (principal point
   at the image centre), so a camera built later matches it;
 - ``joint_names`` ``(21,)``: the joint order the arrays use;
-- ``source`` or absent: the footage the capture came from (a path or name), for naming and messages.
+- ``source`` or absent: the footage the capture came from (a path or name), for naming and messages;
+- ``frame_time`` ``(T,)`` or absent: seconds of each entry from the container's timestamps, for a video whose
+  frame rate varies (then ``fps`` is its average rate); absent, an entry's time is ``frame_index / fps``.
 
 Every float array is float64 in memory and in the file.
 """
@@ -29,13 +31,43 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import replacing
+from .atomic import StagedFiles, joining
 from .errors import HandMocapError
 from .hand_model import NUM_BETAS
-from .npz_file import read_npz
+from .npz_file import read_npz, write_npz
 from .skeleton import JOINT_NAMES, NUM_JOINTS
 
 HANDS: tuple[str, ...] = ("right", "left")
+
+MAX_FRAMES = 108_000
+"""Most frames one capture holds: an hour at 30 fps, whose arrays take about 190 MB. The limit the ``.npz`` reader
+checks each member's declared size against, before inflating it, so that a small file cannot fill the memory."""
+
+MAX_SOURCE_CHARS = 4096
+"""Longest ``source`` (a path) a capture file may hold."""
+
+_FRAME_MEMBERS: dict[str, int] = {
+    "joints_uv": NUM_JOINTS * 2,
+    "joints_xyz": NUM_JOINTS * 3,
+    "quat_global": NUM_JOINTS * 4,
+    "confidence": NUM_JOINTS,
+    "frame_index": 1,
+    "root_cam": 3,
+    "frame_time": 1,
+}
+"""Per-frame members of the file and the numbers each frame holds in it."""
+
+_MEMBER_LIMITS: dict[str, int] = {
+    **{name: 8 * numbers * MAX_FRAMES for name, numbers in _FRAME_MEMBERS.items()},
+    "beta": 8 * NUM_BETAS,
+    "fps": 8,
+    "focal": 8,
+    "image_size": 8 * 2,
+    "hand": 4 * max(map(len, HANDS)),
+    "joint_names": 4 * NUM_JOINTS * max(map(len, JOINT_NAMES)),
+    "source": 4 * MAX_SOURCE_CHARS,
+}
+"""Most bytes each member of a capture file may hold (8 per number, 4 per character); other members are not read."""
 
 _REQUIRED_FIELDS: tuple[str, ...] = (
     "joints_uv",
@@ -49,10 +81,20 @@ _REQUIRED_FIELDS: tuple[str, ...] = (
     "hand",
     "joint_names",
 )
+_TEXT_FIELDS: tuple[str, ...] = ("hand", "joint_names", "source")
+_KIND_NAMES: dict[str, str] = {"iu": "integers", "US": "text", "biuf": "numbers"}
 
 
 class CaptureResultError(HandMocapError, ValueError):
-    """A capture result is inconsistent, or its file is missing or malformed; the message names the file."""
+    """A capture result is inconsistent, or its file is missing or malformed; the message names the file.
+
+    Attributes:
+        problem: the message without the name in front (so that a file's reader can name the file instead).
+    """
+
+    def __init__(self, label: str, problem: str | None = None) -> None:
+        super().__init__(label if problem is None else f"{label}: {problem}")
+        self.problem = problem or label
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,14 +114,16 @@ class CaptureResult:
     joint_names: tuple[str, ...] = JOINT_NAMES
     source: str = ""
     focal: float | None = None
+    frame_time: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         label = self.source or "capture result"
         set_field = object.__setattr__
         for name in ("joints_uv", "joints_xyz", "quat_global", "beta", "confidence"):
             set_field(self, name, np.asarray(getattr(self, name), dtype=np.float64))
-        if self.root_cam is not None:
-            set_field(self, "root_cam", np.asarray(self.root_cam, dtype=np.float64))
+        for name in ("root_cam", "frame_time"):
+            if getattr(self, name) is not None:
+                set_field(self, name, np.asarray(getattr(self, name), dtype=np.float64))
         set_field(self, "frame_index", np.asarray(self.frame_index, dtype=np.int64))
         set_field(self, "fps", float(self.fps))
         if self.focal is not None:
@@ -99,30 +143,36 @@ class CaptureResult:
         }
         if self.root_cam is not None:
             expected["root_cam"] = (frames, 3)
+        if self.frame_time is not None:
+            expected["frame_time"] = (frames,)
         for name, shape in expected.items():
             actual = np.shape(getattr(self, name))
             if actual != shape:
-                raise CaptureResultError(f"{label}: {name} has shape {actual}, expected {shape}")
+                raise CaptureResultError(label, f"{name} has shape {actual}, expected {shape}")
         if frames == 0:
-            raise CaptureResultError(f"{label}: holds no frames")
-        for name in ("joints_uv", "joints_xyz", "quat_global", "beta", "confidence", "root_cam"):
+            raise CaptureResultError(label, "holds no frames")
+        if frames > MAX_FRAMES:
+            raise CaptureResultError(label, f"holds {frames} frames, over the limit of {MAX_FRAMES} (1 h at 30 fps)")
+        for name in ("joints_uv", "joints_xyz", "quat_global", "beta", "confidence", "root_cam", "frame_time"):
             value = getattr(self, name)
             if value is not None and not np.all(np.isfinite(value)):
-                raise CaptureResultError(f"{label}: {name} has non-finite values")
+                raise CaptureResultError(label, f"{name} has non-finite values")
         if not np.allclose(np.linalg.norm(self.quat_global, axis=-1), 1.0, atol=1e-4):
-            raise CaptureResultError(f"{label}: quat_global holds quaternions that are not unit")
+            raise CaptureResultError(label, "quat_global holds quaternions that are not unit")
         if frames > 1 and np.any(np.diff(self.frame_index) <= 0):
-            raise CaptureResultError(f"{label}: frame_index is not strictly increasing")
+            raise CaptureResultError(label, "frame_index is not strictly increasing")
+        if self.frame_time is not None and frames > 1 and np.any(np.diff(self.frame_time) <= 0.0):
+            raise CaptureResultError(label, "frame_time is not strictly increasing")
         if not (np.isfinite(self.fps) and self.fps > 0.0):
-            raise CaptureResultError(f"{label}: fps is {self.fps}, expected a positive number")
+            raise CaptureResultError(label, f"fps is {self.fps}, expected a positive number")
         if self.focal is not None and not (np.isfinite(self.focal) and self.focal > 0.0):
-            raise CaptureResultError(f"{label}: focal is {self.focal}, expected a length in pixels > 0")
+            raise CaptureResultError(label, f"focal is {self.focal}, expected a length in pixels > 0")
         if len(self.image_size) != 2 or min(self.image_size) <= 0:
-            raise CaptureResultError(f"{label}: image_size is {self.image_size}, expected (width, height) > 0")
+            raise CaptureResultError(label, f"image_size is {self.image_size}, expected (width, height) > 0")
         if self.hand not in HANDS:
-            raise CaptureResultError(f"{label}: hand is {self.hand!r}, expected 'right' or 'left'")
+            raise CaptureResultError(label, f"hand is {self.hand!r}, expected 'right' or 'left'")
         if self.joint_names != JOINT_NAMES:
-            raise CaptureResultError(f"{label}: joint_names differ from this version's order {JOINT_NAMES}")
+            raise CaptureResultError(label, f"joint_names differ from this version's order {JOINT_NAMES}")
 
     @property
     def num_frames(self) -> int:
@@ -130,11 +180,13 @@ class CaptureResult:
 
     @property
     def times(self) -> np.ndarray:
-        """``(T,)`` seconds of each entry from the source's frame 0: ``frame_index / fps``."""
-        return self.frame_index / self.fps
+        """``(T,)`` seconds of each entry: ``frame_time`` where the rate varies, else ``frame_index / fps`` (from the
+        source's frame 0)."""
+        return self.frame_index / self.fps if self.frame_time is None else self.frame_time
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The fields as the ``.npz`` stores them (``root_cam``, ``focal`` and ``source`` only when present)."""
+        """The fields as the ``.npz`` stores them (``root_cam``, ``focal``, ``source`` and ``frame_time`` only when
+        present)."""
         arrays = {
             "joints_uv": self.joints_uv,
             "joints_xyz": self.joints_xyz,
@@ -153,10 +205,17 @@ class CaptureResult:
             arrays["focal"] = np.float64(self.focal)
         if self.source:
             arrays["source"] = np.str_(self.source)
+        if self.frame_time is not None:
+            arrays["frame_time"] = self.frame_time
         return arrays
 
-    def save(self, path: str | os.PathLike) -> Path:
+    def save(self, path: str | os.PathLike, files: StagedFiles | None = None) -> Path:
         """Write the ``.npz`` atomically: a temporary file in the same folder, then a rename.
+
+        Args:
+            path: the ``.npz`` to write.
+            files: a set of staged files to join (``atomic.StagedFiles``): the file is then written under its
+                temporary name only, and renamed over ``path`` when the set's owner commits it with the others.
 
         On any failure the temporary file is removed and an existing file at ``path`` is left as it was.
 
@@ -169,35 +228,47 @@ class CaptureResult:
         if not path.parent.is_dir():
             raise CaptureResultError(f"{path}: folder {path.parent} does not exist")
         try:
-            with replacing(path) as temporary, open(temporary, "wb") as file:
-                np.savez_compressed(file, **self.arrays())
+            with joining(files) as staged:
+                write_npz(staged.stage(path), self.arrays())
         except OSError as error:
             raise CaptureResultError(f"{path}: could not write ({error.strerror or error})") from None
         return path
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> CaptureResult:
-        """Read a ``.npz`` written by ``save``; errors name the file and the missing or malformed field."""
+        """Read a ``.npz`` written by ``save``; errors name the file and the missing or malformed field.
+
+        Only the members a capture has are read, each refused before it is inflated when it declares more than
+        ``MAX_FRAMES`` frames of data.
+        """
         path = Path(path)
-        arrays = read_npz(path, CaptureResultError, "capture")
+        arrays = read_npz(path, CaptureResultError, "capture", _MEMBER_LIMITS)
         missing = [name for name in _REQUIRED_FIELDS if name not in arrays]
         if missing:
             raise CaptureResultError(f"{path}: capture lacks {', '.join(missing)}")
-        return cls(
-            joints_uv=arrays["joints_uv"],
-            joints_xyz=arrays["joints_xyz"],
-            quat_global=arrays["quat_global"],
-            beta=arrays["beta"],
-            confidence=arrays["confidence"],
-            frame_index=arrays["frame_index"],
-            fps=_scalar(arrays, "fps", path),
-            image_size=tuple(arrays["image_size"]),
-            hand=str(arrays["hand"]),
-            root_cam=arrays.get("root_cam"),
-            joint_names=tuple(arrays["joint_names"]),
-            source=str(arrays.get("source", path)),
-            focal=_scalar(arrays, "focal", path) if "focal" in arrays else None,
-        )
+        for name, value in arrays.items():
+            kinds = "iu" if name in ("frame_index", "image_size") else "US" if name in _TEXT_FIELDS else "biuf"
+            if value.dtype.kind not in kinds:
+                raise CaptureResultError(str(path), f"{name} holds {value.dtype}, expected {_KIND_NAMES[kinds]}")
+        try:
+            return cls(
+                joints_uv=arrays["joints_uv"],
+                joints_xyz=arrays["joints_xyz"],
+                quat_global=arrays["quat_global"],
+                beta=arrays["beta"],
+                confidence=arrays["confidence"],
+                frame_index=arrays["frame_index"],
+                fps=_scalar(arrays, "fps", path),
+                image_size=tuple(arrays["image_size"].reshape(-1)),
+                hand=str(arrays["hand"]),
+                root_cam=arrays.get("root_cam"),
+                joint_names=tuple(arrays["joint_names"].reshape(-1)),
+                source=str(arrays.get("source", path)),
+                focal=_scalar(arrays, "focal", path) if "focal" in arrays else None,
+                frame_time=arrays.get("frame_time"),
+            )
+        except CaptureResultError as error:  # named after the footage inside; the file at fault is this one
+            raise CaptureResultError(str(path), error.problem) from None
 
 
 def _scalar(arrays: dict[str, np.ndarray], name: str, path: Path) -> float:

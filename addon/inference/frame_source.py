@@ -1,7 +1,8 @@
 """Frames from a video file or an image folder, streamed one at a time as RGB uint8.
 
 - Videos: whatever OpenCV's FFmpeg backend decodes (mp4, mov, avi, mkv, webm where the codec exists);
-  fps from the container unless given.
+  fps from the container unless given; each decoded frame's timestamp is kept, and a video whose timestamps
+  depart from a constant rate is timed by them (``frame_times(indices)``, with a warning).
 - Image folders (or a single image): png, jpg/jpeg, tif/tiff; 8- or 16-bit (16-bit is scaled to 8-bit),
   grey, RGB or RGBA (alpha dropped); numbered names in natural order (``frame2`` before ``frame10``); hidden
   files (``.name``, such as the ``._frame0001.png`` that macOS leaves on other drives) are not frames.
@@ -26,6 +27,8 @@ import cv2
 import numpy as np
 
 from ..core.errors import HandMocapError
+from .frame_times import describe_rate, variable_frame_times
+from .image_header import MAX_PIXELS, declared_size
 from .report import CaptureCancelledError, Report, ShouldCancel, log_report, never_cancel
 
 IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
@@ -34,9 +37,10 @@ VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4
 DEFAULT_FPS = 30.0
 """Frame rate of an image folder, or of a video whose container states none, unless the user gives one."""
 
-MAX_PIXELS = 40_000_000
-"""Largest frame accepted, width × height (8K UHD, 7680 × 4320, is 33 MP). Larger frames are declined:
-a hand crop is 128 × 128, and one such frame alone would take over 100 MB as RGB."""
+MIN_SIDE = 32
+"""Smallest frame side accepted, pixels: DetNet reads a hand from a 128 × 128 crop, and in frames much smaller than
+that (a 1 × 1 frame, say) there is no hand to read, only noise that places the wrist anywhere, even behind the
+camera."""
 
 SKIPPED_PER_CANCEL_CHECK = 16
 """How many passed-over video frames (grabbed, not decoded: a few ms each at 720p) go between two cancel checks."""
@@ -108,6 +112,10 @@ def to_rgb8(image: np.ndarray, name: str) -> np.ndarray:
 def _check_size(width: int, height: int, name: str) -> None:
     if width <= 0 or height <= 0:
         raise FrameSourceError(f"{name}: frames have no size ({width} x {height})")
+    if min(width, height) < MIN_SIDE:
+        raise FrameSourceError(
+            f"{name}: {width} x {height} frames are under the {MIN_SIDE}-pixel minimum side; no hand can be read there"
+        )
     if width * height > MAX_PIXELS:
         raise FrameSourceError(
             f"{name}: {width} x {height} frames exceed the {MAX_PIXELS / 1e6:.0f}-megapixel limit; "
@@ -153,6 +161,11 @@ class FrameSource:
         """Frames the range selects, as far as the source's header knows."""
         return self.frame_range.count(self.frame_count)
 
+    def frame_times(self, indices: np.ndarray) -> np.ndarray | None:
+        """``(T,)`` seconds of the frames ``indices`` where they are not ``index / fps`` (a variable-rate video,
+        after ``frames()`` has gone over them), else ``None``."""
+        return None
+
     def frames(self, should_cancel: ShouldCancel = never_cancel) -> Iterator[Frame]:
         """Yield the selected frames in order, decoding one at a time.
 
@@ -185,16 +198,32 @@ class ImageSequenceSource(FrameSource):
         selected = [i for i in range(self.frame_count) if frame_range.selects(i)]
         if not selected:
             raise FrameSourceError(f"{path}: the frame range selects none of its {self.frame_count} images")
-        first = self._read(self.files[selected[0]])
-        if first is None:
+        # The first image that decodes sets the frame size; unreadable ones before it are skipped as in the middle.
+        first = next((image for image in map(self._read, (self.files[i] for i in selected)) if image is not None), None)
+        if first is None and len(selected) == 1:
             raise FrameSourceError(f"{self.files[selected[0]]}: not a readable image")
+        if first is None:
+            raise FrameSourceError(f"{path}: none of the {len(selected)} images the range selects is readable")
         height, width = first.shape[:2]
         self.image_size = (width, height)
 
     def _read(self, file: Path) -> np.ndarray | None:
-        """``(H, W, 3)`` RGB uint8, or ``None`` when the file does not decode; unsupported formats raise."""
-        data = np.fromfile(file, dtype=np.uint8)
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        """``(H, W, 3)`` RGB uint8, or ``None`` when the file does not decode; unsupported formats and frames over
+        ``MAX_PIXELS`` raise, the size read from the file's header before anything is decoded."""
+        with open(file, "rb") as stream:
+            size = declared_size(stream)
+            if size is not None:
+                _check_size(*size, str(file))
+            stream.seek(0)
+            data = np.frombuffer(stream.read(), dtype=np.uint8)
+        try:
+            image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        except cv2.error as error:  # OPENCV_IO_MAX_IMAGE_PIXELS held a format whose header is not read here
+            if "CV_IO_MAX_IMAGE_PIXELS" in str(error):
+                raise FrameSourceError(
+                    f"{file}: its frame exceeds the {MAX_PIXELS / 1e6:.0f}-megapixel limit"
+                ) from None
+            return None
         if image is None:
             return None
         _check_size(image.shape[1], image.shape[0], str(file))
@@ -237,6 +266,9 @@ class VideoSource(FrameSource):
         self.path = path
         self.frame_range = frame_range
         self.report = report
+        self.stated_fps = fps is None
+        self.stamps: dict[int, float] = {}
+        """Seconds from the container of each selected frame ``frames()`` decoded, by index."""
         capture = self._open()
         try:
             width = int(capture.get(cv2.CAP_PROP_FRAME_WIDTH))
@@ -257,6 +289,16 @@ class VideoSource(FrameSource):
         else:
             report("WARNING", f"{path}: the file states no frame rate; using {DEFAULT_FPS:g} fps (set --fps)")
             self.fps = DEFAULT_FPS
+
+    def frame_times(self, indices: np.ndarray) -> np.ndarray | None:
+        """The container's times of ``indices`` where they vary from the stated rate (``variable_frame_times``), with a
+        warning; ``None`` for constant-rate footage or when the user gave the fps."""
+        times = variable_frame_times(indices, self.stamps, self.fps) if self.stated_fps else None
+        if times is not None and len(times) > 1:
+            self.report(
+                "WARNING", f"{self.path}: variable frame rate ({describe_rate(times)}); keyed at its timestamps"
+            )
+        return times
 
     def _open(self) -> cv2.VideoCapture:
         capture = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
@@ -288,6 +330,7 @@ class VideoSource(FrameSource):
                         yield Frame(failed, None, name, f"{name}: frame {failed} does not decode")
                 failures = []
                 if wanted:
+                    self.stamps[index] = capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
                     yield Frame(index, cv2.cvtColor(image, cv2.COLOR_BGR2RGB), name)
                 index += 1
             end = failures[0] if failures else index

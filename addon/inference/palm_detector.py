@@ -25,7 +25,7 @@ import numpy as np
 from ..core.assets import PALM_DETECTOR_MODEL, asset_path
 from ..core.crop_framing import turn_matrix, upright_angle
 from ..core.model_contract import PALM_DETECTOR_CONTRACT
-from .runners import open_session
+from .runners import check_finite, open_session
 from .tracker import CropBox
 
 INPUT_SIZE = 192
@@ -149,6 +149,7 @@ class PalmDetector:
         letterbox = CropBox.full_frame((width, height), INPUT_SIZE)
         crop = letterbox.extract(image)[None].astype(np.float32)
         boxes, logits = self.session.run(None, {"images": crop})
+        check_finite(self.path, {"boxes": boxes, "scores": logits})
         palms = []
         for score, box, keypoints in decode(boxes[0], logits[0], self.score_threshold):
             centre = letterbox.to_frame(box[:2])
