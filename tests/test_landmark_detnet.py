@@ -17,6 +17,8 @@ from training.models.landmark_detnet import (
     MAP_STRIDE,
     TRUNK_LEARNING_RATE_SCALE,
     LandmarkDetNet,
+    LandmarkDetNetOutput,
+    anchored_readout,
     landmark_graph,
 )
 from training.train_detnet import DetNetTask
@@ -110,3 +112,28 @@ def test_a_cut_at_14_freezes_the_14_stage_too_and_distils_from_there(toy):
     assert all(abs(float(value)) < 1e-6 for value in terms.values())
     with pytest.raises(ValueError, match="frozen_until"):
         LandmarkDetNet(DetNetConfig(variant="mediapipe", frozen_until=7))
+
+
+def test_the_anchored_readout_reads_the_maps_near_mediapipes_landmark_and_falls_back_to_it():
+    cells = torch.arange(MAP_SIZE, dtype=torch.float32)
+    rows, cols = torch.meshgrid(cells, cells, indexing="ij")
+
+    def peak(row: float, col: float, height: float) -> torch.Tensor:
+        return height * torch.exp(-((rows - row) ** 2 + (cols - col) ** 2) / 2.0)
+
+    heatmaps = torch.zeros(1, 21, MAP_SIZE, MAP_SIZE)
+    heatmaps[0, 0] = peak(10.0, 12.0, 0.6) + peak(22.0, 3.0, 0.9)  # the true joint near the landmark, a stronger one
+    locations = torch.zeros(1, 21, 3, MAP_SIZE, MAP_SIZE)
+    locations[0, 0, 0] = 1.0
+    landmarks = torch.zeros(1, 21, 3)
+    landmarks[0, :, :2] = torch.tensor([11.0, 9.0]) * MAP_STRIDE + 3.5  # crop pixels of cell (row 9, col 11)
+    zeros = torch.zeros(1)
+    output = LandmarkDetNetOutput(heatmaps, locations, locations, landmarks, zeros, zeros, landmarks, torch.zeros(1, 1))
+    uv, xyz, confidence = anchored_readout(output)
+    np.testing.assert_allclose(uv[0, 0].numpy(), np.array([12.0, 10.0]) * MAP_STRIDE + 3.5, atol=0.6)
+    assert float(confidence[0, 0]) == pytest.approx(0.6, abs=1e-3) and float(xyz[0, 0, 0]) == pytest.approx(1.0)
+    plain, _, _ = readout(output, MAP_STRIDE)
+    np.testing.assert_allclose(plain[0, 0].numpy(), np.array([3.0, 22.0]) * MAP_STRIDE + 3.5, atol=0.6)
+    # A joint whose heatmap is empty near its landmark keeps the landmark.
+    np.testing.assert_allclose(uv[0, 5].numpy(), landmarks[0, 5, :2].numpy(), atol=1e-4)
+    assert float(confidence[0, 5]) == 0.0

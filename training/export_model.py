@@ -31,7 +31,7 @@ from .export import export_onnx, provenance
 from .loop import check_task, load_checkpoint
 from .models.detnet import DetNetConfig, DetNetInference
 from .models.iknet import INPUT_ROWS, IKNet, IKNetConfig
-from .models.landmark_detnet import LandmarkDetNet, LandmarkDetNetInference
+from .models.landmark_detnet import UV_SOURCES, LandmarkDetNet, LandmarkDetNetInference
 from .models.variants import build_detnet, variant_framing
 
 log = logging.getLogger(__name__)
@@ -87,12 +87,12 @@ def _task_checkpoint(path: Path, task: str) -> dict:
     return checkpoint
 
 
-def export_detnet(checkpoint_path: Path | None, variant: str, out: Path) -> float:
+def export_detnet(checkpoint_path: Path | None, variant: str, out: Path, uv_source: str = "heatmaps") -> float:
     """Export a trained DetNet checkpoint, or an untrained ``variant`` when ``checkpoint_path`` is None.
 
     Parity is checked on the sample clip's hand crops for a trained net, on random noise for an untrained one.
-    A ``mediapipe`` DetNet also outputs its presence and handedness (``DETNET_HEAD_OUTPUTS``); the file states the
-    variant's crop framing (``crop.*``).
+    A ``mediapipe`` DetNet also outputs its presence and handedness (``DETNET_HEAD_OUTPUTS``) and reads its joints
+    as ``uv_source`` says (``landmark_detnet.UV_SOURCES``); the file states the variant's crop framing (``crop.*``).
     """
     if checkpoint_path is None:
         torch.manual_seed(0)
@@ -110,9 +110,11 @@ def export_detnet(checkpoint_path: Path | None, variant: str, out: Path) -> floa
         framing = variant_framing(config.variant)
         example = sample_hand_crops(framing)
     heads = isinstance(detnet, LandmarkDetNet)
-    graph = LandmarkDetNetInference(detnet) if heads else DetNetInference(detnet)
+    graph = LandmarkDetNetInference(detnet, uv_source) if heads else DetNetInference(detnet)
     outputs = [*DETNET_OUTPUTS, *DETNET_HEAD_OUTPUTS] if heads else list(DETNET_OUTPUTS)
     metadata = {**detnet_contract(framing, heads), **framing.metadata(), **details}
+    if heads:
+        metadata["readout.uv_source"] = uv_source
     return export_onnx(graph, example, out, "images", outputs, metadata, parity=readout_parity)
 
 
@@ -177,6 +179,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--checkpoint", type=Path)
     parser.add_argument("--untrained", action="store_true", help="detnet only: export a randomly initialised model")
     parser.add_argument("--variant", default="lite", help="detnet only, with --untrained: lite, paper or mediapipe")
+    parser.add_argument(
+        "--uv-source", choices=UV_SOURCES, default="heatmaps", help="mediapipe DetNet: where its joints are read"
+    )
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--evaluation", type=Path, help="iknet only: evaluate_iknet --json output to embed")
     args = parser.parse_args(argv)
@@ -192,7 +197,7 @@ def main(argv: list[str] | None = None) -> None:
             evaluation = read_evaluation(args.evaluation) if args.evaluation else None
             error = export_iknet(args.checkpoint, args.out, evaluation)
         else:
-            error = export_detnet(args.checkpoint, args.variant, args.out)
+            error = export_detnet(args.checkpoint, args.variant, args.out, args.uv_source)
     except (OSError, ValueError) as problem:  # an unreadable or wrong checkpoint or evaluation, a variant
         parser.error(f"{problem}")
     log.info("wrote %s; onnxruntime vs torch max abs diff %.2g", args.out, error)

@@ -33,7 +33,7 @@ from addon.core.skeleton import NUM_JOINTS
 from ..convert.mediapipe_wheel import read_model
 from ..convert.tflite_graph import GraphSpec, read_tflite
 from ..convert.torch_graph import TfliteModule
-from .detnet import DetNetConfig, conv_bn, coordinate_channels, head, inverted_stage, readout
+from .detnet import DetNetConfig, cell_to_crop_pixels, conv_bn, coordinate_channels, head, inverted_stage, readout
 
 SOURCE_MODEL = "hand_landmark_full"
 """The MediaPipe model (``training.convert.mediapipe_wheel.MODELS``) the trunk is built from."""
@@ -179,19 +179,73 @@ class LandmarkDetNet(nn.Module):
         )
 
 
+ANCHOR_RADIUS = 2
+"""Half-side, in cells, of the window about MediaPipe's landmark that ``anchored_readout`` reads the maps in (5 × 5
+cells, 40 crop pixels: about a finger bone's length)."""
+
+
+def anchored_readout(
+    output: LandmarkDetNetOutput, radius: int = ANCHOR_RADIUS
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Joints read from DetNet's maps near MediaPipe's own landmarks: for each joint, the heatmap's peak among the
+    cells within ``radius`` of the kept landmark head's x, y (MediaPipe's global regression says where the joint
+    is; DetNet's maps, trained on renders, say precisely where), then the heatmap-weighted mean cell and location
+    over the cells within ``radius`` of that peak (centred on it, so not pulled towards the landmark). A joint whose
+    heatmap holds nothing near its landmark keeps the landmark, with the plain ``readout``'s xyz.
+
+    Returns uv ``(N, 21, 2)`` crop pixels, xyz ``(N, 21, 3)`` and confidence ``(N, 21)`` (the peak's value), float32,
+    as ``readout``.
+    """
+    heatmaps = output.heatmaps.float()
+    _, _, height, width = heatmaps.shape
+    anchor = (output.landmarks[..., :2].float() + 0.5) / MAP_STRIDE - 0.5  # crop pixels → cells
+    rows = torch.arange(height, device=heatmaps.device, dtype=heatmaps.dtype)[:, None]
+    cols = torch.arange(width, device=heatmaps.device, dtype=heatmaps.dtype)[None, :]
+
+    def window(centre: torch.Tensor) -> torch.Tensor:
+        """``(N, 21, H, W)`` of the cells within ``radius`` of ``(N, 21, 2)`` cell positions (x, y)."""
+        near_rows = (rows - centre[..., 1, None, None]).abs() <= radius + 0.5
+        return (near_rows & ((cols - centre[..., 0, None, None]).abs() <= radius + 0.5)).to(heatmaps.dtype)
+
+    confidence, index = (heatmaps * window(anchor)).flatten(2).max(dim=2)
+    peak = torch.stack(((index % width).to(heatmaps.dtype), torch.div(index, width, rounding_mode="floor")), -1)
+    weights = heatmaps * window(peak)
+    total = weights.sum(dim=(2, 3))
+    found = confidence > 1e-6
+    normalised = weights / total.clamp_min(1e-30)[..., None, None]
+    cells = torch.stack(((normalised * cols).sum(dim=(2, 3)), (normalised * rows).sum(dim=(2, 3))), dim=-1)
+    uv = cell_to_crop_pixels(torch.where(found[..., None], cells, anchor), MAP_STRIDE)
+    xyz_near = (normalised[:, :, None] * output.location_maps.float()).sum(dim=(3, 4))
+    _, xyz_peak, _ = readout(output, MAP_STRIDE)
+    return uv, torch.where(found[..., None], xyz_near, xyz_peak), confidence
+
+
+UV_SOURCES = ("heatmaps", "anchored", "landmarks")
+"""Where an exported ``mediapipe`` DetNet reads its joints: DetNet's maps alone (``readout``), its maps near
+MediaPipe's landmarks (``anchored_readout``), or MediaPipe's landmark head for uv with xyz and confidence as
+``anchored_readout``'s."""
+
+
 class LandmarkDetNetInference(nn.Module):
-    """The exported graph: ``LandmarkDetNet`` followed by DetNet's ``readout`` at the 28 × 28 maps' stride.
+    """The exported graph: ``LandmarkDetNet`` followed by a read-out of its joints (``UV_SOURCES``).
 
     ``forward(images)`` takes ``(N, 224, 224, 3)`` RGB uint8 or float in [0, 255] and returns uv ``(N, 21, 2)``
     crop pixels, xyz ``(N, 21, 3)`` and confidence ``(N, 21)`` as ``readout`` documents, then MediaPipe's presence
     and handedness ``(N,)``.
     """
 
-    def __init__(self, detnet: LandmarkDetNet) -> None:
+    def __init__(self, detnet: LandmarkDetNet, uv_source: str = "heatmaps") -> None:
         super().__init__()
-        self.detnet = detnet
+        if uv_source not in UV_SOURCES:
+            raise ValueError(f"uv source {uv_source!r}; expected one of {', '.join(UV_SOURCES)}")
+        self.detnet, self.uv_source = detnet, uv_source
 
     def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, ...]:
         output = self.detnet(images)
-        uv, xyz, confidence = readout(output, MAP_STRIDE)
+        if self.uv_source == "heatmaps":
+            uv, xyz, confidence = readout(output, MAP_STRIDE)
+        else:
+            uv, xyz, confidence = anchored_readout(output)
+            if self.uv_source == "landmarks":
+                uv = output.landmarks[..., :2].float()
         return uv, xyz, confidence, output.presence, output.handedness
