@@ -75,7 +75,10 @@ def run_bench(
     footage = footage or asset_path(SAMPLE_CLIP)
     settings = replace(settings or CaptureSettings(input=footage), input=footage)
     models = CaptureModels.load(settings)
-    models.detnet(np.zeros((1, 128, 128, 3), dtype=np.uint8))
+    size = models.detnet.crop_size
+    models.detnet(np.zeros((1, size, size, 3), dtype=np.uint8))
+    if models.detector is not None:
+        models.detector(np.zeros((size, size, 3), dtype=np.uint8))
     times = StageTimes()
     start = time.perf_counter()
     result = run_capture(settings, report=report, times=times, models=models)
