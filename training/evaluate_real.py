@@ -130,8 +130,8 @@ class CropReader:
 class DetNetReader(CropReader):
     """A DetNet file through the product's runner, one view, left hands mirrored (module docstring)."""
 
-    def __init__(self, name: str, path: Path) -> None:
-        self.name, self.runner = name, DetNetRunner(path)
+    def __init__(self, name: str, path: Path, threads: int = 1) -> None:
+        self.name, self.runner = name, DetNetRunner(path, threads=threads)
         self.framing = CropFraming(self.runner.framing.size, self.runner.framing.box_scale, upright=True)
 
     def read(self, image: np.ndarray, hand: LabelledHand) -> np.ndarray:
@@ -283,6 +283,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--detnet", action="append", default=[], help="a DetNet .onnx, optionally NAME=PATH (repeatable)"
     )
     parser.add_argument("--mediapipe-python", type=Path, help="the python of a venv with mediapipe==0.10.21")
+    parser.add_argument("--threads", type=int, default=1, help="threads of each model (default 1)")
     parser.add_argument("--out", type=Path, help="write metrics.json here")
     args = parser.parse_args(argv)
     if not args.detnet:
@@ -293,8 +294,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> None:
     args = parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
+    torch.set_num_threads(args.threads)
     named = [item.split("=", 1) if "=" in item else (Path(item).stem, item) for item in args.detnet]
-    detnets = [DetNetReader(name, Path(path)) for name, path in named]
+    detnets = [DetNetReader(name, Path(path), args.threads) for name, path in named]
     report: dict[str, Any] = {"detnets": {name: path for name, path in named}}
     hands = [hand for folder in args.crops for hand in read_labelled(folder)]
     if hands:
@@ -307,7 +309,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                 for hand in read_labelled(folder):
                     labels.setdefault(hand.image, []).append(hand)
         peer = mediapipe_hands(paths, args.mediapipe_python) if args.mediapipe_python else None
-        report["whole"] = evaluate_whole(paths, labels, PalmDetector(), detnets[0], peer)
+        report["whole"] = evaluate_whole(paths, labels, PalmDetector(threads=args.threads), detnets[0], peer)
     text = json.dumps(report, indent=2)
     print(text)
     if args.out is not None:
