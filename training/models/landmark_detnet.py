@@ -220,10 +220,29 @@ def anchored_readout(
     return uv, torch.where(found[..., None], xyz_near, xyz_peak), confidence
 
 
-UV_SOURCES = ("heatmaps", "anchored", "landmarks")
+GATE_CONFIDENCE = 0.5
+"""``gated_readout`` trusts DetNet's own peak for a joint whose heatmap peaks at least this high."""
+
+
+def gated_readout(
+    output: LandmarkDetNetOutput, threshold: float = GATE_CONFIDENCE
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per joint, DetNet's ``readout`` where its heatmap is sure (peak ≥ ``threshold``: a hand like those it was
+    trained on), else ``anchored_readout`` (the maps near MediaPipe's landmark, or the landmark itself)."""
+    uv, xyz, confidence = readout(output, MAP_STRIDE)
+    uv_near, xyz_near, confidence_near = anchored_readout(output)
+    sure = confidence >= threshold
+    return (
+        torch.where(sure[..., None], uv, uv_near),
+        torch.where(sure[..., None], xyz, xyz_near),
+        torch.where(sure, confidence, confidence_near),
+    )
+
+
+UV_SOURCES = ("heatmaps", "anchored", "gated", "landmarks")
 """Where an exported ``mediapipe`` DetNet reads its joints: DetNet's maps alone (``readout``), its maps near
-MediaPipe's landmarks (``anchored_readout``), or MediaPipe's landmark head for uv with xyz and confidence as
-``anchored_readout``'s."""
+MediaPipe's landmarks (``anchored_readout``), the first where its heatmaps are sure and the second elsewhere
+(``gated_readout``), or MediaPipe's landmark head for uv with xyz and confidence as ``anchored_readout``'s."""
 
 
 class LandmarkDetNetInference(nn.Module):
@@ -244,6 +263,8 @@ class LandmarkDetNetInference(nn.Module):
         output = self.detnet(images)
         if self.uv_source == "heatmaps":
             uv, xyz, confidence = readout(output, MAP_STRIDE)
+        elif self.uv_source == "gated":
+            uv, xyz, confidence = gated_readout(output)
         else:
             uv, xyz, confidence = anchored_readout(output)
             if self.uv_source == "landmarks":

@@ -1,0 +1,154 @@
+"""handmocap's capture at its default settings beside MediaPipe Hands, on the same frames in the same run.
+
+    .venv/bin/python benchmarks/bench_vs_mediapipe.py [--mediapipe-python VENV/bin/python] [--repeats 3]
+
+Two clips: the bundled sample (400 × 300, 90 frames, with its ground truth) and the same frames placed on a
+1280 × 720 canvas (the hand at its size, the rest of the frame a blurred copy: a 720p clip whose hand is as hard to
+see), written with OpenCV into a temporary folder. Each clip is read by
+
+- ``handmocap capture`` at its default settings (``run_capture`` with a fresh ``CaptureSettings``: its default
+  crop views, tracker and palm detector; models loaded and warmed up before the clock starts; decoding,
+  detection, DetNet, shape, IKNet, filters and placement timed), and
+- MediaPipe Hands 0.10.21 in tracking mode with the full models (``benchmarks/mediapipe_peer.py video``, in the
+  venv ``scripts/mediapipe_venv.sh`` makes; decoding included, model loading not),
+
+alternately ``--repeats`` times, the best run of each counted (these machines are noisy: the ratio in one run is
+the figure, absolute fps mean little). Printed: frames per second of each, their ratio, and the 2D error of each
+against the sample's ground truth (mean px, PCK@0.1 of 1.3 × the joint box) over the frames it found a hand in,
+and how many those were; and the peak memory of a capture of 1 and of 15 minutes of 640 × 480 (a looped clip,
+``--memory``), each in its own process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from addon.core.assets import SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
+from addon.core.capture_result import CaptureResult
+from addon.inference.frame_source import open_frame_source
+from addon.inference.pipeline import CaptureModels, CaptureSettings, run_capture
+
+PEER = Path(__file__).resolve().parent / "mediapipe_peer.py"
+CANVAS = (1280, 720)
+
+
+def write_clip(path: Path, frames: list[np.ndarray], fps: float) -> Path:
+    """RGB frames → an mp4 (mp4v) at ``path``."""
+    height, width = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+    for frame in frames:
+        writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    writer.release()
+    return path
+
+
+def on_canvas(frame: np.ndarray, offset: tuple[int, int]) -> np.ndarray:
+    """``frame`` at ``offset`` (x, y) on a 1280 × 720 canvas filled with a blurred, stretched copy of it."""
+    canvas = cv2.GaussianBlur(cv2.resize(frame, CANVAS), (0, 0), 8)
+    x, y = offset
+    canvas[y : y + frame.shape[0], x : x + frame.shape[1]] = frame
+    return canvas
+
+
+def clips(folder: Path) -> list[tuple[str, Path, np.ndarray]]:
+    """The two clips and each one's true ``(T, 21, 2)`` joints in its own pixels."""
+    source = open_frame_source(asset_path(SAMPLE_CLIP))
+    frames = [frame.image for frame in source.frames()]
+    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH)).joints_uv
+    offset = (640, 240)
+    wide = write_clip(folder / "sample_720p.mp4", [on_canvas(frame, offset) for frame in frames], source.fps)
+    return [("sample 400x300", asset_path(SAMPLE_CLIP), truth), ("720p", wide, truth + np.array(offset))]
+
+
+def errors(found: np.ndarray, present: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    """Mean px and PCK@0.1 (of 1.3 × the true joint box) over the frames where ``present``."""
+    box = 1.3 * np.max(truth.max(axis=1) - truth.min(axis=1), axis=1)
+    distance = np.linalg.norm(found - truth, axis=-1)[present]
+    return {
+        "frames_with_hand": int(present.sum()),
+        "mean_px": float(distance.mean()) if distance.size else float("nan"),
+        "pck@0.1": float(np.mean(distance <= 0.1 * box[present, None])) if distance.size else 0.0,
+    }
+
+
+def time_handmocap(video: Path) -> tuple[float, np.ndarray, np.ndarray]:
+    """Seconds of one default capture of ``video``, its ``(T, 21, 2)`` joints and which frames had a hand."""
+    settings = CaptureSettings(input=video)
+    models = CaptureModels.load(settings)
+    size = models.detnet.crop_size
+    models.detnet(np.zeros((1, size, size, 3), np.uint8))
+    if models.detector is not None:
+        models.detector(np.zeros((size, size, 3), np.uint8))
+    started = time.perf_counter()
+    result = run_capture(settings, models=models, report=lambda level, message: None)
+    seconds = time.perf_counter() - started
+    return seconds, result.joints_uv, settings.tracker.found_hand(result.confidence)
+
+
+def time_mediapipe(video: Path, python: Path) -> tuple[float, np.ndarray, np.ndarray]:
+    """Seconds of MediaPipe's tracking over ``video`` (its own timing), its joints and which frames had a hand."""
+    with tempfile.TemporaryDirectory() as folder:
+        out = Path(folder) / "mediapipe.json"
+        subprocess.run([str(python), str(PEER), "video", str(video), str(out)], check=True, capture_output=True)
+        result = json.loads(out.read_text())
+    present = np.array([uv is not None for uv in result["uv"]])
+    uv = np.array([uv if uv is not None else np.zeros((21, 2)) for uv in result["uv"]])
+    return result["seconds"], uv, present
+
+
+def peak_memory_mb(minutes: float, folder: Path) -> float:
+    """Peak resident memory (MB) of a capture of ``minutes`` of 640 × 480 footage, in a process of its own."""
+    frames = [cv2.resize(frame.image, (640, 480)) for frame in open_frame_source(asset_path(SAMPLE_CLIP)).frames()]
+    loop = frames + frames[::-1]
+    count = int(minutes * 60 * 30)
+    path = folder / f"long_{minutes:g}min.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (640, 480))
+    for k in range(count):
+        writer.write(cv2.cvtColor(loop[k % len(loop)], cv2.COLOR_RGB2BGR))
+    writer.release()
+    code = (
+        "import resource, sys; from pathlib import Path; from addon.inference.pipeline import CaptureSettings, "
+        "run_capture; run_capture(CaptureSettings(input=Path(sys.argv[1])), report=lambda l, m: None); "
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+    )
+    completed = subprocess.run([sys.executable, "-c", code, str(path)], check=True, capture_output=True, text=True)
+    return int(completed.stdout.split()[-1]) / 1024.0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--mediapipe-python", type=Path, help="python of a venv with mediapipe==0.10.21")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--memory", action="store_true", help="also the peak memory of 1 and 15 minutes")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as folder:
+        for name, video, truth in clips(Path(folder)):
+            ours, theirs = [], []
+            for _ in range(args.repeats):
+                ours.append(time_handmocap(video))
+                if args.mediapipe_python:
+                    theirs.append(time_mediapipe(video, args.mediapipe_python))
+            frames = len(truth)
+            best = min(ours, key=lambda run: run[0])
+            line = f"{name}: handmocap {frames / best[0]:.1f} fps {errors(best[1], best[2], truth)}"
+            if theirs:
+                peer = min(theirs, key=lambda run: run[0])
+                line += f"; MediaPipe {frames / peer[0]:.1f} fps {errors(peer[1], peer[2], truth)}"
+                line += f"; ratio {peer[0] / best[0]:.2f}"
+            print(line, flush=True)
+        if args.memory:
+            one, fifteen = peak_memory_mb(1, Path(folder)), peak_memory_mb(15, Path(folder))
+            print(f"peak memory: 1 min {one:.0f} MB, 15 min {fifteen:.0f} MB ({fifteen / one - 1:+.1%})")
+
+
+if __name__ == "__main__":
+    main()
