@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import onnxruntime
 import pytest
@@ -60,6 +62,9 @@ def test_a_mediapipe_detnet_exports_its_heads_and_framing_and_the_runner_reads_t
     assert export_detnet(None, "mediapipe", out) <= 1e-4
     metadata = read_metadata(out)
     check_contract(metadata, detnet_contract(FRAMING, heads=True), str(out))
+    source = json.loads(metadata["source"])
+    assert source["wheel"].startswith("mediapipe-0.10.21") and len(source["sha256"]) == 64
+    assert metadata["readout.uv_source"] == "heatmaps" and metadata["licence"].startswith("Apache-2.0")
     runner = DetNetRunner(out)
     assert runner.framing == FRAMING and runner.has_heads and runner.crop_size == 224
     found = runner(sample_hand_crops(FRAMING).numpy().astype(np.uint8))

@@ -27,11 +27,12 @@ from addon.inference.frame_source import FrameRange, open_frame_source
 from addon.inference.runners import DETNET_HEAD_OUTPUTS, DETNET_OUTPUTS
 from addon.inference.tracker import TrackerSettings, framed_box
 
+from .convert.mediapipe_wheel import provenance as source_provenance
 from .export import export_onnx, provenance
 from .loop import check_task, load_checkpoint
 from .models.detnet import DetNetConfig, DetNetInference
 from .models.iknet import INPUT_ROWS, IKNet, IKNetConfig
-from .models.landmark_detnet import UV_SOURCES, LandmarkDetNet, LandmarkDetNetInference
+from .models.landmark_detnet import SOURCE_MODEL, UV_SOURCES, LandmarkDetNet, LandmarkDetNetInference
 from .models.variants import build_detnet, variant_framing
 
 log = logging.getLogger(__name__)
@@ -115,6 +116,8 @@ def export_detnet(checkpoint_path: Path | None, variant: str, out: Path, uv_sour
     metadata = {**detnet_contract(framing, heads), **framing.metadata(), **details}
     if heads:
         metadata["readout.uv_source"] = uv_source
+        metadata["source"] = json.dumps(source_provenance(SOURCE_MODEL), sort_keys=True)
+        metadata["licence"] = "Apache-2.0: the trunk and kept heads are MediaPipe's (assets/NOTICE)"
     return export_onnx(graph, example, out, "images", outputs, metadata, parity=readout_parity)
 
 
