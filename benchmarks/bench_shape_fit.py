@@ -2,8 +2,8 @@
 
     .venv/bin/python benchmarks/bench_shape_fit.py [--frames 1000] [--repeats 50]
 
-Prints the median and best wall time of ``fit_shape_to_sequence`` (median bone ratios over confident
-frames + Levenberg–Marquardt) on DetNet-like normalised joints of a random hand shape.
+Prints the median and best wall time of ``fit_shape_to_sequence`` (weighted median bone ratios over confident
+frames + robust MAP Levenberg–Marquardt) on DetNet-like normalised joints of a random hand shape.
 """
 
 from __future__ import annotations

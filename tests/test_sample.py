@@ -2,6 +2,7 @@
 
 import cv2
 import numpy as np
+import pytest
 
 from addon import cli
 from addon.core import kinematics
@@ -13,6 +14,8 @@ from tests.media import write_image_folder
 
 MIRRORED_FRAMES = 15
 """Frames of the sample mirrored into a left-hand clip: the search and the first tracked frames."""
+MIDDLE_TIP = 12
+"""The joint whose distance from the wrist at rest is the hand's length."""
 
 
 def test_sample_truth_is_the_projection_of_its_own_motion():
@@ -38,17 +41,42 @@ def test_main_command_runs_on_the_sample_and_is_compared_with_its_truth(tmp_path
     assert error_px[-10:].mean() < 20.0
 
 
-def test_five_crop_views_read_the_sample_closer_to_its_truth_than_the_crop_alone(tmp_path, record_property):
+@pytest.fixture(scope="module")
+def captures_by_views(tmp_path_factory):
+    """The sample captured with the README's command at 1 and at 5 crop views: ``{views: CaptureResult}``."""
+    folder = tmp_path_factory.mktemp("views")
+    captures = {}
+    for views in (1, 5):
+        out = folder / f"views{views}.npz"
+        assert cli.main(["capture", str(asset_path(SAMPLE_CLIP)), "-o", str(out), "--crop-views", str(views)]) == 0
+        captures[views] = CaptureResult.load(out)
+    return captures
+
+
+def test_five_crop_views_read_the_sample_closer_to_its_truth_than_the_crop_alone(captures_by_views, record_property):
     truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
     mean_error_px = {}
-    for views in (1, 5):
-        out = tmp_path / f"views{views}.npz"
-        assert cli.main(["capture", str(asset_path(SAMPLE_CLIP)), "-o", str(out), "--crop-views", str(views)]) == 0
-        error_px = np.linalg.norm(CaptureResult.load(out).joints_uv - truth.joints_uv, axis=-1)
+    for views, result in captures_by_views.items():
+        error_px = np.linalg.norm(result.joints_uv - truth.joints_uv, axis=-1)
         mean_error_px[views] = float(error_px.mean())
         record_property(f"mean_2d_error_px_{views}_views", mean_error_px[views])
     # Measured 7.85 px with five views and 8.45 px with the crop alone, with the shipped models.
     assert mean_error_px[5] < mean_error_px[1] - 0.2
+
+
+def test_the_fitted_hand_is_plausible_and_the_same_whatever_the_views(captures_by_views, record_property):
+    # The sample's hand is the average one (β = 0); bounds of issue 39, on β, whatever DetNet reads.
+    model = default_hand_model()
+    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
+    true_length = np.linalg.norm(model.rest_joints(truth.beta)[MIDDLE_TIP] - model.rest_joints(truth.beta)[0])
+    for views, result in captures_by_views.items():
+        beta = result.beta
+        rest = model.rest_joints(beta)
+        length_error = float(np.linalg.norm(rest[MIDDLE_TIP] - rest[0]) / true_length - 1.0)
+        record_property(f"largest_abs_beta_{views}_views", float(np.abs(beta).max()))
+        record_property(f"hand_length_error_{views}_views", length_error)
+        assert np.abs(beta).max() <= 1.0 and np.abs(beta).mean() <= 0.5, (views, beta)
+        assert abs(length_error) <= 0.03, (views, length_error)
 
 
 def test_capture_from_the_first_frames_box_tracks_the_hand_through_the_sample(tmp_path, record_property):
