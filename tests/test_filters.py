@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from addon.core import filters, rotations
-from addon.core.filters import OneEuroSettings, for_strength, one_euro, one_euro_quaternions
+from addon.core.filters import OneEuroSettings, for_strength, one_euro, one_euro_quaternions, one_euro_zero_phase
 
 
 def reference_one_euro(samples, times, min_cutoff, beta, d_cutoff):
@@ -54,6 +54,24 @@ def test_smooths_jitter_and_follows_fast_motion():
     slow = one_euro(ramp, times, OneEuroSettings(min_cutoff=1.0, beta=0.0))
     adaptive = one_euro(ramp, times, OneEuroSettings(min_cutoff=1.0, beta=1.0))
     assert abs(ramp[-1] - adaptive[-1]) < 0.2 * abs(ramp[-1] - slow[-1])
+
+
+def test_zero_phase_does_not_lag_and_filters_jitter_twice():
+    times = np.arange(120) / 30.0
+    settings = OneEuroSettings(min_cutoff=1.0, beta=0.0)
+    motion = np.sin(2.0 * np.pi * 0.5 * times)  # a slow swing
+    causal, both = one_euro(motion, times, settings), one_euro_zero_phase(motion, times, settings)
+    lag = np.argmax(causal[30:90]) - np.argmax(motion[30:90])
+    assert lag >= 3 and abs(np.argmax(both[30:90]) - np.argmax(motion[30:90])) <= 1
+    assert np.abs(both - motion)[20:100].max() < 0.6 * np.abs(causal - motion)[20:100].max()
+    jitter = np.random.default_rng(3).normal(0, 0.1, 120)
+    assert np.std(one_euro_zero_phase(jitter, times, settings)[20:100]) < np.std(one_euro(jitter, times, settings)[20:])
+    quats = rotations.from_axis_angle(motion[:, None] * np.array([0.0, 0.0, 1.0]))
+    errors = [
+        rotations.angle_between(one_euro_quaternions(quats, times, settings, zero_phase=zero_phase), quats)[20:100]
+        for zero_phase in (False, True)
+    ]
+    assert errors[1].max() < 0.6 * errors[0].max()
 
 
 def test_rejects_non_increasing_times():

@@ -36,7 +36,7 @@ def test_main_command_runs_on_the_sample_and_is_compared_with_its_truth(tmp_path
     assert np.array_equal(result.frame_index, truth.frame_index) and result.image_size == truth.image_size
     error_px = np.linalg.norm(result.joints_uv - truth.joints_uv, axis=-1)
     record_property("mean_2d_error_px", float(error_px.mean()))
-    # The first-frame search finds the hand (7.8 px mean measured with the shipped models; ~150 px hand box).
+    # The first-frame search finds the hand (6.1 px mean measured with the shipped models; ~150 px hand box).
     assert error_px.mean() < 20.0
     assert error_px[-10:].mean() < 20.0
 
@@ -60,7 +60,7 @@ def test_five_crop_views_read_the_sample_closer_to_its_truth_than_the_crop_alone
         error_px = np.linalg.norm(result.joints_uv - truth.joints_uv, axis=-1)
         mean_error_px[views] = float(error_px.mean())
         record_property(f"mean_2d_error_px_{views}_views", mean_error_px[views])
-    # Measured 7.85 px with five views and 8.45 px with the crop alone, with the shipped models.
+    # Measured 6.1 px with five views and 7.8 px with the crop alone, with the shipped models.
     assert mean_error_px[5] < mean_error_px[1] - 0.2
 
 
@@ -89,7 +89,7 @@ def test_capture_from_the_first_frames_box_tracks_the_hand_through_the_sample(tm
     assert cli.main(["capture", str(asset_path(SAMPLE_CLIP)), "-o", str(out), "--box", box]) == 0
     error_px = np.linalg.norm(CaptureResult.load(out).joints_uv - truth.joints_uv, axis=-1)
     record_property("mean_2d_error_px_from_box", float(error_px.mean()))
-    # Measured 7.9 px mean with the shipped models; the hand's box is ~150 px across.
+    # Measured 6.1 px mean with the shipped models; the hand's box is ~150 px across.
     assert error_px.mean() < 20.0
     assert error_px[-10:].mean() < 20.0  # still on the hand at the end of the clip
 
@@ -111,7 +111,7 @@ def test_search_finds_the_left_hand_of_the_mirrored_sample(tmp_path, record_prop
     mirrored_truth[..., 0] = truth.image_size[0] - 1 - mirrored_truth[..., 0]
     error_px = np.linalg.norm(result.joints_uv - mirrored_truth, axis=-1)
     record_property("mean_2d_error_px_mirrored_left", float(error_px.mean()))
-    # Measured 8.3 px over these frames with the shipped models (7.9 px with the crop alone; run 13's 11.6 px
+    # Measured 5.8 px over these frames with the shipped models (run 13's 11.6 px
     # matched the same 15 frames captured unmirrored as a right hand); resampling need not be mirror-exact, so the
     # bound is looser.
     assert result.hand == "left" and error_px.mean() < 25.0

@@ -13,6 +13,10 @@ The published recurrence, per scalar channel, for samples ``x_i`` at times ``t_i
 Slow motion is smoothed hard (cut-off near ``min_cutoff``), fast motion passes with little lag (the cut-off
 rises with the filtered speed). Arrays are ``(T, ...)`` with time first; every trailing element is its own
 channel, filtered in one vectorised pass over time.
+
+The filter is causal: made for live input, it lags behind the motion it smooths. A capture has the whole sequence,
+so ``one_euro_zero_phase`` runs it forward, then backward over the result (as ``filtfilt`` does a linear filter):
+the backward pass's lead cancels the forward pass's lag, and the jitter is filtered twice.
 """
 
 from __future__ import annotations
@@ -108,12 +112,22 @@ def one_euro(values: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -
     return filtered
 
 
-def one_euro_quaternions(quats: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -> np.ndarray:
+def one_euro_zero_phase(values: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -> np.ndarray:
+    """``one_euro`` forward in time, then backward over its output (module docstring): ``(T, ...)`` float64."""
+    forward = one_euro(values, times, settings)
+    times = np.asarray(times, dtype=np.float64)
+    return one_euro(forward[::-1], times[-1] - times[::-1], settings)[::-1] if len(times) else forward
+
+
+def one_euro_quaternions(
+    quats: np.ndarray, times: np.ndarray, settings: OneEuroSettings, zero_phase: bool = False
+) -> np.ndarray:
     """One Euro on unit quaternions ``(T, ..., 4)`` along time (axis 0).
 
     Consecutive quaternions are first put in the same hemisphere (``rotations.make_continuous``), so the
-    filter never averages ``q`` with ``−q``; the components are filtered as channels and renormalised. The
-    result stays continuous (consecutive dot products ≥ 0) and unit.
+    filter never averages ``q`` with ``−q``; the components are filtered as channels (``one_euro_zero_phase`` with
+    ``zero_phase``) and renormalised. The result stays continuous (consecutive dot products ≥ 0) and unit.
     """
     continuous = rotations.make_continuous(quats, axis=0)
-    return rotations.make_continuous(rotations.normalize(one_euro(continuous, times, settings)), axis=0)
+    filtered = (one_euro_zero_phase if zero_phase else one_euro)(continuous, times, settings)
+    return rotations.make_continuous(rotations.normalize(filtered), axis=0)

@@ -14,7 +14,8 @@ Per sequence:
 3. β is fitted once from the bone-length ratios of the sequence (``shape_fit.fit_shape_to_sequence``);
 4. IKNet maps each frame's joints (in the right-hand view), with the rest joints at β, to global rotations
    (a left hand's mirrored back, ``rotations.mirror_x``), made continuous in time;
-5. One Euro filters smooth pixels, joints and rotations (``settings.smooth``; 0 turns them off);
+5. One Euro filters, run forward and backward (no lag), smooth pixels, joints and rotations (``settings.smooth``; 0
+   turns them off);
 6. the wrist is placed in the camera by a PnP solve with the known rotation (``placement``), and smoothed.
 """
 
@@ -319,10 +320,11 @@ def _smooth(
         return uv, xyz, quat
     joint = filters.for_strength(filters.JOINT_FILTER, strength)
     rotation = filters.for_strength(filters.ROTATION_FILTER, strength)
+    # Zero-phase (forward, then backward): the whole sequence is at hand, so nothing need lag (filters docstring).
     return (
-        filters.one_euro(uv, seconds, pixel),
-        filters.one_euro(xyz, seconds, joint),
-        filters.one_euro_quaternions(quat, seconds, rotation),
+        filters.one_euro_zero_phase(uv, seconds, pixel),
+        filters.one_euro_zero_phase(xyz, seconds, joint),
+        filters.one_euro_quaternions(quat, seconds, rotation, zero_phase=True),
     )
 
 
@@ -339,7 +341,7 @@ def _place(
     """``root_cam`` ``(T, 3)``: the PnP wrist position through a pinhole of ``focal`` pixels, smoothed like the rest."""
     root = place_wrist(uv, xyz, float(kinematics.reference_length(rest_joints)), image_size, focal, confidence)
     position = filters.for_strength(filters.POSITION_FILTER, smooth)
-    return root if position is None or len(seconds) < 2 else filters.one_euro(root, seconds, position)
+    return root if position is None or len(seconds) < 2 else filters.one_euro_zero_phase(root, seconds, position)
 
 
 def _quiet(level: str, message: str) -> None:
