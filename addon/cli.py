@@ -45,6 +45,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+_OPENCV_ERROR = 2
+"""OpenCV's ``LOG_LEVEL_ERROR`` (``cv2.setLogLevel`` takes the number)."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -144,6 +147,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     # OpenCV and its FFmpeg print their own notes on stderr about files they cannot read; our errors say it once.
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    if "cv2" in sys.modules and os.environ["OPENCV_LOG_LEVEL"] == "ERROR":
+        # Imported with the inference modules, it read the variable already (FFmpeg's is read at the first open).
+        sys.modules["cv2"].setLogLevel(_OPENCV_ERROR)
     if args.command is None:
         parser.print_help()
         return 0
@@ -306,7 +312,16 @@ def _batch(args: argparse.Namespace) -> int:
     import importlib.util
 
     from .batch.jobs import collect_inputs, plan_jobs
-    from .batch.runner import ProgressLine, run_batch
+
+    try:
+        from .batch.runner import ProgressLine, run_batch
+    except ModuleNotFoundError as error:
+        if error.name not in ("dask", "distributed"):
+            raise
+        raise HandMocapError(
+            "handmocap batch needs Dask (the batch extra): bash scripts/setup.sh inference batch, "
+            'or pip install "handmocap[batch]"'
+        ) from None
 
     if (args.workers is not None and args.workers < 1) or args.retries < 0:
         raise HandMocapError("--workers must be ≥ 1 and --retries ≥ 0")

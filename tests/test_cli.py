@@ -26,3 +26,25 @@ def test_bench_times_the_bundled_clip_by_default(capsys):
     table = capsys.readouterr().out
     assert "hand.mp4" in table and "4 frames" in table
     assert all(stage in table for stage in ("decode", "detnet", "iknet"))
+
+
+def test_a_file_that_is_no_video_gets_one_line_and_no_opencv_notes(tmp_path):
+    fake = tmp_path / "notes.mp4"
+    fake.write_text("not a video\n")
+    command = [sys.executable, "-m", "addon.cli", "capture", str(fake), "-o", str(tmp_path / "out.npz")]
+    result = subprocess.run(command, capture_output=True, text=True, check=False)
+    assert result.returncode == 1
+    # OpenCV's "[ WARN:0@0.04] global cap.cpp:215 open VIDEOIO(FFMPEG): …" and FFmpeg's "moov atom not found" are gone.
+    assert result.stderr.splitlines() == [
+        f"ERROR: {fake}: not a readable video or image (unsupported format or truncated file)"
+    ]
+
+
+def test_batch_without_dask_says_which_setup_to_run(tmp_path, monkeypatch, caplog):
+    for module in ("addon.batch.runner", "addon.batch.worker"):
+        monkeypatch.delitem(sys.modules, module, raising=False)
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if the batch extra were not installed
+    assert cli.main(["batch", str(tmp_path), "--out-dir", str(tmp_path / "out")]) == 1
+    assert "handmocap batch needs Dask (the batch extra): bash scripts/setup.sh inference batch" in caplog.text
+    assert not (tmp_path / "out").exists()
+
