@@ -7,6 +7,8 @@ wrist mode: ``test_retarget_rigs``."""
 
 from __future__ import annotations
 
+import types
+
 import bpy
 import numpy as np
 import pytest
@@ -21,6 +23,7 @@ from addon.core.hand_model import default_hand_model
 from addon.core.hand_transfer import WRIST_MODES
 from addon.core.retarget import BoneMap, RetargetError
 from addon.core.skeleton import PALM_BONES, blender_bone_names
+from addon.ui import retarget_ui
 from blender_tests.hand_rigs import MIXAMO, UNREAL, build_character, finger_error
 
 BETA = np.array([0.5, -0.4, 0.3, -0.2, 0.4, -0.1, 0.2, 0.1, -0.3, 0.2])
@@ -354,3 +357,25 @@ def test_fingers_that_hang_from_no_hand_or_from_another_finger_are_refused_befor
     with pytest.raises(RetargetError, match=r"^pelvis_rig: finger bone pinky_01_l has no parent, so no hand to hang"):
         retarget_capture(source, target)
     assert len(bpy.data.actions) == actions and target.animation_data is None
+
+
+def test_detect_bone_map_speaks_of_the_captures_hand(registered):
+    source = captured_rig("right")
+    settings = bpy.context.scene.handmocap_retarget
+    settings.target_rig = build_character(MIXAMO, 1)
+    bpy.context.view_layer.objects.active = source  # the capture, as the Retarget section asks
+    operator = types.SimpleNamespace(reports=[])
+    operator.report = lambda level, message: operator.reports.append((*level, message))
+    assert retarget_ui.HANDMOCAP_OT_retarget_detect.execute(operator, bpy.context) == {"FINISHED"}
+    assert operator.reports == [("INFO", "Mixamo: 16 of 16 right-hand bones mapped")]
+    assert sorted(pair.source for pair in settings.pairs) == sorted(blender_bone_names("right"))
+    # A rig no preset fits: the bones looked for are the right hand's.
+    settings.target_rig = build_character(UNREAL, 3)
+    for bone in settings.target_rig.data.bones:
+        bone.name = "Robot_" + bone.name
+    bpy.context.view_layer.objects.active = source
+    operator.reports.clear()
+    assert retarget_ui.HANDMOCAP_OT_retarget_detect.execute(operator, bpy.context) == {"CANCELLED"}
+    (level, message), *_ = [report for report in operator.reports]
+    assert level == "ERROR" and "looked for right-hand bones: " in message and "RightHandIndex1" in message
+    assert ".L " not in message and "Left" not in message

@@ -85,6 +85,14 @@ def test_an_unmapped_rig_gets_a_message_that_says_what_was_looked_for():
     assert "Rigify FK controls: f_index.01.L … (1 of 16 found)" in message
 
 
+def test_an_unmapped_rig_is_told_the_bones_of_the_hand_looked_for():
+    with pytest.raises(HandMocapError) as error:
+        detect_bone_map(["Bone", "hand.L", "thumb.01.L"], "Robot", hand="right")
+    message = str(error.value)
+    assert "looked for right-hand bones: Rigify FK controls: f_index.01.R … (0 of 16 found)" in message
+    assert "mixamorig:RightHandIndex1" in message and ".L" not in message and "Left" not in message
+
+
 def test_bone_map_json_round_trip(tmp_path):
     custom = BoneMap("robot", "Robot hand", {"hand.R": "Wrist_R", "index.01.R": "Index_A_R", "thumb.03.L": "T3_L"})
     path = write_bone_map(custom, tmp_path / "maps" / "robot.json")

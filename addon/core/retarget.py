@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import HandMocapError
-from .skeleton import ARTICULATED_JOINTS, FINGERS, JOINTS, blender_bone_names
+from .skeleton import ARTICULATED_JOINTS, FINGERS, JOINT_INDEX, JOINTS, blender_bone_names
 
 log = logging.getLogger(__name__)
 
@@ -157,22 +157,27 @@ def detect_bone_map(
     namespaces = [*sorted({name.rpartition(":")[0] + ":" for name in names if ":" in name}), ""]
     sides = SIDES if hand is None else (hand,)
     best: tuple[float, BoneMap] | None = None
-    found: dict[str, int] = {}
+    found: dict[tuple[str, str], int] = {}
     for preset in PRESETS.values():
         for namespace in namespaces if ":" in preset.bones["hand.R"] else [""]:
             candidate = preset.in_namespace(namespace)
-            count = max(sum(theirs in names for theirs in candidate.for_hand(side).values()) for side in sides)
-            found[preset.name] = max(found.get(preset.name, 0), count)
-            score = count / len(ARTICULATED_JOINTS)
-            if best is None or score > best[0]:
-                best = (score, candidate)
+            for side in sides:
+                count = sum(theirs in names for theirs in candidate.for_hand(side).values())
+                found[preset.name, side] = max(found.get((preset.name, side), 0), count)
+                score = count / len(ARTICULATED_JOINTS)
+                if best is None or score > best[0]:
+                    best = (score, candidate)
     if best is None or best[0] < threshold:
+        # Said for one hand: ``hand``, else the side more of whose bones were found (the right on a tie).
+        side = max(sides, key=lambda side: sum(found[key, side] for key in PRESETS))
+        index = blender_bone_names(side)[ARTICULATED_JOINTS.index(JOINT_INDEX["index_mcp"])]
         looked_for = "; ".join(
-            f"{preset.label}: {preset.bones['index.01.L']} … ({found[key]} of 16 found)"
+            f"{preset.label}: {preset.bones[index]} … ({found[key, side]} of 16 found)"
             for key, preset in PRESETS.items()
         )
         raise RetargetError(
-            f"{rig_name}: no bone map fits its {len(names)} bones (looked for {looked_for}); make a custom bone map"
+            f"{rig_name}: no bone map fits its {len(names)} bones (looked for {side}-hand bones: {looked_for}); "
+            "make a custom bone map"
         )
     log.info("%s: bone map %s fits %.0f%% of a hand", rig_name, best[1].name, 100.0 * best[0])
     return best[1].restricted(names)

@@ -19,7 +19,7 @@ import bpy
 
 from ..blender import retarget
 from ..core.errors import HandMocapError
-from ..core.retarget import BoneMap, checked_bone_map
+from ..core.retarget import SIDES, BoneMap, checked_bone_map
 
 log = logging.getLogger(__name__)
 
@@ -64,15 +64,20 @@ class HANDMOCAP_PG_retarget(bpy.types.PropertyGroup):  # noqa: N801
         """The pairs as a checked ``BoneMap`` (unknown bones of ours and repeated targets are errors)."""
         return checked_bone_map(self.map_name or "custom", {pair.source: pair.target for pair in self.pairs})
 
-    def set_bone_map(self, bone_map: BoneMap) -> str:
-        """Show ``bone_map`` in the list; returns a one-line summary for the operator's report."""
+    def set_bone_map(self, bone_map: BoneMap, hand: str | None = None) -> str:
+        """Show ``bone_map`` in the list (only ``hand``'s pairs when given); returns a one-line summary for the
+        operator's report, counting the bones of one hand (both sides' when the map holds both and no hand is given).
+        """
+        pairs = bone_map.for_hand(hand) if hand else bone_map.bones
         self.pairs.clear()
-        for ours, theirs in bone_map.bones.items():
+        for ours, theirs in pairs.items():
             pair = self.pairs.add()
             pair.source, pair.target = ours, theirs
         self.map_name = bone_map.name
         self.active_pair = 0
-        return f"{bone_map.label}: {len(bone_map.bones)} bones mapped"
+        sides = [side for side in SIDES if bone_map.for_hand(side)] if not hand else [hand]
+        counts = " and ".join(f"{len(bone_map.for_hand(side))} of 16 {side}-hand bones" for side in sides)
+        return f"{bone_map.label}: {counts or 'no bones'} mapped"
 
 
 def retarget_settings(context: bpy.types.Context) -> HANDMOCAP_PG_retarget:
@@ -114,6 +119,16 @@ def _run(operator: bpy.types.Operator, work: Callable[[], str]) -> set[str]:
     return {"FINISHED"}
 
 
+def _captured_hand(obj: bpy.types.Object | None) -> str | None:
+    """``"right"`` or ``"left"`` when ``obj`` is one of our hand rigs, else ``None``."""
+    if obj is None or obj.type != "ARMATURE":
+        return None
+    try:
+        return retarget.source_hand(obj)
+    except HandMocapError:
+        return None
+
+
 class HANDMOCAP_OT_retarget_detect(bpy.types.Operator):  # noqa: N801
     """Fill the bone map from the preset (Rigify, Mixamo, Unreal, VRM) that fits the target's bone names"""
 
@@ -131,8 +146,11 @@ class HANDMOCAP_OT_retarget_detect(bpy.types.Operator):  # noqa: N801
     def execute(self, context: bpy.types.Context) -> set[str]:
         settings = retarget_settings(context)
 
+        # The capture's side, when the active object is one of our rigs: its bones are the ones to map.
+        hand = _captured_hand(context.active_object)
+
         def detect() -> str:
-            return settings.set_bone_map(retarget.detect_bone_map(settings.target_rig))
+            return settings.set_bone_map(retarget.detect_bone_map(settings.target_rig, hand), hand)
 
         return _run(self, detect)
 
