@@ -34,6 +34,7 @@ from .core.assets import SAMPLE_CLIP, asset_path
 from .core.errors import HandMocapError
 from .core.filters import DEFAULT_SMOOTH
 from .core.hand_model import HandModel, default_hand_model
+from .core.key_plan import add_key_arguments, key_settings
 from .core.kinematics import bone_vectors, reference_length
 from .core.skeleton import BONES, JOINT_NAMES, PARENTS
 from .inference.crop_views import CROP_VIEW_COUNTS, DEFAULT_CROP_VIEWS
@@ -72,6 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     capture.add_argument(
         "--root-motion", action="store_true", help="Blender output: key the wrist's camera-space position too"
     )
+    add_key_arguments(capture)
     capture.set_defaults(handler=_capture)
     batch = commands.add_parser("batch", help="capture many videos or image folders on a Dask cluster (resumable)")
     batch.add_argument("inputs", type=Path, nargs="+", help="videos, image folders, or folders of them")
@@ -280,7 +282,7 @@ def _capture(args: argparse.Namespace) -> int:
         progress.clear()
     if save_blender is not None:
         try:
-            save_blender(result, args.output, models.hand_model, root_motion=args.root_motion)
+            save_blender(result, args.output, models.hand_model, root_motion=args.root_motion, keys=key_settings(args))
         except BaseException:
             if args.overlay is not None:  # the preview was written with the capture; it goes with the failure
                 args.overlay.unlink(missing_ok=True)

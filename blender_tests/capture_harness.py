@@ -7,6 +7,7 @@ import bpy
 import numpy as np
 from bpy_extras import anim_utils
 
+from addon.blender.keyframes import LOST_PROPERTY
 from addon.core.skeleton import blender_bone_names
 from addon.ui import operators
 
@@ -58,14 +59,32 @@ def reports_of(operator_call):
 
 
 def assert_animated_rig(rig, frames, hand="right", first_frame=1):
+    """``rig``'s action keys every bone of ``hand`` within the capture's ``frames`` from ``first_frame``: from the first
+    frame with a hand, never on one without (the Action's ``LOST_PROPERTY``), and on every other frame unless its keys
+    are reduced (Bézier: the panel's default)."""
     assert rig.type == "ARMATURE"
     action = rig.animation_data.action
     keys = fcurve_keys(action)
     rotations = {path: values for (_, path, _), values in keys.items() if path.endswith("rotation_quaternion")}
     assert {path.split('"')[1] for path in rotations} == set(blender_bone_names(hand))
+    bounds = list(action.get(LOST_PROPERTY, []))
+    lost = {frame for first, last in zip(bounds[0::2], bounds[1::2], strict=True) for frame in range(first, last + 1)}
+    seen = sorted(set(range(first_frame, first_frame + frames)) - lost)
+    reduced = all(
+        point.interpolation == "BEZIER"
+        for bag in channelbags(action)
+        for curve in bag.fcurves
+        for point in curve.keyframe_points
+    )
     for values in rotations.values():
-        assert [frame for frame, _ in values] == list(range(first_frame, first_frame + frames))
+        keyed = [frame for frame, _ in values]
+        assert keyed[0] == seen[0] and set(keyed) <= set(seen) and keyed == sorted(set(keyed))
+        assert reduced or keyed == seen
     return action
+
+
+def channelbags(action):
+    return [bag for layer in action.layers for strip in layer.strips for bag in strip.channelbags]
 
 
 class Recorder:

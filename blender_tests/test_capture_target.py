@@ -1,13 +1,15 @@
-"""Where the Capture operator's animation goes: a target rig it cannot animate is refused before the capture, the
-destination is the one chosen when the capture started, and disabling the add-on stops a running capture."""
+"""Where the Capture operator's animation goes: a target rig it cannot animate and a frame offset past Blender's last
+frame are refused before the capture, the destination is the one chosen when the capture started, and disabling
+the add-on stops a running capture."""
 
 import threading
 
 import bpy
+import pytest
 
 import addon
 from addon.inference.report import CaptureCancelledError
-from addon.ui import worker
+from addon.ui import operators, worker
 from blender_tests.capture_harness import (
     FRAMES,
     assert_animated_rig,
@@ -56,6 +58,42 @@ def test_a_rig_linked_from_a_library_is_refused_before_the_capture(registered, c
     assert rig.library is not None and not rig.is_editable
     error = refused_before_capturing(registered, rig, monkeypatch)
     assert f"HandRig.R: it is linked from {library}" in error and "make it local first" in error
+
+
+def test_an_armature_without_the_hands_bones_is_refused_before_the_capture(registered, clip, monkeypatch):
+    registered.filepath = str(clip)
+    character = bpy.data.objects.new("Character", bpy.data.armatures.new("Character"))
+    bpy.context.scene.collection.objects.link(character)
+    error = refused_before_capturing(registered, character, monkeypatch)
+    assert "Character lacks the right-hand bones hand.R, thumb.01.R" in error and "choose a hand rig" in error
+    # A rig of the other hand: refused for the hand chosen, accepted when the capture decides the side.
+    bpy.ops.handmocap.build_rig(hand="LEFT")
+    left = bpy.context.view_layer.objects.active
+    assert "HandRig.L lacks the right-hand bones hand.R" in refused_before_capturing(registered, left, monkeypatch)
+    registered.hand = "AUTO"
+    assert operators._Destination.chosen(bpy.context.scene).target == left
+
+
+def test_a_frame_offset_past_blenders_last_frame_is_refused_before_the_capture(registered, clip, monkeypatch):
+    registered.filepath = str(clip)
+    last = bpy.types.Scene.bl_rna.properties["frame_end"].hard_max
+    registered.frame_offset = last - FRAMES + 2  # the capture's last frame would be one past Blender's
+    error = refused_before_capturing(registered, hand_rig(), monkeypatch)
+    end = last + 1
+    assert (
+        f"frame offset {registered.frame_offset}: the capture would end on frame {end}, after Blender's last" in error
+    )
+
+
+@pytest.mark.parametrize("start, step", [(0, 1), (1, 2)])
+def test_a_frame_offset_that_ends_on_blenders_last_frame_is_accepted(registered, clip, start, step):
+    registered.filepath = str(clip)
+    last = bpy.types.Scene.bl_rna.properties["frame_end"].hard_max
+    registered.frame_start, registered.frame_step = start, step
+    frames = len(range(start, FRAMES, step))
+    registered.frame_offset = last - (frames - 1) * step
+    assert bpy.ops.handmocap.capture() == {"FINISHED"}
+    assert bpy.context.scene.frame_end == last
 
 
 def test_a_target_deleted_during_the_capture_gets_nothing_and_no_new_rig_is_built(window_context):

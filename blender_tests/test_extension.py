@@ -23,7 +23,7 @@ import build_addon
 from addon.core.skeleton import blender_bone_names
 from addon.inference.pipeline import CaptureSettings
 from addon.inference.report import CaptureCancelledError
-from addon.ui import panels, retarget_ui, worker
+from addon.ui import operators, panels, retarget_ui, worker
 from blender_tests.capture_harness import (
     FRAMES,
     assert_animated_rig,
@@ -82,11 +82,15 @@ def test_poll_messages_say_why_a_button_is_disabled(registered):
         assert not bpy.ops.handmocap.capture.poll()
         with pytest.raises(RuntimeError, match=message):
             bpy.ops.handmocap.capture()
-    settings.source_type, settings.filepath, settings.target = "FILE", "//take.mp4", "EXISTING"
+    settings.source_type, settings.filepath, settings.target = "FILE", "/takes/take.mp4", "EXISTING"
     with pytest.raises(RuntimeError, match="Choose the armature"):
         bpy.ops.handmocap.capture()
     settings.target = "NEW"
     assert bpy.ops.handmocap.capture.poll()
+    # A path relative to the .blend (//) in a file never saved: there is nothing it is relative to yet.
+    settings.filepath = "//take.mp4"
+    with pytest.raises(RuntimeError, match=r"//take\.mp4 is relative to the \.blend file, which is not saved yet"):
+        bpy.ops.handmocap.capture()
 
     mesh = bpy.data.objects.new("mesh", bpy.data.meshes.new("mesh"))
     bpy.context.scene.collection.objects.link(mesh)
@@ -105,16 +109,36 @@ def test_build_rig_makes_an_unanimated_rig_of_the_chosen_hand(registered):
     assert rig.animation_data is None and not bpy.data.actions
 
 
+def test_build_rig_reports_the_rig_in_one_short_line(registered):
+    operator = types.SimpleNamespace(hand="LEFT", reports=[])
+    operator.report = lambda level, message: operator.reports.append((*level, message))
+    assert operators.HANDMOCAP_OT_build_rig.execute(operator, bpy.context) == {"FINISHED"}
+    assert operator.reports == [("INFO", "Built HandRig.L (left hand)")]
+
+
+def test_a_capture_without_a_window_writes_its_progress_to_stderr(registered, clip, capfd):
+    registered.filepath = str(clip)
+    assert bpy.app.background and bpy.ops.handmocap.capture() == {"FINISHED"}
+    lines = [line for line in capfd.readouterr().err.splitlines() if line.startswith("HandMocap: captured")]
+    assert lines[0] == f"HandMocap: captured 1/{FRAMES} frames"
+    assert lines[-1].startswith(f"HandMocap: captured {FRAMES}/{FRAMES} frames (") and lines[-1].endswith(" fps)")
+
+
 def test_capture_builds_and_animates_a_new_rig_and_keeps_the_users_keys(registered, clip):
     settings = registered
     settings.filepath, settings.hand, settings.crop_views = str(clip), "LEFT", "3"
     cube = user_animation()
     cube_keys = fcurve_keys(cube.animation_data.action)
 
+    scene = bpy.context.scene
+    scene.cursor.location = (0.4, -1.2, 0.3)  # where Blender adds objects, and the new rig's wrist goes
+
     # As the panel's button calls it; without a window Blender runs execute(), which does the whole capture.
     assert bpy.ops.handmocap.capture("INVOKE_DEFAULT") == {"FINISHED"}
     rig = bpy.context.view_layer.objects.active
-    assert rig.select_get() and rig.name == "wave_rig" and rig.users_collection[0].name == "wave"
+    assert rig.select_get() and rig.name == "HandRig.L" and rig.users_collection[0].name == "wave"
+    scene.frame_set(scene.frame_start)
+    assert np.allclose(rig.matrix_world @ rig.pose.bones["hand.L"].head, scene.cursor.location, atol=1e-5)
     assert assert_animated_rig(rig, FRAMES, hand="left").name == "wave"
     assert fcurve_keys(cube.animation_data.action) == cube_keys
 
@@ -173,7 +197,7 @@ def test_a_failed_capture_leaves_the_scene_as_it_was(registered, clip, tmp_path)
     assert result == {"CANCELLED"} and "missing.mp4: no such file or folder" in error
     assert scene_state() == before
 
-    # A target without the hand's bones fails when the keys are written, after the whole capture ran.
+    # A target without the hand's bones (refused before the capture runs, test_capture_target.py).
     armature = bpy.data.objects.new("NotAHand", bpy.data.armatures.new("NotAHand"))
     bpy.context.scene.collection.objects.link(armature)
     before = scene_state()

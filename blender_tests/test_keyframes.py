@@ -226,11 +226,12 @@ def test_existing_actions_and_keys_are_untouched():
 def test_apply_builds_a_rig_with_camera_range_and_rate():
     result, joints, _ = fk_capture("right", fps=29.97)
     scene = bpy.context.scene
+    scene.render.resolution_x, scene.render.resolution_y = result.image_size  # a scene of the footage's shape
     rig = apply_capture(scene, result, root_motion=True)
     collection = bpy.data.collections["wave"]
     assert collection.name in scene.collection.children
     assert {obj.type for obj in collection.objects} == {"ARMATURE", "MESH", "CAMERA"}
-    assert rig.animation_data.action.name == "wave"
+    assert rig.name == "HandRig.R" and rig.animation_data.action.name == "wave"
     assert (scene.frame_start, scene.frame_end) == (1, 1 + 2 * (len(result.frame_index) - 1))
     assert scene.render.fps == 30 and np.isclose(scene.render.fps / scene.render.fps_base, 29.97)
     # The camera sees each joint where a pinhole with the capture's focal length puts it.
@@ -240,7 +241,7 @@ def test_apply_builds_a_rig_with_camera_range_and_rate():
     focal = focal_from_fov(result.image_size)
     scene.frame_set(scene.frame_start)
     for joint in joints[0]:
-        view = world_to_camera_view(scene, camera, Vector(to_world(joint)))
+        view = world_to_camera_view(scene, camera, rig.matrix_world @ Vector(bone_space.to_armature(joint)))
         u, v = view.x * width - 0.5, (1.0 - view.y) * height - 0.5  # pixel centres at integers
         expected = focal * joint[:2] / joint[2] + [(width - 1) / 2.0, (height - 1) / 2.0]
         assert np.allclose((u, v), expected, atol=1e-2)

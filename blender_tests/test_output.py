@@ -1,6 +1,8 @@
 """Headless output read back in real Blender: ``.blend`` reopens with the Action, ``.fbx`` and ``.bvh`` re-import
 with every frame keyed and the bones where FK puts them; files appear whole or not at all; the command lines."""
 
+import logging
+
 import bpy
 import numpy as np
 import pytest
@@ -10,6 +12,7 @@ from addon.blender import output
 from addon.blender.keyframes import KeyframeError, capture_frames, rest_axes, rotation_path
 from addon.blender.output import OutputError, check_output_path, main, save_capture_output
 from addon.core import bone_space, kinematics, rotations
+from addon.core.assets import SAMPLE_TRUTH, asset_path
 from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import default_hand_model
 from addon.core.skeleton import ARTICULATED_JOINTS, PALM_BONES, blender_bone_names
@@ -82,8 +85,10 @@ def test_blend_reopens_with_the_action(tmp_path, capture):
     path = save_capture_output(result, tmp_path / "grab.blend", root_motion=True)
     assert path.is_file() and no_leftovers(tmp_path)
     bpy.ops.wm.open_mainfile(filepath=str(path))
-    rig = bpy.data.objects["grab_rig"]
+    rig = bpy.data.objects["HandRig.R"]
     assert bpy.context.view_layer.objects.active == rig and rig.select_get()
+    render = bpy.context.scene.render
+    assert (render.resolution_x, render.resolution_y) == result.image_size  # the file's scene is the capture's
     action = rig.animation_data.action
     assert action.name == "grab" and rig.animation_data.action_slot is not None
     assert len(curves(action)) == 16 * 4 + 3
@@ -212,6 +217,22 @@ def test_module_entry_point(tmp_path, capture, caplog):
     assert main([str(tmp_path / "absent.npz"), str(tmp_path / "grab.blend")]) == 1
     assert "absent.npz: no such capture file" in caplog.text
     assert not (tmp_path / "grab.blend").exists()
+
+
+def test_module_entry_point_reduces_keys_within_its_tolerance(tmp_path, caplog):
+    caplog.set_level(logging.INFO)
+    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))  # the sample's smooth ground-truth motion
+    npz = truth.save(tmp_path / "truth.npz")
+    with pytest.raises(SystemExit):  # argparse's error: a tolerance must be above 0
+        main([str(npz), str(tmp_path / "bad.blend"), "--reduce-keys", "--rotation-tolerance", "0"])
+    assert not (tmp_path / "bad.blend").exists()
+    assert main([str(npz), str(tmp_path / "truth.blend"), "--reduce-keys", "--rotation-tolerance", "1"]) == 0
+    assert "keys" in caplog.text and "the largest deviation" in caplog.text
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "truth.blend"))
+    (action,) = bpy.data.actions
+    counts = [len(fcurve.keyframe_points) for fcurve in curves(action)]
+    assert max(counts) < truth.num_frames / 2
+    assert {point.interpolation for fcurve in curves(action) for point in fcurve.keyframe_points} == {"BEZIER"}
 
 
 def test_capture_command_writes_a_blend(tmp_path):

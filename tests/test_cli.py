@@ -1,7 +1,11 @@
+import math
 import subprocess
 import sys
 
+import pytest
+
 from addon import cli
+from addon.core.key_plan import key_settings
 
 
 def test_help_lists_commands():
@@ -48,3 +52,14 @@ def test_batch_without_dask_says_which_setup_to_run(tmp_path, monkeypatch, caplo
     assert "handmocap batch needs Dask (the batch extra): bash scripts/setup.sh inference batch" in caplog.text
     assert not (tmp_path / "out").exists()
 
+
+def test_key_reduction_options_become_key_settings(capsys):
+    parser = cli.build_parser()
+    args = parser.parse_args(["capture", "take.mp4", "-o", "take.blend", "--reduce-keys", "--rotation-tolerance", "1"])
+    settings = key_settings(args)
+    assert settings.reduce and settings.rotation_tolerance == pytest.approx(math.radians(1.0))
+    assert settings.location_tolerance == pytest.approx(0.001)
+    assert not key_settings(parser.parse_args(["capture", "take.mp4", "-o", "take.blend"])).reduce
+    with pytest.raises(SystemExit):
+        parser.parse_args(["capture", "take.mp4", "-o", "take.blend", "--location-tolerance", "-1"])
+    assert "expected a tolerance above 0, got -1" in capsys.readouterr().err

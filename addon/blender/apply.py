@@ -1,10 +1,19 @@
 """Put a capture into a scene: a new rig (or the user's), a new Action, a matching frame range and rate.
 
+A new rig is named as Build Rig names one (``rig.rig_name``: ``HandRig.R``, ``HandRig.L``) in a collection named
+after the source. It stands at the world origin, where its armature space (the capture camera's frame) is the
+world's, unless told where the captured wrist goes on the first frame (the panel's Capture puts it at the 3D cursor,
+where Blender adds objects; with root motion the rig's origin, the capture camera, then stands back from it as the
+camera stood from the hand). Frames without a hand are marked on the timeline (a marker ``no hand 12-17`` at the
+first of each bridged stretch; ``keyframes`` bridges them). With root motion the capture's camera becomes the scene's
+camera; the scene's render size is left as it is.
+
 All or nothing: when any step fails, every datablock the call created is removed and what it changed (the
-target's animation assignment and rotation modes, the scene's frame range, rate, resolution and camera) is set
-back, so the user's scene, objects, actions and keys are as before; the error goes on to the caller. What can be
+target's animation assignment and rotation modes, the scene's frame range, rate, camera and markers) is set back,
+so the user's scene, objects, actions and keys are as before; the error goes on to the caller. What can be
 checked beforehand is, before anything changes: a target whose NLA is in tweak mode (its action cannot be set, or
-set back) and a frame offset that puts the capture outside the frames a scene can hold.
+set back), a target without the capture's bones and a frame offset that puts the capture outside the frames a
+scene can hold (``check_frame_offset``, ``check_frame_span`` for a capture yet to run).
 """
 
 from __future__ import annotations
@@ -17,13 +26,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import bpy
+import numpy as np
+from mathutils import Euler, Vector
 
+from ..core import bone_space
 from ..core.capture_result import CaptureResult
 from ..core.hand_model import HandModel, default_hand_model
+from ..core.key_plan import KeySettings
 from ..core.skeleton import blender_bone_names
 from ..inference.placement import focal_from_fov
-from .keyframes import KeyframeError, capture_frames, write_capture_action
-from .rig import build_hand_rig
+from ..inference.report import Report, log_report
+from .keyframes import LOST_PROPERTY, KeyframeError, capture_frames, check_hand_bones, write_capture_action
+from .rig import build_hand_rig, rig_name
 from .writable import refuse_unwritable
 
 log = logging.getLogger(__name__)
@@ -38,19 +52,24 @@ def capture_name(result: CaptureResult) -> str:
 
 
 def check_frame_offset(result: CaptureResult, frame_offset: int) -> None:
-    """Raise ``KeyframeError`` when ``frame_offset`` puts ``result``'s frames outside a scene's possible range.
+    """Raise ``KeyframeError`` when ``frame_offset`` puts ``result``'s frames outside a scene's possible range."""
+    frames = capture_frames(result, frame_offset)
+    check_frame_span(frame_offset, int(frames[-1] - frames[0]))
+
+
+def check_frame_span(frame_offset: int, span: int) -> None:
+    """Raise ``KeyframeError`` when keys on frames ``frame_offset`` … ``frame_offset + span`` leave a scene's range.
 
     A scene's range lies within frames 0 … 1 048 574 (the hard limits of ``Scene.frame_start``/``frame_end``), and
     Blender clamps a value beyond them without a word: a negative offset would leave the keys where they are but
     shorten the scene's range, and with it the frames a ``.bvh`` or ``.fbx`` bakes.
     """
-    frames = capture_frames(result, frame_offset)
     limits = bpy.types.Scene.bl_rna.properties
     lowest, highest = limits["frame_start"].hard_min, limits["frame_end"].hard_max
-    if frames[0] < lowest:
+    if frame_offset < lowest:
         raise KeyframeError(f"frame offset {frame_offset}: Blender's scene range cannot start before frame {lowest}")
-    if frames[-1] > highest:
-        end = int(frames[-1])
+    if frame_offset + span > highest:
+        end = frame_offset + span
         raise KeyframeError(
             f"frame offset {frame_offset}: the capture would end on frame {end}, after Blender's last ({highest})"
         )
@@ -65,8 +84,11 @@ def apply_capture(
     root_motion: bool = False,
     action_name: str | None = None,
     focal: float | None = None,
+    keys: KeySettings | None = None,
+    report: Report = log_report,
+    wrist_at: tuple[float, float, float] | None = None,
 ) -> bpy.types.Object:
-    """Animate a hand rig with ``result`` in ``scene``.
+    """Animate a hand rig with ``result`` in ``scene`` (module docstring).
 
     Args:
         scene: the scene to add to; its view layer must be the context's (edit mode builds the bones).
@@ -76,20 +98,24 @@ def apply_capture(
         hand_model: the model the new rig is built from (the bundled one by default).
         frame_offset: the Blender frame of the capture's first entry, 0 or later (``check_frame_offset``).
         root_motion: key the wrist position from ``root_cam`` and add a camera, parented to the rig, that sees
-            the rig as the capture's camera did (scene resolution set to the capture's image size).
+            the rig as the capture's camera did, across the footage's longer side; it becomes the scene's camera.
         action_name: the new Action's name (the source's stem by default).
         focal: the capture camera's focal length in pixels for that camera (default: the capture's own
             ``focal``, else the pipeline's 60° view).
+        keys: which samples become keys (``keyframes.write_capture_action``).
+        report: gets the writer's line on the keys.
+        wrist_at: where a new rig's wrist is on the first frame, world space (``None``: the rig at the origin).
 
     Returns:
         The animated rig.
 
     Raises:
-        KeyframeError: before any change, for a target in NLA tweak mode or a frame offset out of range; later,
-            for a target without the capture's bones (after which the scene is set back, as for any failure).
+        KeyframeError: before any change, for a target in NLA tweak mode or without the capture's bones, or a frame
+            offset out of range.
     """
     if target is not None:
         refuse_unwritable(target, KeyframeError)
+        check_hand_bones(target, (result.hand,))
     check_frame_offset(result, frame_offset)
     name = capture_name(result)
     undo = _Undo.record(scene, target)
@@ -98,8 +124,11 @@ def apply_capture(
             collection = bpy.data.collections.new(name)
             scene.collection.children.link(collection)
             model = hand_model or default_hand_model()
-            target = build_hand_rig(collection, model, result.beta, result.hand, name=f"{name}_rig")
-        write_capture_action(target, result, action_name or name, frame_offset, root_motion)
+            target = build_hand_rig(collection, model, result.beta, result.hand, name=rig_name(result.hand))
+            if wrist_at is not None:
+                _place_wrist(target, result, root_motion, wrist_at)
+        action = write_capture_action(target, result, action_name or name, frame_offset, root_motion, keys, report)
+        _mark_lost_frames(scene, action)
         if root_motion:
             _add_camera(scene, target, result, focal if focal is not None else result.focal)
         frames = capture_frames(result, frame_offset)
@@ -113,20 +142,36 @@ def apply_capture(
     return target
 
 
+def _place_wrist(
+    rig: bpy.types.Object, result: CaptureResult, root_motion: bool, wrist_at: tuple[float, float, float]
+) -> None:
+    """Move the new ``rig`` (turned, unscaled) so that its wrist is at ``wrist_at`` on the first frame: the rest head
+    (the origin of the hand model's frame) without root motion, the first ``root_cam`` with it."""
+    wrist = bone_space.to_armature(result.root_cam[0]) if root_motion else np.zeros(3)
+    rig.location = Vector(wrist_at) - Euler(rig.rotation_euler).to_matrix() @ Vector(wrist.tolist())
+
+
+def _mark_lost_frames(scene: bpy.types.Scene, action: bpy.types.Action) -> None:
+    """A timeline marker ``no hand FIRST-LAST`` at the start of each stretch the writer bridged."""
+    bounds = list(action.get(LOST_PROPERTY, []))
+    for first, last in zip(bounds[0::2], bounds[1::2], strict=True):
+        scene.timeline_markers.new("no hand " + (f"{first}" if first == last else f"{first}-{last}"), frame=first)
+
+
 def _add_camera(scene: bpy.types.Scene, rig: bpy.types.Object, result: CaptureResult, focal: float | None) -> None:
-    """The capture's camera: at the rig's origin with the rig's axes, since armature space is that camera's frame
-    in a Blender camera's own axes (looking down −Z, +Y up)."""
+    """The capture's camera, made the scene's: at the rig's origin with the rig's axes, since armature space is that
+    camera's frame in a Blender camera's own axes (looking down −Z, +Y up). Its angle spans the footage's longer
+    side, as ``focal_from_fov``'s does; a render of another shape shows that side whole."""
     camera = bpy.data.cameras.new(f"{rig.name}_camera")
-    camera.sensor_fit = "AUTO"  # the angle spans the longer side of the render, as ``focal_from_fov``'s does
+    width, height = result.image_size
+    camera.sensor_fit = "HORIZONTAL" if width >= height else "VERTICAL"
     camera.angle = 2.0 * math.atan(0.5 * max(result.image_size) / (focal or focal_from_fov(result.image_size)))
     camera.clip_start = 0.01
     camera_object = bpy.data.objects.new(camera.name, camera)
     for collection in rig.users_collection:
         collection.objects.link(camera_object)
     camera_object.parent = rig
-    if scene.camera is None:
-        scene.camera = camera_object
-    scene.render.resolution_x, scene.render.resolution_y = result.image_size
+    scene.camera = camera_object
 
 
 @dataclass
@@ -134,7 +179,9 @@ class _Undo:
     """What ``apply_capture`` may change, recorded before it starts, and how to set it back."""
 
     target: bpy.types.Object | None
+    scene: bpy.types.Scene
     existing: dict[str, set[int]]
+    markers: set[int]
     settings: list[tuple[bpy.types.bpy_struct, str, object]]
     animation: tuple[bpy.types.Action | None, bpy.types.ActionSlot | None] | None = None
     fake_users: dict[int, bool] = field(default_factory=dict)
@@ -143,10 +190,12 @@ class _Undo:
     def record(cls, scene: bpy.types.Scene, target: bpy.types.Object | None) -> _Undo:
         render = scene.render
         fields = [(scene, "frame_start"), (scene, "frame_end"), (scene, "camera")]
-        fields += [(render, name) for name in ("fps", "fps_base", "resolution_x", "resolution_y")]
+        fields += [(render, name) for name in ("fps", "fps_base")]
         undo = cls(
             target=target,
+            scene=scene,
             existing={kind: {item.session_uid for item in getattr(bpy.data, kind)} for kind in _DATA_KINDS},
+            markers={marker.as_pointer() for marker in scene.timeline_markers},
             settings=[(owner, name, getattr(owner, name)) for owner, name in fields],
             fake_users={action.session_uid: action.use_fake_user for action in bpy.data.actions},
         )
@@ -192,6 +241,7 @@ class _Undo:
                 )
         for owner, name, value in self.settings:
             yield f"set back {owner!r}.{name}", functools.partial(setattr, owner, name, value)
+        yield "remove the new markers", self._remove_markers
         yield "remove the new datablocks", self._remove_created
 
     def _restore_animation(self) -> None:
@@ -202,6 +252,11 @@ class _Undo:
             self.target.animation_data.action = action
             if action is not None:
                 self.target.animation_data.action_slot = slot
+
+    def _remove_markers(self) -> None:
+        markers = self.scene.timeline_markers
+        for marker in [marker for marker in markers if marker.as_pointer() not in self.markers]:
+            markers.remove(marker)
 
     def _remove_created(self) -> None:
         created = [

@@ -2,9 +2,13 @@
 
 Each of the 16 bones (``skeleton.blender_bone_names(result.hand)``) gets four ``rotation_quaternion`` F-curves
 holding ``bone_space.pose_quaternions`` (global → parent-local → the bone's rest axes, continuous in time);
-with root motion the hand bone also gets three ``location`` curves that put its head at ``root_cam``. Keys sit on
+with root motion the hand bone also gets three ``location`` curves that put its head at ``root_cam``. Samples sit on
 Blender frames ``frame_offset + (frame_index − frame_index[0])``: one Blender frame per source frame, so the
-scene's rate should be the source's (``apply.apply_capture`` sets it), and linear between keys.
+scene's rate should be the source's (``apply.apply_capture`` sets it). Which samples become keys is
+``core.key_plan``'s: by default a linear key on every frame with a hand; with ``KeySettings.reduce``, aligned Bézier
+keys, only those that keep each bone within the rotation tolerance and the wrist within the location tolerance
+(``core.key_reduction``). Frames without a hand are never keyed: the curves bridge them, and the Action's
+``LOST_PROPERTY`` lists them as Blender frames ``[first, last, first, last, …]`` (``apply`` also marks them).
 
 The Action is always new, with one slot for the rig's object, a layer, a keyframe strip and its channelbag
 (Blender 4.4+ / 5.x); keys go in with ``keyframe_points.add`` and ``foreach_set``, never one by one. The rig's
@@ -22,13 +26,21 @@ import numpy as np
 from ..core import bone_space
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
+from ..core.key_plan import KeySettings, plan_keys
 from ..core.skeleton import blender_bone_names
+from ..inference.report import Report, log_report
 from .writable import refuse_unwritable
 
 log = logging.getLogger(__name__)
 
-LINEAR = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+_KEYFRAME = bpy.types.Keyframe.bl_rna.properties
+LINEAR = _KEYFRAME["interpolation"].enum_items["LINEAR"].value
 """The integer ``foreach_set('interpolation', …)`` takes for ``'LINEAR'``."""
+BEZIER = _KEYFRAME["interpolation"].enum_items["BEZIER"].value
+ALIGNED = _KEYFRAME["handle_left_type"].enum_items["ALIGNED"].value
+"""The integer ``foreach_set('handle_left_type', …)`` takes for ``'ALIGNED'`` (one slope on both sides of a key)."""
+LOST_PROPERTY = "handmocap_lost_frames"
+"""The Action's custom property listing the bridged stretches without a hand, Blender frames ``[first, last, …]``."""
 
 
 class KeyframeError(HandMocapError, ValueError):
@@ -57,7 +69,13 @@ def rest_axes(rig: bpy.types.Object, bone_names: tuple[str, ...]) -> np.ndarray:
 
 
 def write_capture_action(
-    rig: bpy.types.Object, result: CaptureResult, name: str, frame_offset: int = 1, root_motion: bool = False
+    rig: bpy.types.Object,
+    result: CaptureResult,
+    name: str,
+    frame_offset: int = 1,
+    root_motion: bool = False,
+    keys: KeySettings | None = None,
+    report: Report = log_report,
 ) -> bpy.types.Action:
     """Write ``result`` as a new Action named ``name`` and assign it to ``rig`` (module docstring).
 
@@ -69,6 +87,8 @@ def write_capture_action(
         frame_offset: the Blender frame of the first entry.
         root_motion: key the hand bone's location from ``root_cam`` (metres, camera axes); otherwise the
             wrist stays at its rest position.
+        keys: which samples become keys (``KeySettings()``: a linear key on every frame with a hand).
+        report: gets one ``"INFO"`` line: the keys written and, reduced, how close they come; the bridged frames.
 
     Returns:
         The new Action, assigned with its slot. On failure no Action is created and the rig is unchanged.
@@ -78,16 +98,15 @@ def write_capture_action(
     axes = rest_axes(rig, bone_names)
     frames = capture_frames(result, frame_offset)
     quats = bone_space.pose_quaternions(result.quat_global, axes)
-    # (data path, array index, bone: the channel group, as Blender's own keying groups them, values)
-    channels = [
-        (rotation_path(bone), index, bone, quats[:, column, index])
-        for column, bone in enumerate(bone_names)
-        for index in range(4)
-    ]
+    location = None
     if root_motion:
         head = np.array(rig.data.bones[bone_names[0]].head_local)
         location = bone_space.pose_locations(result.root_cam, head, axes[0])
-        channels += [(location_path(bone_names[0]), index, bone_names[0], location[:, index]) for index in range(3)]
+    plan = plan_keys(frames, quats, location, result.confidence, keys or KeySettings())
+    # (data path, bone: the channel group, as Blender's own keying groups them, its keys)
+    channels = [(rotation_path(bone), bone, plan.rotations[column]) for column, bone in enumerate(bone_names)]
+    if plan.location is not None:
+        channels.append((location_path(bone_names[0]), bone_names[0], plan.location))
 
     action = bpy.data.actions.new(name)
     try:
@@ -96,51 +115,91 @@ def write_capture_action(
         strip = action.layers.new("Layer").strips.new(type="KEYFRAME")
         channelbag = strip.channelbag(slot, ensure=True)
         groups = {bone: channelbag.groups.new(bone) for bone in bone_names}
-        for data_path, index, bone, values in channels:
-            write_fcurve(channelbag, data_path, index, frames, values).group = groups[bone]
+        for data_path, bone, keys in channels:
+            for index in range(keys.values.shape[1]):
+                slopes = None if keys.slopes is None else keys.slopes[:, index]
+                fcurve = write_fcurve(channelbag, data_path, index, frames[keys.samples], keys.values[:, index], slopes)
+                fcurve.group = groups[bone]
+        if plan.lost:
+            action[LOST_PROPERTY] = [int(frames[sample]) for stretch in plan.lost for sample in stretch]
         assign_action(rig, action, slot)
     except BaseException:
         bpy.data.actions.remove(action)
         raise
     for bone in bone_names:
         rig.pose.bones[bone].rotation_mode = "QUATERNION"
-    log.debug("wrote %s: %d frames on %d curves", action.name, len(frames), len(channels))
+    report("INFO", f"{action.name}: {plan.summary()}")
     return action
 
 
 def write_fcurve(
-    channelbag: bpy.types.ActionChannelbag, data_path: str, index: int, frames: np.ndarray, values: np.ndarray
+    channelbag: bpy.types.ActionChannelbag,
+    data_path: str,
+    index: int,
+    frames: np.ndarray,
+    values: np.ndarray,
+    slopes: np.ndarray | None = None,
 ) -> bpy.types.FCurve:
-    """A new F-curve with one linear key per frame, written in bulk.
+    """A new F-curve with a key on each frame given, written in bulk.
 
     Args:
         channelbag: where the curve goes.
         data_path, index: the animated property and its array index.
-        frames: ``(T,)`` Blender frames, increasing.
-        values: ``(T,)`` the property's values.
+        frames: ``(K,)`` Blender frames, increasing.
+        values: ``(K,)`` the property's values.
+        slopes: ``(K,)`` value per frame at each key for aligned Bézier keys, whose handles lie along the slope a third
+            of the way to the neighbouring keys (``core.key_reduction``'s curves); ``None`` for linear keys.
     """
+    count = len(frames)
     fcurve = channelbag.fcurves.new(data_path, index=index)
-    fcurve.keyframe_points.add(len(frames))
-    fcurve.keyframe_points.foreach_set("interpolation", np.full(len(frames), LINEAR, dtype=np.int32))
+    fcurve.keyframe_points.add(count)
+    points = fcurve.keyframe_points
+    if slopes is None:
+        points.foreach_set("interpolation", np.full(count, LINEAR, dtype=np.int32))
+    else:
+        points.foreach_set("interpolation", np.full(count, BEZIER, dtype=np.int32))
+        for side in ("handle_left_type", "handle_right_type"):
+            points.foreach_set(side, np.full(count, ALIGNED, dtype=np.int32))
+        before = after = np.full(count, 1.0 / 3.0)
+        if count > 1:
+            gaps = np.diff(frames) / 3.0
+            before, after = np.concatenate((gaps[:1], gaps)), np.concatenate((gaps, gaps[-1:]))
+        points.foreach_set("handle_left", _pairs(frames - before, values - slopes * before))
+        points.foreach_set("handle_right", _pairs(frames + after, values + slopes * after))
     set_keys(fcurve, frames, values)
     return fcurve
 
 
+def _pairs(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``[x0, y0, x1, y1, …]`` as float32, the layout ``foreach_set`` takes for 2D keyframe coordinates."""
+    flat = np.empty(2 * len(x), dtype=np.float32)
+    flat[0::2], flat[1::2] = x, y
+    return flat
+
+
 def set_keys(fcurve: bpy.types.FCurve, frames: np.ndarray, values: np.ndarray) -> None:
     """Move the ``(T,)`` keys of ``fcurve`` to ``frames`` and ``values`` (``(T,)`` each), in bulk."""
-    co = np.empty(2 * len(frames), dtype=np.float32)
-    co[0::2], co[1::2] = frames, values
-    fcurve.keyframe_points.foreach_set("co", co)
+    fcurve.keyframe_points.foreach_set("co", _pairs(frames, values))
     fcurve.update()
+
+
+def check_hand_bones(rig: bpy.types.Object, hands: tuple[str, ...]) -> None:
+    """Raise ``KeyframeError`` unless ``rig`` is an armature with the 16 bones of one of ``hands`` (``"right"``,
+    ``"left"``): a capture, whose side may be decided only when it runs, keys nothing else."""
+    if rig.type != "ARMATURE":
+        raise KeyframeError(f"{rig.name} is a {rig.type.lower()}, not an armature")
+    missing = {hand: [bone for bone in blender_bone_names(hand) if bone not in rig.data.bones] for hand in hands}
+    if all(missing.values()):
+        hand = min(hands, key=lambda side: len(missing[side]))
+        raise KeyframeError(
+            f"{rig.name} lacks the {hand}-hand bones {', '.join(missing[hand])}; "
+            "choose a hand rig (Build Rig or a capture makes one)"
+        )
 
 
 def _check(rig: bpy.types.Object, result: CaptureResult, bone_names: tuple[str, ...], root_motion: bool) -> None:
     label = result.source or "capture"
-    if rig.type != "ARMATURE":
-        raise KeyframeError(f"{rig.name} is a {rig.type.lower()}, not an armature")
-    missing = [bone for bone in bone_names if bone not in rig.data.bones]
-    if missing:
-        raise KeyframeError(f"{rig.name} lacks the {result.hand}-hand bones {', '.join(missing)}")
+    check_hand_bones(rig, (result.hand,))
     refuse_unwritable(rig, KeyframeError)
     # A CaptureResult is checked when built; its arrays can still be changed in place afterwards.
     if not np.all(np.isfinite(result.quat_global)):

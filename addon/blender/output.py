@@ -8,7 +8,8 @@ touching Blender data, whether a path can take the output at all, so that a call
 
 From the ``bpy`` module (``bash scripts/setup.sh blender``)::
 
-    python -m addon.blender.output capture.npz out.fbx [--root-motion] [--frame-offset 1] [--hand-model M.npz]
+    python -m addon.blender.output capture.npz out.fbx [--root-motion] [--frame-offset 1] [--hand-model M.npz] \\
+        [--reduce-keys [--rotation-tolerance 0.5] [--location-tolerance 1]]
 
 From a Blender binary (4.4+), with the checkout on ``sys.path`` (Blender ignores ``PYTHONPATH`` unless started
 with ``--python-use-system-env``)::
@@ -35,6 +36,7 @@ from ..core.atomic import replacing
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel
+from ..core.key_plan import KeySettings, add_key_arguments, key_settings
 from .apply import apply_capture, check_frame_offset
 
 log = logging.getLogger(__name__)
@@ -81,6 +83,7 @@ def save_capture_output(
     frame_offset: int = 1,
     root_motion: bool = False,
     focal: float | None = None,
+    keys: KeySettings | None = None,
 ) -> Path:
     """Build a rig for ``result`` in a fresh empty scene and write it, animated, to ``path``.
 
@@ -89,7 +92,8 @@ def save_capture_output(
         path: ``.blend`` (the whole scene: rig, mesh, Action, camera with root motion), ``.fbx`` (armature and
             mesh with shape keys, the animation baked per frame) or ``.bvh`` (the armature's animation).
         hand_model: the model the rig is built from (the bundled one by default).
-        frame_offset, root_motion, focal: as for ``apply.apply_capture`` (``frame_offset`` 0 or later).
+        frame_offset, root_motion, focal, keys: as for ``apply.apply_capture`` (``frame_offset`` 0 or later); the
+            scene renders at the footage's size.
 
     Returns:
         The path written.
@@ -103,7 +107,9 @@ def save_capture_output(
     path = check_output_path(path)
     check_frame_offset(result, frame_offset)
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    rig = apply_capture(bpy.context.scene, result, None, hand_model, frame_offset, root_motion, focal=focal)
+    scene = bpy.context.scene
+    rig = apply_capture(scene, result, None, hand_model, frame_offset, root_motion, focal=focal, keys=keys)
+    scene.render.resolution_x, scene.render.resolution_y = result.image_size
     bpy.context.view_layer.objects.active = rig  # a saved .blend opens with the rig active and selected
     rig.select_set(True)
     writer = {".blend": write_blend, ".fbx": export_fbx, ".bvh": export_bvh}[path.suffix.lower()]
@@ -202,12 +208,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--frame-offset", type=int, default=1, help="Blender frame of the first capture frame (0 or later)"
     )
     parser.add_argument("--root-motion", action="store_true", help="key the wrist position from root_cam")
+    add_key_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     try:
         result = CaptureResult.load(args.capture)
         model = HandModel.load(args.hand_model) if args.hand_model else None
-        save_capture_output(result, args.output, model, args.frame_offset, args.root_motion)
+        save_capture_output(result, args.output, model, args.frame_offset, args.root_motion, keys=key_settings(args))
     except HandMocapError as error:
         log.error("%s", error)
         return 1

@@ -90,6 +90,11 @@ def rig_geometry(model: HandModel, beta: np.ndarray, hand: str) -> RigGeometry:
     )
 
 
+def rig_name(hand: str) -> str:
+    """The name a new rig of ``hand`` takes (Build Rig's and a capture's): ``HandRig.R`` or ``HandRig.L``."""
+    return f"HandRig.{'R' if hand == 'right' else 'L'}"
+
+
 def build_hand_rig(
     collection: bpy.types.Collection, model: HandModel, beta: np.ndarray, hand: str = "right", name: str = "HandRig"
 ) -> bpy.types.Object:

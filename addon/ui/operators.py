@@ -6,28 +6,34 @@ user can act on become ``self.report({'ERROR'}, ...)`` and ``{'CANCELLED'}``. A 
 fails leaves the scene as it was: nothing touches Blender data before the capture succeeded, and
 ``apply_capture`` removes what it created when it fails. What would make ``apply_capture`` refuse whatever the
 capture gives (an existing rig that is not in the scene, is linked from a library, or has its NLA in tweak mode)
-is refused before the capture starts; the target, frame offset and root motion are those chosen then, and the
-target is looked at again when the capture ends. Captures still running when the add-on is disabled are stopped
-(``stop_running_captures``).
+is refused before the capture starts, as are a target without the hand's bones, a frame offset that would put the
+keys past Blender's last frame, and a ``//`` source path in a file never saved; the target, frame offset, root
+motion and key settings are those chosen then, and the target is looked at again when the capture ends. Without a
+window (``blender -b``) the capture writes its progress to stderr, since Blender shows an operator's reports only
+once it ends. Captures still running when the add-on is disabled are stopped (``stop_running_captures``).
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import bpy
 import numpy as np
 
-from ..blender.apply import apply_capture
-from ..blender.keyframes import KeyframeError
-from ..blender.rig import build_hand_rig
+from ..blender.apply import apply_capture, check_frame_span
+from ..blender.keyframes import KeyframeError, check_hand_bones
+from ..blender.rig import build_hand_rig, rig_name
 from ..blender.writable import refuse_unwritable
 from ..core.hand_model import HandModel, default_hand_model
+from ..core.key_plan import KeySettings
+from ..inference.frame_source import open_frame_source
 from ..inference.pipeline import CaptureSettings
 from ..inference.report import CaptureCancelledError
 from . import preferences
-from .worker import USER_ERRORS, CaptureJob
+from .worker import USER_ERRORS, CaptureJob, ProgressLines
 
 log = logging.getLogger(__name__)
 
@@ -49,15 +55,18 @@ class _Destination:
     target: bpy.types.Object | None
     frame_offset: int
     root_motion: bool
+    keys: KeySettings
 
     @classmethod
     def chosen(cls, scene: bpy.types.Scene) -> _Destination:
-        """The scene's choice, refused (``KeyframeError``) where its rig cannot take the animation."""
+        """The scene's choice, refused (``KeyframeError``) where its rig cannot take the animation: not in the scene,
+        not writable, or without the bones of the hand to capture (either hand's for ``Auto``)."""
         settings = scene.handmocap
         target = settings.target_object()
         if target is not None:
             _check_target(scene, target)
-        return cls(scene, target, settings.frame_offset, settings.root_motion)
+            check_hand_bones(target, ("right", "left") if settings.hand == "AUTO" else (settings.hand.lower(),))
+        return cls(scene, target, settings.frame_offset, settings.root_motion, settings.key_settings())
 
     def check(self) -> None:
         """Raise ``KeyframeError`` when the target rig was deleted, or left the scene, since the capture started."""
@@ -84,6 +93,11 @@ def stop_running_captures() -> None:
     """Cancel every running modal capture, wait for its thread, and end its progress display; nothing is keyed."""
     for operator in list(_RUNNING):
         operator.cancel(bpy.context)
+
+
+def _quiet(level: str, message: str) -> None:
+    """Report for the source opened to count its frames: the capture gives its warnings when it opens it again."""
+    log.debug("%s: %s", level, message)
 
 
 def _object_mode_problem(context: bpy.types.Context) -> str:
@@ -121,7 +135,7 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
         """The whole capture in this call: scripts, and Blender without a window (``bpy.app.background``), which
         runs ``execute()`` even for ``'INVOKE_DEFAULT'`` (there is no event to invoke with, and timers never fire).
         """
-        job = self._new_job(context)
+        job = self._new_job(context, ProgressLines(sys.stderr) if bpy.app.background else None)
         if job is None:
             return {"CANCELLED"}
         job.run()
@@ -163,9 +177,10 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
         self._job.wait()
         self._end_modal()
 
-    def _new_job(self, context: bpy.types.Context) -> CaptureJob | None:
-        """A job for the scene's settings, or ``None`` after reporting why the settings are unusable (a target rig
-        ``apply_capture`` would refuse only after the whole capture among them); remembers the destination."""
+    def _new_job(self, context: bpy.types.Context, progress: ProgressLines | None = None) -> CaptureJob | None:
+        """A job for the scene's settings, or ``None`` after reporting why the settings are unusable (what
+        ``apply_capture`` would refuse only after the whole capture among them: the source is opened to count its
+        frames); remembers the destination."""
         scene = context.scene
         settings = scene.handmocap
         try:
@@ -185,10 +200,15 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
                 hand_model=options.hand_model,
                 detector=options.detector,
             )
+            source = open_frame_source(
+                capture_settings.input, capture_settings.frame_range, capture_settings.fps, report=_quiet
+            )
+            span = max(source.selected_count - 1, 0) * capture_settings.frame_range.step
+            check_frame_span(self._destination.frame_offset, span)
         except USER_ERRORS as error:
             self.report({"ERROR"}, str(error))
             return None
-        return CaptureJob(capture_settings)
+        return CaptureJob(capture_settings, progress)
 
     def _show_progress(self, context: bpy.types.Context) -> None:
         job = self._job
@@ -230,6 +250,9 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
                 hand_model=job.hand_model,
                 frame_offset=destination.frame_offset,
                 root_motion=destination.root_motion,
+                keys=destination.keys,
+                report=lambda level, message: self.report({level}, message),
+                wrist_at=tuple(destination.scene.cursor.location),
             )
         except USER_ERRORS as error:
             self.report({"ERROR"}, str(error))
@@ -268,11 +291,12 @@ class HANDMOCAP_OT_build_rig(bpy.types.Operator):  # noqa: N801  (Blender's clas
         try:
             options = preferences.model_options(context)
             model = HandModel.load(options.hand_model) if options.hand_model else default_hand_model()
-            name = f"HandRig.{hand[0].upper()}"
-            rig = build_hand_rig(context.collection, model, np.zeros(model.num_betas), hand, name)
+            rig = build_hand_rig(context.collection, model, np.zeros(model.num_betas), hand, rig_name(hand))
         except USER_ERRORS as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
         _select(context, rig)
-        self.report({"INFO"}, f"Built {rig.name} ({hand} hand, {model.source})")
+        # The model's provenance (``HandModel.source``) is a paragraph; the report names the file when it is the user's.
+        model_note = f", hand model {Path(options.hand_model).name}" if options.hand_model else ""
+        self.report({"INFO"}, f"Built {rig.name} ({hand} hand{model_note})")
         return {"FINISHED"}

@@ -1,4 +1,4 @@
-"""The 3D viewport's sidebar tab "HandMocap": Capture (source, hand, smoothing, views, frames, target), Rig and
+"""The 3D viewport's sidebar tab "HandMocap": Capture (source, hand, smoothing, views, frames, target, keys), Rig and
 Retarget."""
 
 from __future__ import annotations
@@ -44,6 +44,13 @@ class VIEW3D_PT_handmocap_capture(_HandMocapPanel, bpy.types.Panel):  # noqa: N8
             layout.prop(settings, "target_rig")
         layout.prop(settings, "frame_offset")
         layout.prop(settings, "root_motion")
+        layout.prop(settings, "reduce_keys")
+        tolerances = layout.column(align=True)
+        tolerances.enabled = settings.reduce_keys
+        tolerances.prop(settings, "rotation_tolerance", text="Tolerance Rotation")
+        location = tolerances.row()
+        location.enabled = settings.root_motion
+        location.prop(settings, "location_tolerance", text="Location")
 
         row = layout.row()
         row.scale_y = 1.5

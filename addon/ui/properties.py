@@ -6,11 +6,14 @@ worker never reads Blender data.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import bpy
 
+from ..core.errors import HandMocapError
 from ..core.filters import DEFAULT_SMOOTH
+from ..core.key_plan import DEFAULT_LOCATION_TOLERANCE, DEFAULT_ROTATION_TOLERANCE, KeySettings
 from ..inference.crop_views import DEFAULT_CROP_VIEWS
 from ..inference.frame_source import FrameRange
 
@@ -35,6 +38,10 @@ TARGET_ITEMS = (
     ("NEW", "New Rig", "Build a new hand rig at the captured shape and animate it"),
     ("EXISTING", "Existing Rig", "Add the capture as a new action on an existing hand armature"),
 )
+
+
+class SourcePathError(HandMocapError, ValueError):
+    """The chosen source path cannot be resolved (a ``//`` path in a file that is not saved)."""
 
 
 def _is_armature(_settings: HANDMOCAP_PG_settings, obj: bpy.types.Object) -> bool:
@@ -82,28 +89,65 @@ class HANDMOCAP_PG_settings(bpy.types.PropertyGroup):  # noqa: N801  (Blender's 
         default=1,
         min=0,
     )
+    reduce_keys: bpy.props.BoolProperty(
+        name="Reduce Keys",
+        description="Smooth Bézier keys, only those needed to stay within the tolerances (else a key on every frame)",
+        default=True,
+    )
+    rotation_tolerance: bpy.props.FloatProperty(
+        name="Rotation Tolerance",
+        description="Largest turn of a bone away from the capture on any frame",
+        subtype="ANGLE",
+        default=DEFAULT_ROTATION_TOLERANCE,
+        min=math.radians(0.01),
+        soft_max=math.radians(5.0),
+    )
+    location_tolerance: bpy.props.FloatProperty(
+        name="Location Tolerance",
+        description="Largest offset of the wrist from the capture on any frame (root motion)",
+        subtype="DISTANCE",
+        unit="LENGTH",
+        default=DEFAULT_LOCATION_TOLERANCE,
+        min=1e-5,
+        soft_max=0.01,
+        precision=4,
+    )
 
     def source_problem(self) -> str:
-        """Why no source is chosen yet ("" once one is), for the Capture button's poll message."""
+        """Why no usable source is chosen yet ("" once one is), for the Capture button's poll message."""
         if self.source_type == "FILE" and not self.filepath:
             return "Choose a video file to capture"
         if self.source_type == "FOLDER" and not self.directory:
             return "Choose an image folder to capture"
         if self.source_type == "CLIP" and self.clip is None:
             return "Choose a Movie Clip to capture"
-        return ""
+        return _unsaved_relative(self._raw_path())
 
     def source_path(self) -> Path:
         """The chosen video, image file or image folder as an absolute path (Blender's ``//`` resolved).
 
         A Movie Clip of an image sequence names one of its images; the capture reads that image's folder.
+
+        Raises:
+            SourcePathError: for a ``//`` path while the .blend it would be relative to is not saved yet.
         """
+        problem = _unsaved_relative(self._raw_path())
+        if problem:
+            raise SourcePathError(problem)
         if self.source_type == "FILE":
             return Path(bpy.path.abspath(self.filepath))
         if self.source_type == "FOLDER":
             return Path(bpy.path.abspath(self.directory))
         path = Path(bpy.path.abspath(self.clip.filepath, library=self.clip.library))
         return path.parent if self.clip.source == "SEQUENCE" else path
+
+    def _raw_path(self) -> str:
+        """The path as the user gave it (a Movie Clip's relative to its library, if linked, so never our concern)."""
+        if self.source_type == "FILE":
+            return self.filepath
+        if self.source_type == "FOLDER":
+            return self.directory
+        return "" if self.clip is None or self.clip.library is not None else self.clip.filepath
 
     def source_fps(self, scene: bpy.types.Scene) -> float | None:
         """Frame rate to impose on the source: the scene's for an image folder, the clip's for a clip's image
@@ -121,3 +165,18 @@ class HANDMOCAP_PG_settings(bpy.types.PropertyGroup):  # noqa: N801  (Blender's 
     def target_object(self) -> bpy.types.Object | None:
         """The armature to animate, or ``None`` for a new rig."""
         return self.target_rig if self.target == "EXISTING" else None
+
+    def key_settings(self) -> KeySettings:
+        """How the capture's keys are written (``core.key_plan``)."""
+        return KeySettings(
+            reduce=self.reduce_keys,
+            rotation_tolerance=self.rotation_tolerance,
+            location_tolerance=self.location_tolerance,
+        )
+
+
+def _unsaved_relative(path: str) -> str:
+    """Why ``path`` cannot be found: a ``//`` path (relative to the .blend) while the .blend is not saved; else ""."""
+    if path.startswith("//") and not bpy.data.filepath:
+        return f"{path} is relative to the .blend file, which is not saved yet: save it, or choose the file again"
+    return ""

@@ -12,11 +12,15 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
+from collections.abc import Callable
+from typing import TextIO
 
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel
 from ..inference.pipeline import CaptureModels, CaptureSettings, run_capture
+from ..inference.report import Progress
 
 log = logging.getLogger(__name__)
 
@@ -35,8 +39,9 @@ class CaptureJob:
         error: why it stopped, once it failed or was cancelled (``CaptureCancelledError``).
     """
 
-    def __init__(self, settings: CaptureSettings) -> None:
+    def __init__(self, settings: CaptureSettings, progress: Progress | None = None) -> None:
         self.settings = settings
+        self._on_progress = progress
         self.done = 0
         self.total: int | None = None
         self.result: CaptureResult | None = None
@@ -97,3 +102,32 @@ class CaptureJob:
 
     def _progress(self, done: int, total: int | None) -> None:
         self.done, self.total = done, total
+        if self._on_progress is not None:
+            self._on_progress(done, total)
+
+
+class ProgressLines:
+    """A ``Progress`` that writes ``HandMocap: captured 30/90 frames (12.5 fps)`` lines to ``stream``: on the first
+    frame, then at most every ``interval`` seconds, and on the last.
+
+    For Blender without a window, where an operator's reports appear only once it has finished and a capture would
+    otherwise say nothing for its whole length.
+    """
+
+    def __init__(self, stream: TextIO, interval: float = 2.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self.stream, self.interval, self.clock = stream, interval, clock
+        self.start: float | None = None
+        self.shown: float | None = None
+
+    def __call__(self, done: int, total: int | None) -> None:
+        now = self.clock()
+        if self.start is None:
+            self.start = now
+        last = total is not None and done >= total
+        if self.shown is not None and now - self.shown < self.interval and not last:
+            return
+        self.shown = now
+        frames = f"{done}/{total}" if total else f"{done}"
+        rate = (done - 1) / (now - self.start) if done > 1 and now > self.start else 0.0
+        self.stream.write(f"HandMocap: captured {frames} frames" + (f" ({rate:.1f} fps)" if rate else "") + "\n")
+        self.stream.flush()
