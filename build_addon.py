@@ -1,14 +1,19 @@
-"""Build the HandMocap extension: one zip per platform, with its wheels, by Blender's own extension tool.
+"""Build the HandMocap extension: one zip per platform and Blender line, with its wheels, by Blender's own tool.
 
-    .venv/bin/python build_addon.py                          # every platform, into dist/
-    .venv/bin/python build_addon.py --platform linux-x64     # one platform
+    .venv/bin/python build_addon.py                          # every platform and line, into dist/
+    .venv/bin/python build_addon.py --platform linux-x64     # one platform, both lines
 
-Steps: stage ``addon/`` and the bundled ``assets/`` (hand model, ONNX models, credits and model card) into a build
-folder; fetch each platform's wheels with pip into a cache outside the checkout (``~/.cache/handmocap-wheels``);
-write ``platforms`` and ``wheels`` into the *staged* manifest (``addon/blender_manifest.toml`` is never edited);
-build with ``blender_ext.py build --split-platforms`` (the tool inside the ``bpy`` package); then validate each
-zip with ``blender_ext.py validate`` and check that it carries exactly its platform's wheels and the assets (the
-tool accepts a platform it does not know and then silently leaves every wheel out).
+A line is the Blenders that embed one Python (``PYTHON_LINES``): 4.4 to 5.0 run CPython 3.11, 5.1 on CPython 3.13,
+and onnxruntime's wheels are built per Python, so each zip carries only its line's and says which Blenders it is
+for through the manifest's version bounds (Blender refuses a zip outside them, and the extensions platform offers
+each Blender its own). Steps, per line: stage ``addon/`` and the bundled ``assets/`` (hand model, ONNX models,
+credits and model card) into a build folder; fetch each platform's wheels for the line's Python with pip into a
+cache outside the checkout (``~/.cache/handmocap-wheels``); write ``platforms``, ``wheels`` and the line's Blender
+bounds into the *staged* manifest (``addon/blender_manifest.toml`` is never edited); build with ``blender_ext.py
+build --split-platforms`` (the tool inside the ``bpy`` package) and name each zip after its line
+(``handmocap-0.1.0-blender-4.4-5.0-linux_x64.zip``); then validate each zip with ``blender_ext.py validate`` and
+check that it carries exactly its wheels, bounds and the assets (the tool accepts a platform it does not know and
+then silently leaves every wheel out).
 
 numpy is not bundled: Blender ships it (1.26 in 4.2–5.0; the wheels below work with it).
 """
@@ -48,9 +53,29 @@ REQUIRED_ASSETS = (
     "licences/mediapipe-LICENSE.txt",
 )
 
-PYTHON_VERSIONS = ("3.11", "3.13")
-"""The Pythons of the supported Blenders: 4.4 to 5.0 embed CPython 3.11, 5.1 CPython 3.13 (each installs the
-wheels of its own Python from the zip)."""
+
+@dataclass(frozen=True)
+class PythonLine:
+    """The Blender releases that embed one Python, and so install the same wheels.
+
+    Attributes:
+        python: the embedded CPython, ``"3.11"``.
+        blender_min: the first Blender of the line (the manifest's ``blender_version_min``).
+        blender_max: the first Blender after it (``blender_version_max``, which Blender excludes), or ``None``.
+        label: the Blenders as the zip's name says them (``4.4-5.0``).
+    """
+
+    python: str
+    blender_min: str
+    blender_max: str | None
+    label: str
+
+
+PYTHON_LINES: tuple[PythonLine, ...] = (
+    PythonLine("3.11", "4.4.0", "5.1.0", "4.4-5.0"),
+    PythonLine("3.13", "5.1.0", None, "5.1"),
+)
+"""4.4 (the keyframes' slotted actions) to 5.0 embed CPython 3.11; 5.1 embeds CPython 3.13."""
 
 OPENCV = "opencv-contrib-python-headless==4.11.0.86"
 """The last OpenCV built against numpy 1.x, which Blender ships."""
@@ -142,35 +167,42 @@ def fetch_wheel(requirement: str, platform: Platform, python: str, cache: Path) 
     return downloaded[0]
 
 
-def platform_wheels(platform: Platform, cache: Path) -> list[Path]:
-    """Every wheel ``platform`` needs, for every Python of ``PYTHON_VERSIONS`` (an abi3 wheel once)."""
-    wheels = {}
-    for python in PYTHON_VERSIONS:
-        for requirement in platform.requirements:
-            wheel = fetch_wheel(requirement, platform, python, cache)
-            wheels[wheel.name] = wheel
-    return list(wheels.values())
+def platform_wheels(platform: Platform, cache: Path, python: str) -> list[Path]:
+    """Every wheel ``platform`` needs under ``python`` (an abi3 wheel is the same file for every Python)."""
+    return [fetch_wheel(requirement, platform, python, cache) for requirement in platform.requirements]
 
 
-def staged_manifest(text: str, platforms: Sequence[str], wheel_names: Sequence[str]) -> str:
-    """The committed manifest's text with ``platforms`` and ``wheels`` added before its first table."""
+def staged_manifest(text: str, platforms: Sequence[str], wheel_names: Sequence[str], line: PythonLine) -> str:
+    """The committed manifest's text with ``platforms``, ``wheels`` and ``line``'s Blender bounds written in.
+
+    ``blender_version_min`` is replaced by the line's, ``blender_version_max`` (the first Blender the zip is not for)
+    added after it, and the generated fields go before the first table.
+    """
     manifest = tomllib.loads(text)
-    if "platforms" in manifest or "wheels" in manifest:
-        raise BuildError(f"addon/{MANIFEST} must not list platforms or wheels: the build writes them")
+    written = [field for field in ("platforms", "wheels", "blender_version_max") if field in manifest]
+    if written:
+        raise BuildError(f"addon/{MANIFEST} must not set {', '.join(written)}: the build writes them")
     wheels = [f"./wheels/{name}" for name in wheel_names]
     lines = text.splitlines(keepends=True)
-    first_table = next(index for index, line in enumerate(lines) if line.lstrip().startswith("["))
+    minimum = next(index for index, line_text in enumerate(lines) if line_text.startswith("blender_version_min"))
+    bounds = [f'blender_version_min = "{line.blender_min}"\n']
+    if line.blender_max is not None:
+        bounds.append(f'blender_version_max = "{line.blender_max}"\n')
+    lines[minimum : minimum + 1] = bounds
+    first_table = next(index for index, line_text in enumerate(lines) if line_text.lstrip().startswith("["))
     generated = ["# Written by build_addon.py:\n", f"platforms = {json.dumps(list(platforms))}\n", "wheels = [\n"]
     generated += [f"    {json.dumps(wheel)},\n" for wheel in wheels] + ["]\n", "\n"]
     staged = "".join(lines[:first_table] + generated + lines[first_table:])
     parsed = tomllib.loads(staged)
-    if parsed["platforms"] != list(platforms) or parsed["wheels"] != wheels:
-        raise BuildError("the staged manifest does not read back with the platforms and wheels written into it")
+    expected = (list(platforms), wheels, line.blender_min, line.blender_max)
+    found = (parsed["platforms"], parsed["wheels"], parsed["blender_version_min"], parsed.get("blender_version_max"))
+    if found != expected:
+        raise BuildError("the staged manifest does not read back with the fields written into it")
     return staged
 
 
-def stage(stage_dir: Path, wheels: dict[str, list[Path]]) -> None:
-    """Fill ``stage_dir`` (emptied first) with the add-on, its assets, the wheels and the staged manifest."""
+def stage(stage_dir: Path, wheels: dict[str, list[Path]], line: PythonLine) -> None:
+    """Fill ``stage_dir`` (emptied first) with the add-on, its assets, ``line``'s wheels and the staged manifest."""
     missing = [name for name in REQUIRED_ASSETS if not (ASSETS_DIR / name).is_file()]
     if missing:
         raise BuildError(f"{ASSETS_DIR} lacks {', '.join(missing)}")
@@ -187,7 +219,8 @@ def stage(stage_dir: Path, wheels: dict[str, list[Path]]) -> None:
     for name, wheel in every_wheel.items():
         shutil.copy2(wheel, stage_dir / "wheels" / name)
     manifest = (SOURCE_DIR / MANIFEST).read_text(encoding="utf-8")
-    (stage_dir / MANIFEST).write_text(staged_manifest(manifest, list(wheels), sorted(every_wheel)), encoding="utf-8")
+    staged = staged_manifest(manifest, list(wheels), sorted(every_wheel), line)
+    (stage_dir / MANIFEST).write_text(staged, encoding="utf-8")
 
 
 def run_blender_ext(blender_ext: Path, *args: str) -> str:
@@ -198,9 +231,9 @@ def run_blender_ext(blender_ext: Path, *args: str) -> str:
     return completed.stdout
 
 
-def check_zip(path: Path, wheel_names: Sequence[str], blender_ext: Path) -> None:
+def check_zip(path: Path, wheel_names: Sequence[str], line: PythonLine, blender_ext: Path) -> None:
     """Validate ``path`` with Blender's tool, then check that it holds exactly ``wheel_names``, lists them in its
-    manifest, and carries the add-on and its required assets."""
+    manifest with ``line``'s Blender bounds, and carries the add-on and its required assets."""
     run_blender_ext(blender_ext, "validate", str(path))
     with zipfile.ZipFile(path) as archive:
         names = set(archive.namelist())
@@ -212,10 +245,20 @@ def check_zip(path: Path, wheel_names: Sequence[str], blender_ext: Path) -> None
     listed = manifest.get("build", {}).get("generated", {}).get("wheels", [])
     if sorted(listed) != sorted(f"./{name}" for name in expected):
         raise BuildError(f"{path}: its manifest lists wheels {listed}, expected {sorted(expected)}")
+    bounds = (manifest.get("blender_version_min"), manifest.get("blender_version_max"))
+    if bounds != (line.blender_min, line.blender_max):
+        raise BuildError(
+            f"{path}: its manifest is for Blender {bounds}, expected {(line.blender_min, line.blender_max)}"
+        )
     required = ("__init__.py", "ui/__init__.py", *(f"assets/{asset}" for asset in REQUIRED_ASSETS))
     lacking = [name for name in required if name not in names]
     if lacking:
         raise BuildError(f"{path}: lacks {', '.join(lacking)}")
+
+
+def zip_name(version: str, line: PythonLine, platform: str) -> str:
+    """``handmocap-0.1.0-blender-4.4-5.0-linux_x64.zip``: the version, the Blenders and the platform."""
+    return f"handmocap-{version}-blender-{line.label}-{platform.replace('-', '_')}.zip"
 
 
 def build(
@@ -225,50 +268,58 @@ def build(
     cache: Path | None = None,
     blender_ext: Path | None = None,
     skip_missing: bool = False,
-) -> dict[str, Path]:
-    """Build and check one zip per platform.
+    lines: Sequence[PythonLine] = PYTHON_LINES,
+) -> dict[tuple[str, str], Path]:
+    """Build and check one zip per platform and line.
 
     Args:
         platforms: Blender platform names of ``PLATFORMS``.
         output_dir: where the zips go (created).
-        build_dir: where the add-on is staged (its ``handmocap`` folder is replaced).
+        build_dir: where the add-on is staged (a ``handmocap`` folder per line, replaced).
         cache: the wheel cache (``default_wheel_cache()`` when omitted).
         blender_ext: Blender's extension tool (``find_blender_ext()`` when omitted).
-        skip_missing: leave out a platform for which pip finds no wheel (with a warning) instead of failing.
+        skip_missing: leave out a platform and line for which pip finds no wheel (with a warning) instead of failing.
+        lines: the Python lines of ``PYTHON_LINES`` to build.
 
     Returns:
-        The zip of each platform built, by platform name.
+        The zip of each platform and line built, by ``(platform name, Python)``: ``("linux-x64", "3.11")``.
     """
     unknown = sorted(set(platforms) - set(PLATFORM_NAMES))
     if unknown:
         raise BuildError(f"unknown platform {', '.join(unknown)}; known: {', '.join(PLATFORM_NAMES)}")
     blender_ext = blender_ext or find_blender_ext()
     cache = cache or default_wheel_cache()
-    wheels: dict[str, list[Path]] = {}
-    for platform in PLATFORMS:
-        if platform.name not in platforms:
-            continue
-        try:
-            wheels[platform.name] = platform_wheels(platform, cache)
-        except NoWheelError as error:
-            if not skip_missing:
-                raise
-            log.warning("leaving out %s: %s", platform.name, error)
-    if not wheels:
-        raise BuildError("no platform has its wheels")
-    stage_dir = build_dir / "handmocap"
-    stage(stage_dir, wheels)
     output_dir.mkdir(parents=True, exist_ok=True)
-    args = ("--source-dir", str(stage_dir), "--output-dir", str(output_dir), "--split-platforms")
-    run_blender_ext(blender_ext, "build", *args)
-    version = tomllib.loads((stage_dir / MANIFEST).read_text(encoding="utf-8"))["version"]
     zips = {}
-    for name, platform_wheel_paths in wheels.items():
-        path = output_dir / f"handmocap-{version}-{name.replace('-', '_')}.zip"
-        if not path.is_file():
-            raise BuildError(f"blender_ext.py build wrote no {path}")
-        check_zip(path, [wheel.name for wheel in platform_wheel_paths], blender_ext)
-        zips[name] = path
+    for line in lines:
+        wheels: dict[str, list[Path]] = {}
+        for platform in PLATFORMS:
+            if platform.name not in platforms:
+                continue
+            try:
+                wheels[platform.name] = platform_wheels(platform, cache, line.python)
+            except NoWheelError as error:
+                if not skip_missing:
+                    raise
+                log.warning("leaving out %s for Blender %s: %s", platform.name, line.label, error)
+        if not wheels:
+            raise BuildError(f"no platform has its wheels for Blender {line.label}")
+        stage_dir = build_dir / f"python{line.python}" / "handmocap"
+        stage(stage_dir, wheels, line)
+        built_dir = build_dir / f"python{line.python}" / "dist"
+        shutil.rmtree(built_dir, ignore_errors=True)
+        built_dir.mkdir(parents=True)
+        args = ("--source-dir", str(stage_dir), "--output-dir", str(built_dir), "--split-platforms")
+        run_blender_ext(blender_ext, "build", *args)
+        version = tomllib.loads((stage_dir / MANIFEST).read_text(encoding="utf-8"))["version"]
+        for name, platform_wheel_paths in wheels.items():
+            built = built_dir / f"handmocap-{version}-{name.replace('-', '_')}.zip"
+            if not built.is_file():
+                raise BuildError(f"blender_ext.py build wrote no {built}")
+            path = output_dir / zip_name(version, line, name)
+            built.replace(path)
+            check_zip(path, [wheel.name for wheel in platform_wheel_paths], line, blender_ext)
+            zips[name, line.python] = path
     return zips
 
 
@@ -296,10 +347,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BuildError as error:
         log.error("%s", error)
         return 1
-    for name, path in zips.items():
+    for (name, python), path in zips.items():
         with zipfile.ZipFile(path) as archive:
             wheels = sorted(Path(entry).name for entry in archive.namelist() if entry.startswith("wheels/"))
-        log.info("%s: %s (%.1f MB) with %s", name, path, path.stat().st_size / 1e6, ", ".join(wheels))
+            unpacked = sum(entry.file_size for entry in archive.infolist())
+        log.info(
+            "%s, Python %s: %s (%.1f MB; %.1f MB unpacked) with %s",
+            name,
+            python,
+            path,
+            path.stat().st_size / 1e6,
+            unpacked / 1e6,
+            ", ".join(wheels),
+        )
     return 0
 
 

@@ -8,6 +8,7 @@ animation goes and that failures leave nothing behind, not DetNet's accuracy.
 import shutil
 import subprocess
 import sys
+import tomllib
 import types
 import zipfile
 from pathlib import Path
@@ -346,10 +347,20 @@ def test_modal_capture_stops_on_esc_or_when_blender_cancels_it(window_context):
 
 @pytest.fixture(scope="module")
 def extension_zip(tmp_path_factory):
-    """The linux-x64 zip, built once per session by build_addon.py (wheels from its cache)."""
+    """The linux-x64 zip of the running Blender's line (its Python's), built once per session by build_addon.py
+    (wheels from its cache)."""
     folder = tmp_path_factory.mktemp("extension")
-    zips = build_addon.build(platforms=("linux-x64",), output_dir=folder / "dist", build_dir=folder / "build")
-    return zips["linux-x64"]
+    line = running_line()
+    zips = build_addon.build(
+        platforms=("linux-x64",), output_dir=folder / "dist", build_dir=folder / "build", lines=(line,)
+    )
+    return zips["linux-x64", line.python]
+
+
+def running_line():
+    """The ``build_addon.PythonLine`` of this Blender: the one of its Python."""
+    python = f"{sys.version_info.major}.{sys.version_info.minor}"
+    return next(line for line in build_addon.PYTHON_LINES if line.python == python)
 
 
 @pytest.fixture
@@ -370,11 +381,18 @@ def clean_user_extensions():
 def test_built_zip_carries_only_its_platforms_wheels(extension_zip):
     with zipfile.ZipFile(extension_zip) as archive:
         names = archive.namelist()
+        manifest = tomllib.loads(archive.read("blender_manifest.toml").decode("utf-8"))
     wheels = sorted(Path(name).name for name in names if name.startswith("wheels/") and name != "wheels/")
-    # onnxruntime for each Blender's Python (3.11: 4.4-5.0, 3.13: 5.1), OpenCV's one abi3 wheel for both.
-    assert [wheel.split("-")[0] for wheel in wheels] == ["onnxruntime", "onnxruntime", "opencv_contrib_python_headless"]
-    assert [wheel.split("-")[2] for wheel in wheels] == ["cp311", "cp313", "cp37"]
+    # onnxruntime for this line's Python only (3.11: Blender 4.4-5.0, 3.13: 5.1), OpenCV's abi3 wheel.
+    line = running_line()
+    assert [wheel.split("-")[0] for wheel in wheels] == ["onnxruntime", "opencv_contrib_python_headless"]
+    assert [wheel.split("-")[2] for wheel in wheels] == [f"cp{line.python.replace('.', '')}", "cp37"]
     assert all("manylinux" in wheel for wheel in wheels)
+    assert (manifest["blender_version_min"], manifest.get("blender_version_max")) == (
+        line.blender_min,
+        line.blender_max,
+    )
+    assert extension_zip.name == f"handmocap-{manifest['version']}-blender-{line.label}-linux_x64.zip"
     assert {"assets/hand_model.npz", "assets/models/detnet.onnx", "assets/models/iknet.onnx"} <= set(names)
 
 
