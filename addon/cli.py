@@ -37,6 +37,7 @@ from .core.errors import HandMocapError
 from .core.filters import DEFAULT_SMOOTH
 from .core.hand_model import HandModel, default_hand_model
 from .core.interrupts import interrupt_status, terminate_as_interrupt
+from .core.key_plan import add_key_arguments, key_settings
 from .core.kinematics import bone_vectors, reference_length
 from .core.skeleton import BONES, JOINT_NAMES, PARENTS
 from .inference.crop_views import CROP_VIEW_COUNTS, DEFAULT_CROP_VIEWS
@@ -47,6 +48,9 @@ if TYPE_CHECKING:
     from .inference.pipeline import CaptureSettings
 
 log = logging.getLogger(__name__)
+
+_OPENCV_ERROR = 2
+"""OpenCV's ``LOG_LEVEL_ERROR`` (``cv2.setLogLevel`` takes the number)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -72,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     capture.add_argument(
         "--root-motion", action="store_true", help="Blender output: key the wrist's camera-space position too"
     )
+    add_key_arguments(capture)
     capture.set_defaults(handler=_capture)
     batch = commands.add_parser("batch", help="capture many videos or image folders on a Dask cluster (resumable)")
     batch.add_argument("inputs", type=Path, nargs="+", help="videos, image folders, or folders of them")
@@ -147,6 +152,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     # OpenCV and its FFmpeg print their own notes on stderr about files they cannot read; our errors say it once.
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    if "cv2" in sys.modules and os.environ["OPENCV_LOG_LEVEL"] == "ERROR":
+        # Imported with the inference modules, it read the variable already (FFmpeg's is read at the first open).
+        sys.modules["cv2"].setLogLevel(_OPENCV_ERROR)
     if args.command is None:
         parser.print_help()
         return 0
@@ -282,7 +290,10 @@ def _capture(args: argparse.Namespace) -> int:
             finally:
                 progress.clear()
             if save_blender is not None:
-                save_blender(result, args.output, models.hand_model, root_motion=args.root_motion, outputs=files)
+                keys = key_settings(args)
+                save_blender(
+                    result, args.output, models.hand_model, root_motion=args.root_motion, outputs=files, keys=keys
+                )
     except OSError as error:  # the final flush or rename of one of them
         raise HandMocapError(f"{error.filename}: could not write ({error.strerror or error})") from None
     written = f"{args.output}" + (f" and {args.overlay}" if args.overlay else "")
@@ -322,7 +333,15 @@ def _batch(args: argparse.Namespace) -> int:
         # each failure is in its file's report and the summary. The variable reaches the local workers too.
         os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
         logging.getLogger("distributed").setLevel(logging.ERROR)
-    from .batch.runner import ProgressLine, check_scheduler_address, run_batch
+    try:
+        from .batch.runner import ProgressLine, check_scheduler_address, run_batch
+    except ModuleNotFoundError as error:
+        if error.name not in ("dask", "distributed"):
+            raise
+        raise HandMocapError(
+            "handmocap batch needs Dask (the batch extra): bash scripts/setup.sh inference batch, "
+            'or pip install "handmocap[batch]"'
+        ) from None
 
     if args.scheduler is not None:
         check_scheduler_address(args.scheduler)
