@@ -66,14 +66,14 @@ def run(
     module: str = "addon.cli",
     file_size_limit: int = 0,
     timeout: float = 300.0,
-    signal_when: tuple[int, Callable[[], bool]] | None = None,
+    signal_when: tuple[int, Callable[[int], bool]] | None = None,
 ) -> Outcome:
     """``python -m module args`` from the checkout, in a child of a fresh wrapper process.
 
     Args:
         file_size_limit: bytes; when not 0, the child's ``RLIMIT_FSIZE`` (its writes past it fail).
-        signal_when: ``(signal, condition)``: ``condition()`` is polled every 5 ms and the signal sent to the child
-            once it holds.
+        signal_when: ``(signal, condition)``: ``condition(child's pid)`` is polled every 5 ms and the signal sent to
+            the child once it holds.
     """
     with tempfile.TemporaryDirectory(prefix="hostile-") as scratch:
         folder = Path(scratch)
@@ -93,11 +93,12 @@ def run(
 
 
 def _signal_when(
-    wrapper: subprocess.Popen, pid_file: Path, signal: int, condition: Callable[[], bool], deadline: float
+    wrapper: subprocess.Popen, pid_file: Path, signal: int, condition: Callable[[int], bool], deadline: float
 ) -> None:
     while wrapper.poll() is None and time.monotonic() < deadline:
-        if pid_file.is_file() and pid_file.read_text() and condition():
-            os.kill(int(pid_file.read_text()), signal)
+        pid = int(pid_file.read_text()) if pid_file.is_file() and pid_file.read_text() else 0
+        if pid and condition(pid):
+            os.kill(pid, signal)
             return
         time.sleep(0.005)
     raise AssertionError("the command ended before the moment to signal it came")

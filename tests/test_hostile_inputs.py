@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import signal
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -261,7 +260,19 @@ def test_a_capture_member_declaring_80_gb_is_refused(tmp_path, earlier):
 
 def staging(folder: Path, stem: str):
     """A condition: a hidden temporary folder of ``stem`` (``atomic.StagedFiles``) has appeared in ``folder``."""
-    return lambda: any(path.name.startswith(f".{stem}.") for path in folder.iterdir())
+    return lambda _pid: any(path.name.startswith(f".{stem}.") for path in folder.iterdir())
+
+
+def reading(video: Path):
+    """A condition: the child has ``video`` open (its capture is under way, past the models' loading)."""
+
+    def condition(pid: int) -> bool:
+        try:
+            return any(Path(os.readlink(fd)) == video for fd in Path(f"/proc/{pid}/fd").iterdir())
+        except OSError:
+            return False
+
+    return condition
 
 
 @pytest.fixture(scope="module")
@@ -297,9 +308,8 @@ def test_sigterm_while_a_blend_is_written_leaves_no_temporary_file(tmp_path, cli
 
 
 def test_sigterm_before_the_outputs_says_so(tmp_path, long_clip):
-    started = time.monotonic()  # past the interpreter's start, into the models and the capture
-    later = (signal.SIGTERM, lambda: time.monotonic() - started > 1.5)
-    outcome = run("capture", long_clip, "-o", tmp_path / "take.npz", *CAPTURE, signal_when=later)
+    during = (signal.SIGTERM, reading(long_clip))
+    outcome = run("capture", long_clip, "-o", tmp_path / "take.npz", *CAPTURE, signal_when=during)
     assert_refused(outcome, "terminated; nothing written", status=143)
     assert list(tmp_path.iterdir()) == []
 
@@ -339,7 +349,7 @@ def test_a_batch_interrupted_is_one_line_without_dask_traces(tmp_path, long_clip
         "2",
         "--crop",
         "full",
-        signal_when=(signal.SIGINT, lambda: out.is_dir() and any(out.glob("*.report.json"))),
+        signal_when=(signal.SIGINT, lambda _pid: out.is_dir() and any(out.glob("*.report.json"))),
     )
     assert_refused(outcome, "interrupted; finished files are kept", status=130, also=("[",))
     assert not [path.name for path in out.iterdir() if path.name.startswith(".")]

@@ -78,7 +78,12 @@ class DetNetTask:
         return build_detnet(self.config)
 
     def model_config(self) -> dict[str, Any]:
-        return dataclasses.asdict(self.config)
+        """The config's fields; ``frozen_until`` only for the variant it applies to, so checkpoints and
+        files of the other variants keep the settings they were written with."""
+        config = dataclasses.asdict(self.config)
+        if self.config.variant != "mediapipe":
+            del config["frozen_until"]
+        return config
 
     def data_description(self) -> dict[str, Any]:
         description = {**self.dataset.description(), "loss_weights": dataclasses.asdict(self.loss_weights)}
