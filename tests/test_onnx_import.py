@@ -9,14 +9,28 @@ import torch
 from onnx import numpy_helper
 
 from addon.core.assets import DETNET_MODEL, IKNET_MODEL, asset_path
+from addon.core.crop_framing import CropFraming
 from training import train_iknet
-from training.detnet_data import ToyHandDataset
+from training.detnet_data import ToyHandConfig, ToyHandDataset
 from training.export import read_metadata
 from training.export_model import export_detnet, readout_parity, sample_hand_crops
 from training.loop import LoopConfig, load_checkpoint, train
 from training.models.detnet import DetNet, DetNetConfig, DetNetInference
+from training.models.landmark_detnet import LandmarkDetNet, LandmarkDetNetInference
+from training.models.variants import build_detnet
 from training.onnx_import import detnet_checkpoint_from_onnx
 from training.train_detnet import DetNetTask, load_source
+
+ONE_STEP = LoopConfig(steps=1, batch_size=2, learning_rate=1e-5, warmup_steps=1, log_every=1, checkpoint_every=1)
+
+
+@pytest.fixture(scope="module")
+def trained_lite(tmp_path_factory):
+    """A lite DetNet trained one step on toy hands and exported: a file with the BatchNorm stem to unfold."""
+    folder = tmp_path_factory.mktemp("lite")
+    train(DetNetTask(DetNetConfig(variant="lite"), ToyHandDataset()), ONE_STEP, folder / "run", progress=False)
+    export_detnet(folder / "run" / "checkpoint.pt", "lite", folder / "lite.onnx")
+    return folder / "lite.onnx"
 
 
 def read_initializer(path, name):
@@ -29,29 +43,35 @@ def shipped_outputs(crops):
     return session.run(None, {"images": crops.numpy()})
 
 
-def rebuilt_outputs(checkpoint, crops, training_mode):
-    detnet = DetNet(DetNetConfig(**checkpoint["model_config"]))
+def rebuilt_outputs(checkpoint, crops, training_mode, uv_source="heatmaps"):
+    detnet = build_detnet(DetNetConfig(**checkpoint["model_config"]))
     detnet.load_state_dict(checkpoint["model"])
     detnet.train(training_mode)
+    landmark_net = isinstance(detnet, LandmarkDetNet)
+    graph = LandmarkDetNetInference(detnet, uv_source) if landmark_net else DetNetInference(detnet)
     with torch.no_grad():
-        return [output.numpy() for output in DetNetInference(detnet)(crops)]
+        return [output.numpy() for output in graph(crops)]
 
 
 def test_the_shipped_detnet_rebuilt_from_onnx_computes_what_the_file_does():
-    crops = sample_hand_crops()
+    metadata = read_metadata(asset_path(DETNET_MODEL))
+    crops = sample_hand_crops(CropFraming.from_metadata(metadata))
     checkpoint = detnet_checkpoint_from_onnx(asset_path(DETNET_MODEL), crops)
     expected = shipped_outputs(crops)
+    uv_source = metadata.get("readout.uv_source", "heatmaps")
 
-    assert readout_parity(expected, rebuilt_outputs(checkpoint, crops, training_mode=False)) <= 1e-5
+    assert readout_parity(expected, rebuilt_outputs(checkpoint, crops, False, uv_source)) <= 1e-5
     # In training, BatchNorm uses the batch's statistics: on the calibration crops those are the ones it took.
-    assert readout_parity(expected, rebuilt_outputs(checkpoint, crops, training_mode=True)) <= 1e-4
+    assert readout_parity(expected, rebuilt_outputs(checkpoint, crops, True, uv_source)) <= 1e-4
 
 
-def test_a_rebuilt_detnets_stem_has_its_initial_norm_and_batchnorm_its_statistics_on_the_calibration_crops():
+def test_a_rebuilt_detnets_stem_has_its_initial_norm_and_batchnorm_its_statistics_on_the_calibration_crops(
+    trained_lite,
+):
     crops = sample_hand_crops()
-    rebuilt = detnet_checkpoint_from_onnx(asset_path(DETNET_MODEL), crops)["model"]
+    rebuilt = detnet_checkpoint_from_onnx(trained_lite, crops)["model"]
     stem = DetNet(DetNetConfig(variant="lite")).trunk.stem[0][0]
-    folded_weight = read_initializer(asset_path(DETNET_MODEL), "detnet.trunk.stem.0.0.weight")
+    folded_weight = read_initializer(trained_lite, "detnet.trunk.stem.0.0.weight")
     stem_output = torch.nn.functional.conv2d(
         (crops / 255.0 - 0.5).permute(0, 3, 1, 2), folded_weight, stride=stem.stride, padding=stem.padding
     )
@@ -72,14 +92,15 @@ def test_a_fine_tune_from_the_shipped_onnx_continues_its_batches_and_lineage(tmp
     shipped = asset_path(DETNET_MODEL)
     metadata = read_metadata(shipped)
     shipped_step = json.loads(metadata["training_config"])["step"]
-    shipped_ancestors = json.loads(metadata["training_data"])["initialised_from"]
-    task = DetNetTask(DetNetConfig(variant="lite"), ToyHandDataset())
-    loop = LoopConfig(steps=1, batch_size=2, learning_rate=1e-5, warmup_steps=1, log_every=1, checkpoint_every=1)
+    shipped_ancestors = json.loads(metadata["training_data"]).get("initialised_from", [])
+    config = DetNetConfig(**json.loads(metadata["training_config"])["model"])
+    task = DetNetTask(config, ToyHandDataset(ToyHandConfig(crop_size=CropFraming.from_metadata(metadata).size)))
 
-    train(task, loop, tmp_path / "run", progress=False, init_from=shipped, load_source=lambda p: load_source(p, task))
+    run = tmp_path / "run"
+    train(task, ONE_STEP, run, progress=False, init_from=shipped, load_source=lambda path: load_source(path, task))
     checkpoint = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
     out = tmp_path / "detnet.onnx"
-    assert export_detnet(tmp_path / "run" / "checkpoint.pt", "lite", out) <= 1e-4
+    assert export_detnet(tmp_path / "run" / "checkpoint.pt", config.variant, out) <= 1e-4
 
     lineage_steps = shipped_step + sum(ancestor["step"] for ancestor in shipped_ancestors)
     assert checkpoint["first_batch"] == lineage_steps

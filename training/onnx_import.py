@@ -17,6 +17,12 @@ much larger relative step. ``s`` gives each channel of ``W`` the norm it had on 
 (Xavier-uniform, ``DetNet._initialise``). In the shipped file, ``W'``'s channels have 0.32 to 72 times that norm
 (5th to 95th percentile; the smallest, 0.1–0.3, in the heads).
 The optimiser's moments are not in the file either: a run started from it warms up afresh.
+
+A ``mediapipe`` DetNet (``training.models.landmark_detnet``) loads the same way: its trunk's convolutions and
+fully connected layers carry their own biases (no BatchNorm to unfold) and are copied as they are. The file holds
+only what its outputs need: with DetNet's own read-out, MediaPipe's landmark and world-landmark layers
+(``trunk.layers.61`` and ``.62``) are not in it, and the rebuilt net keeps the wheel's weights there (the
+distillation holds the trained net's to those anyway).
 """
 
 from __future__ import annotations
@@ -35,9 +41,13 @@ import torch
 from onnx import numpy_helper
 from torch import nn
 
+from addon.core.crop_framing import CropFraming
+
 from .export_model import readout_parity, sample_hand_crops
 from .lineage import SOURCE_KEY, flat_lineage
 from .models.detnet import DetNet, DetNetConfig, DetNetInference
+from .models.landmark_detnet import LandmarkDetNet, LandmarkDetNetInference
+from .models.variants import build_detnet
 
 INFERENCE_PREFIX = "detnet."
 """How the exported graph names DetNet's parameters: ``DetNetInference`` holds the net as ``detnet``."""
@@ -49,14 +59,16 @@ PARITY_TOLERANCE = 1e-4
 def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) -> dict[str, Any]:
     """The ``training.loop`` checkpoint fields a fine-tune starts from, rebuilt from an exported DetNet.
 
-    ``calibration_images`` are ``(N, 128, 128, 3)`` RGB crops in [0, 255] (training batches; N of 32 or more)
+    ``calibration_images`` are ``(N, S, S, 3)`` RGB crops in [0, 255] at the variant's crop size ``S`` (128, or 224
+    for ``mediapipe``; training batches, N of 32 or more)
     whose per-channel statistics become the BatchNorm statistics (module docstring). The result has
     ``task``, ``model_config``, ``model`` (state dict), ``name`` (the path with the file's SHA-256 prefix and
     training commit, since a shipped file is replaced in place), ``step`` (the exported run's own steps),
     ``first_batch`` (its ancestors' steps, so a fine-tune draws batches past the whole lineage's) and
     ``data`` (the file's ``training_data``, lineage flat). Raises ``ValueError`` naming the file when it is not
     a trained handmocap DetNet with folded BatchNorms, its weights do not fit the model it names, or the rebuilt
-    net's read-out on the sample clip's hand crops differs from onnxruntime's on the file by more than 1e-4.
+    net's read-out (``readout.uv_source``'s, for a mediapipe DetNet) on the sample clip's hand crops, framed as the
+    file's ``crop.*`` say, differs from onnxruntime's on the file by more than 1e-4.
     """
     raw = path.read_bytes()
     model_file = onnx.load_from_string(raw)
@@ -67,12 +79,12 @@ def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) ->
     if any(node.op_type == "BatchNormalization" for node in model_file.graph.node):
         raise ValueError(f"{path}: its BatchNorms are not folded into the convolutions; only folded exports load")
     try:
-        detnet = DetNet(DetNetConfig(**training_config["model"]))
+        detnet = build_detnet(DetNetConfig(**training_config["model"]))
     except (TypeError, ValueError) as error:
         raise ValueError(f"{path}: its model config {training_config['model']} is not a DetNet's: {error}") from None
     pairs = _load_folded_weights(detnet, model_file, path)
     _calibrate(detnet, pairs, calibration_images)
-    _check_parity(detnet, path)
+    _check_parity(detnet, path, metadata)
     data = flat_lineage(json.loads(metadata.get("training_data", "{}")))
     commit = metadata.get("training_commit", "unknown")
     digest = hashlib.sha256(raw).hexdigest()[:12]
@@ -89,12 +101,14 @@ def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) ->
 
 
 def _load_folded_weights(
-    detnet: DetNet, model_file: onnx.ModelProto, path: Path
+    detnet: DetNet | LandmarkDetNet, model_file: onnx.ModelProto, path: Path
 ) -> list[tuple[nn.Conv2d, nn.BatchNorm2d]]:
-    """Copy every convolution's folded weight and bias into ``detnet``; returns the (conv, BatchNorm) pairs.
+    """Copy every convolution's folded weight and bias into ``detnet``, and a mediapipe trunk's fully connected
+    layers; returns the (conv, BatchNorm) pairs.
 
     Each BatchNorm is left computing ``x + b'`` (γ 1, β the folded bias, mean 0, variance 1 − ε), so the
-    net already matches the file in evaluation; ``_calibrate`` then gives it real statistics.
+    net already matches the file in evaluation; ``_calibrate`` then gives it real statistics. A trunk layer the
+    file does not hold keeps the wheel's weights (module docstring); any other missing one raises.
     """
     arrays = {tensor.name: numpy_helper.to_array(tensor) for tensor in model_file.graph.initializer}
     conv_bias = {
@@ -106,14 +120,18 @@ def _load_folded_weights(
         raise ValueError(f"{path}: DetNet has BatchNorms that follow no convolution; they cannot be unfolded")
     pairs = []
     for name, conv in detnet.named_modules():
-        if not isinstance(conv, nn.Conv2d):
+        if not isinstance(conv, nn.Conv2d | nn.Linear):
             continue
         weight_name = f"{INFERENCE_PREFIX}{name}.weight"
+        if isinstance(detnet, LandmarkDetNet) and name.startswith("trunk.") and weight_name not in arrays:
+            continue
         weight = _array(arrays, weight_name, conv.weight.shape, path)
         batchnorm = followers.get(conv)
-        bias_shape = (conv.out_channels,) if batchnorm is not None or conv.bias is not None else None
+        bias_shape = (conv.weight.shape[0],) if batchnorm is not None or conv.bias is not None else None
+        if isinstance(conv, nn.Linear) and conv.bias is not None:
+            conv_bias[weight_name] = f"{INFERENCE_PREFIX}{name}.bias"
         if (weight_name in conv_bias) != (bias_shape is not None):
-            raise ValueError(f"{path}: {weight_name}'s bias does not match DetNet's convolution {name}")
+            raise ValueError(f"{path}: {weight_name}'s bias does not match DetNet's layer {name}")
         with torch.no_grad():
             conv.weight.copy_(weight)
             if bias_shape is None:
@@ -150,7 +168,9 @@ def _batchnorm_after_conv(model: nn.Module) -> dict[nn.Conv2d, nn.BatchNorm2d]:
     return followers
 
 
-def _calibrate(detnet: DetNet, pairs: list[tuple[nn.Conv2d, nn.BatchNorm2d]], calibration_images: torch.Tensor) -> None:
+def _calibrate(
+    detnet: DetNet | LandmarkDetNet, pairs: list[tuple[nn.Conv2d, nn.BatchNorm2d]], calibration_images: torch.Tensor
+) -> None:
     """Scale each convolution channel to its initial norm and give its BatchNorm the scaled channel's statistics
     over ``calibration_images`` (module docstring)."""
     statistics: dict[nn.Module, tuple[torch.Tensor, torch.Tensor]] = {}
@@ -187,13 +207,18 @@ def _initial_norm(weight: torch.Tensor) -> float:
     return math.sqrt(2.0 * fan_in / (fan_in + fan_out))
 
 
-def _check_parity(detnet: DetNet, path: Path) -> None:
-    """Raise unless the rebuilt net's read-out matches onnxruntime's on ``path`` (``readout_parity`` ≤ 1e-4)."""
-    crops = sample_hand_crops()
+def _check_parity(detnet: DetNet | LandmarkDetNet, path: Path, metadata: dict[str, str]) -> None:
+    """Raise unless the rebuilt net's read-out matches onnxruntime's on ``path`` (``readout_parity`` ≤ 1e-4), on
+    the sample's hand crops framed as the file says."""
+    crops = sample_hand_crops(CropFraming.from_metadata(metadata))
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     expected = session.run(None, {"images": crops.numpy()})
+    if isinstance(detnet, LandmarkDetNet):
+        graph = LandmarkDetNetInference(detnet, metadata.get("readout.uv_source", "heatmaps"))
+    else:
+        graph = DetNetInference(detnet)
     with torch.no_grad():
-        rebuilt = [output.numpy() for output in DetNetInference(detnet)(crops)]
+        rebuilt = [output.numpy() for output in graph(crops)]
     error = readout_parity(expected, rebuilt)
     if error > PARITY_TOLERANCE:
         raise ValueError(f"{path}: the rebuilt DetNet differs from the file by {error:.2g} (> {PARITY_TOLERANCE})")

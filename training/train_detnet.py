@@ -9,7 +9,7 @@ with augmentation (``training.render_dataset``)::
 ``BG`` holds the background files (``training.backgrounds`` says how to fetch them); only ``TRAIN_BACKGROUNDS``
 are used. The run folder (outside the repository) holds the checkpoint, the loss CSV and its plot, and a
 stopped run resumes where it stopped. ``--init-from`` takes another run's checkpoint or an exported ``lite`` or
-``paper`` DetNet (``training.onnx_import``).
+``paper`` or ``mediapipe`` DetNet (``training.onnx_import``).
 
 ``--variant mediapipe`` (``training.models.landmark_detnet``) starts from MediaPipe's real-trained landmark network
 (the pinned wheel is fetched once, ``training.convert``), reads 224 px upright crops turned by up to ±30° in
@@ -130,8 +130,6 @@ def load_source(path: Path, task: DetNetTask) -> dict[str, Any]:
     """
     if path.suffix != ".onnx":
         return load_checkpoint(path)
-    if task.config.variant == "mediapipe":
-        raise ValueError(f"{path}: an exported mediapipe DetNet cannot be trained on; start from its run's checkpoint")
     images = task.batch(np.random.default_rng(0), CALIBRATION_CROPS)["images"]
     return detnet_checkpoint_from_onnx(path, images)
 
