@@ -18,9 +18,15 @@ Fields (DESIGN.md, CaptureResult), ``T`` frames, joints in DESIGN.md order (``sk
 - ``joint_names`` ``(21,)``: the joint order the arrays use;
 - ``source`` or absent: the footage the capture came from (a path or name), for naming and messages;
 - ``frame_time`` ``(T,)`` or absent: seconds of each entry from the container's timestamps, for a video whose
-  frame rate varies (then ``fps`` is its average rate); absent, an entry's time is ``frame_index / fps``.
+  frame rate varies (then ``fps`` is its average rate); absent, an entry's time is ``frame_index / fps``;
+- ``present`` ``(T,)`` bool or absent: whether the hand was in view on each frame, for a hand of a two-hand capture
+  (``take``), whose frames without it (out of the frame, hidden, not found) are ``False``; there its confidence
+  is 0 and its other values are those of the nearest frame with the hand, so that every reader that skips frames of
+  low confidence skips them too. Absent: the hand was followed on every frame (``presence`` then derives it from
+  the confidence, as the keys do: ``key_plan.lost_frames``).
 
-Every float array is float64 in memory and in the file.
+Every float array is float64 in memory and in the file. A file holds one hand in this layout; ``take`` reads it
+and the two-hand layout alike.
 """
 
 from __future__ import annotations
@@ -54,10 +60,11 @@ _FRAME_MEMBERS: dict[str, int] = {
     "frame_index": 1,
     "root_cam": 3,
     "frame_time": 1,
+    "present": 1,
 }
 """Per-frame members of the file and the numbers each frame holds in it."""
 
-_MEMBER_LIMITS: dict[str, int] = {
+MEMBER_LIMITS: dict[str, int] = {
     **{name: 8 * numbers * MAX_FRAMES for name, numbers in _FRAME_MEMBERS.items()},
     "beta": 8 * NUM_BETAS,
     "fps": 8,
@@ -68,6 +75,21 @@ _MEMBER_LIMITS: dict[str, int] = {
     "source": 4 * MAX_SOURCE_CHARS,
 }
 """Most bytes each member of a capture file may hold (8 per number, 4 per character); other members are not read."""
+
+MEMBER_GROUPED: tuple[str, ...] = (
+    "joints_uv",
+    "joints_xyz",
+    "quat_global",
+    "beta",
+    "confidence",
+    "root_cam",
+    "present",
+)
+"""The members that belong to one hand, in a group of their own in a two-hand file (``take``, where the group's name
+is the hand's side); the others describe the footage and are shared."""
+
+HANDS_LIMIT = 4 * len(HANDS) * max(map(len, HANDS))
+"""Most bytes a two-hand file's ``hands`` member (its sides) may hold."""
 
 _REQUIRED_FIELDS: tuple[str, ...] = (
     "joints_uv",
@@ -82,7 +104,10 @@ _REQUIRED_FIELDS: tuple[str, ...] = (
     "joint_names",
 )
 _TEXT_FIELDS: tuple[str, ...] = ("hand", "joint_names", "source")
-_KIND_NAMES: dict[str, str] = {"iu": "integers", "US": "text", "biuf": "numbers"}
+_KIND_NAMES: dict[str, str] = {"iu": "integers", "US": "text", "biuf": "numbers", "b": "booleans"}
+NO_HAND_CONFIDENCE = 0.3
+"""A frame whose mean joint confidence is below this has no hand (``key_plan.LOST_CONFIDENCE``, the tracker's
+``min_confidence``): how ``presence`` reads a capture that stores no ``present``."""
 
 
 class CaptureResultError(HandMocapError, ValueError):
@@ -115,6 +140,7 @@ class CaptureResult:
     source: str = ""
     focal: float | None = None
     frame_time: np.ndarray | None = None
+    present: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         label = self.source or "capture result"
@@ -125,6 +151,10 @@ class CaptureResult:
             if getattr(self, name) is not None:
                 set_field(self, name, np.asarray(getattr(self, name), dtype=np.float64))
         set_field(self, "frame_index", np.asarray(self.frame_index, dtype=np.int64))
+        if self.present is not None:
+            if np.asarray(self.present).dtype.kind != "b":
+                raise CaptureResultError(label, f"present holds {np.asarray(self.present).dtype}, expected booleans")
+            set_field(self, "present", np.asarray(self.present, dtype=bool))
         set_field(self, "fps", float(self.fps))
         if self.focal is not None:
             set_field(self, "focal", float(self.focal))
@@ -145,6 +175,8 @@ class CaptureResult:
             expected["root_cam"] = (frames, 3)
         if self.frame_time is not None:
             expected["frame_time"] = (frames,)
+        if self.present is not None:
+            expected["present"] = (frames,)
         for name, shape in expected.items():
             actual = np.shape(getattr(self, name))
             if actual != shape:
@@ -173,10 +205,20 @@ class CaptureResult:
             raise CaptureResultError(label, f"hand is {self.hand!r}, expected 'right' or 'left'")
         if self.joint_names != JOINT_NAMES:
             raise CaptureResultError(label, f"joint_names differ from this version's order {JOINT_NAMES}")
+        if self.present is not None and np.any(self.confidence[~self.present] != 0.0):
+            raise CaptureResultError(label, "confidence is not 0 on frames where present says the hand is absent")
 
     @property
     def num_frames(self) -> int:
         return len(self.frame_index)
+
+    @property
+    def presence(self) -> np.ndarray:
+        """``(T,)`` bool: ``present`` where stored, else the frames whose mean joint confidence is at least
+        ``NO_HAND_CONFIDENCE``."""
+        if self.present is not None:
+            return self.present
+        return np.mean(self.confidence, axis=-1) >= NO_HAND_CONFIDENCE
 
     @property
     def times(self) -> np.ndarray:
@@ -185,8 +227,8 @@ class CaptureResult:
         return self.frame_index / self.fps if self.frame_time is None else self.frame_time
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The fields as the ``.npz`` stores them (``root_cam``, ``focal``, ``source`` and ``frame_time`` only when
-        present)."""
+        """The fields as the ``.npz`` stores them (``root_cam``, ``focal``, ``source``, ``frame_time`` and ``present``
+        only where set)."""
         arrays = {
             "joints_uv": self.joints_uv,
             "joints_xyz": self.joints_xyz,
@@ -207,6 +249,8 @@ class CaptureResult:
             arrays["source"] = np.str_(self.source)
         if self.frame_time is not None:
             arrays["frame_time"] = self.frame_time
+        if self.present is not None:
+            arrays["present"] = self.present
         return arrays
 
     def save(self, path: str | os.PathLike, files: StagedFiles | None = None) -> Path:
@@ -239,17 +283,32 @@ class CaptureResult:
         """Read a ``.npz`` written by ``save``; errors name the file and the missing or malformed field.
 
         Only the members a capture has are read, each refused before it is inflated when it declares more than
-        ``MAX_FRAMES`` frames of data.
+        ``MAX_FRAMES`` frames of data. A two-hand file is refused naming its hands (``take.Take.load`` reads it).
         """
         path = Path(path)
-        arrays = read_npz(path, CaptureResultError, "capture", _MEMBER_LIMITS)
-        missing = [name for name in _REQUIRED_FIELDS if name not in arrays]
+        arrays = read_npz(path, CaptureResultError, "capture", {**MEMBER_LIMITS, "hands": HANDS_LIMIT})
+        if "hands" in arrays:
+            sides = ", ".join(map(str, arrays["hands"].reshape(-1)))
+            raise CaptureResultError(str(path), f"holds the hands {sides}; read it as a take (addon.core.take)")
+        return cls.from_arrays(arrays, path)
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], path: Path, prefix: str = "") -> CaptureResult:
+        """The capture that a file's members (name → array, as ``arrays()`` gives them) hold; errors name ``path``
+        and the member (``prefix`` + its name: a two-hand file's group, ``"left/"``)."""
+
+        def member(name: str) -> str:
+            return prefix + name if name in MEMBER_GROUPED else name
+
+        missing = [member(name) for name in _REQUIRED_FIELDS if name not in arrays]
         if missing:
             raise CaptureResultError(f"{path}: capture lacks {', '.join(missing)}")
         for name, value in arrays.items():
-            kinds = "iu" if name in ("frame_index", "image_size") else "US" if name in _TEXT_FIELDS else "biuf"
+            kinds = _kinds(name)
             if value.dtype.kind not in kinds:
-                raise CaptureResultError(str(path), f"{name} holds {value.dtype}, expected {_KIND_NAMES[kinds]}")
+                raise CaptureResultError(
+                    str(path), f"{member(name)} holds {value.dtype}, expected {_KIND_NAMES[kinds]}"
+                )
         try:
             return cls(
                 joints_uv=arrays["joints_uv"],
@@ -266,9 +325,22 @@ class CaptureResult:
                 source=str(arrays.get("source", path)),
                 focal=_scalar(arrays, "focal", path) if "focal" in arrays else None,
                 frame_time=arrays.get("frame_time"),
+                present=arrays.get("present"),
             )
         except CaptureResultError as error:  # named after the footage inside; the file at fault is this one
-            raise CaptureResultError(str(path), error.problem) from None
+            problem = error.problem
+            if prefix:
+                problem = f"{prefix.rstrip('/')} hand: {problem}"
+            raise CaptureResultError(str(path), problem) from None
+
+
+def _kinds(name: str) -> str:
+    """The dtype kinds member ``name`` may hold."""
+    if name in ("frame_index", "image_size"):
+        return "iu"
+    if name == "present":
+        return "b"
+    return "US" if name in _TEXT_FIELDS else "biuf"
 
 
 def _scalar(arrays: dict[str, np.ndarray], name: str, path: Path) -> float:
