@@ -1,9 +1,10 @@
 """A preview video of a capture: each source frame with the captured 2D skeleton drawn on it, for checking by eye.
 
 One output frame per ``CaptureResult`` entry (frames the source could not read come out black with a note),
-at the result's fps, written to a temporary file beside the target and renamed when complete; OpenCV's writer
-says nothing when the disk fills up, so the file is opened again and its last frame read before it counts as
-written. Bones are coloured by finger; joints below ``LOW_CONFIDENCE`` are drawn grey.
+at the result's fps (a take of two hands, ``core.take``, gets both skeletons, each on its frames in view), written
+to a temporary file beside the target and renamed when complete; OpenCV's writer says nothing when the disk fills
+up, so the file is opened again and its last frame read before it counts as written. Bones are coloured by finger;
+joints below ``LOW_CONFIDENCE`` are drawn grey.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from ..core.atomic import StagedFiles, joining
 from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.skeleton import JOINTS
+from ..core.take import Take
 from .frame_source import Frame
 from .report import CaptureCancelledError, ShouldCancel, never_cancel
 
@@ -72,7 +74,7 @@ def _caption(canvas: np.ndarray, text: str) -> None:
 
 def write_overlay(
     frames: Iterable[Frame],
-    result: CaptureResult,
+    result: CaptureResult | Take,
     path: Path,
     should_cancel: ShouldCancel = never_cancel,
     files: StagedFiles | None = None,
@@ -81,7 +83,7 @@ def write_overlay(
 
     Args:
         frames: the source's frames; those whose index is not in ``result.frame_index`` are passed over.
-        result: the capture.
+        result: the capture: one hand, or a take of one or two.
         path: ``.mp4``, ``.m4v``, ``.mov``, ``.mkv`` or ``.avi``.
         should_cancel: checked between frames; when it returns ``True`` nothing is left at ``path``.
         files: a set of staged files to join (``atomic.StagedFiles``): the video is then renamed over ``path`` when
@@ -146,9 +148,14 @@ def _free_space(path: Path) -> str:
 
 
 def _write_frames(
-    writer: cv2.VideoWriter, frames: Iterable[Frame], result: CaptureResult, path: Path, should_cancel: ShouldCancel
+    writer: cv2.VideoWriter,
+    frames: Iterable[Frame],
+    result: CaptureResult | Take,
+    path: Path,
+    should_cancel: ShouldCancel,
 ) -> int:
     """Draw and write each frame of the capture; returns how many were written."""
+    take = result if isinstance(result, Take) else Take((result,))
     width, height = result.image_size
     entry_of = {int(index): entry for entry, index in enumerate(result.frame_index)}
     written = 0
@@ -161,9 +168,19 @@ def _write_frames(
         if frame.image is None:
             canvas = np.zeros((height, width, 3), dtype=np.uint8)
             _caption(canvas, f"frame {frame.index}: unreadable")
+        elif len(take) == 1:
+            hand = take.hands[0]
+            canvas = draw_skeleton(frame.image, hand.joints_uv[entry], hand.confidence[entry])
+            _caption(canvas, f"frame {frame.index}  confidence {hand.confidence[entry].mean():.2f}")
         else:
-            canvas = draw_skeleton(frame.image, result.joints_uv[entry], result.confidence[entry])
-            _caption(canvas, f"frame {frame.index}  confidence {result.confidence[entry].mean():.2f}")
+            canvas, notes = frame.image, []
+            for hand in take:
+                if hand.presence[entry]:
+                    canvas = draw_skeleton(canvas, hand.joints_uv[entry], hand.confidence[entry])
+                    notes.append(f"{hand.hand} {hand.confidence[entry].mean():.2f}")
+                else:
+                    notes.append(f"{hand.hand} absent")
+            _caption(canvas, f"frame {frame.index}  " + "  ".join(notes))
         writer.write(cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
         written += 1
     return written

@@ -27,16 +27,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core import filters, kinematics, rotations
+from ..core import filters, key_plan, kinematics, rotations
 from ..core.assets import DETNET_MODEL, HAND_MODEL, IKNET_MODEL, PALM_DETECTOR_MODEL, asset_path
 from ..core.atomic import StagedFiles, check_can_write, joining
 from ..core.capture_result import MAX_FRAMES, CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel, default_hand_model
 from ..core.shape_fit import fit_shape_to_sequence
+from ..core.take import Take
 from .crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, DEFAULT_CROP_VIEWS
-from .detection import detect_sequence
-from .frame_source import FrameRange, open_frame_source
+from .detection import SequenceDetections, detect_sequence
+from .frame_source import FrameRange, FrameSource, open_frame_source
 from .overlay import CODECS, write_overlay
 from .palm_detector import PalmDetector
 from .placement import focal_from_fov, place_wrist
@@ -44,10 +45,11 @@ from .report import CaptureCancelledError, Progress, Report, ShouldCancel, log_r
 from .runners import DetNetRunner, IKNetRunner
 from .timing import StageTimes
 from .tracker import CropBox, TrackerSettings
+from .two_hands import detect_hands
 
 log = logging.getLogger(__name__)
 
-HAND_CHOICES: tuple[str, ...] = ("right", "left", "auto")
+HAND_CHOICES: tuple[str, ...] = ("right", "left", "auto", "both")
 CROP_CHOICES: tuple[str, ...] = ("track", "full")
 BLENDER_FORMATS: tuple[str, ...] = (".blend", ".fbx", ".bvh")
 MAX_BOX_TO_FRAME = 2.0
@@ -69,7 +71,8 @@ class CaptureSettings:
             ``.blend``/``.fbx``/``.bvh`` are accepted for callers with Blender, which write them from the returned
             result with ``addon.blender.output.save_capture_output`` (as the command line does).
         overlay: where to write a preview video with the skeleton drawn (``None``: none).
-        hand: ``"right"``, ``"left"`` or ``"auto"`` (decided once per sequence from DetNet's confidence).
+        hand: ``"right"``, ``"left"``, ``"auto"`` (decided once per sequence from DetNet's confidence) or ``"both"``
+            (each hand the footage shows, ``capture_take``).
         box: ``(x, y, w, h)`` original-frame pixels around the hand in the first frame (``None``: search).
         crop: ``"track"`` (a box following the hand) or ``"full"`` (each whole frame, for pre-cropped footage).
         frame_range: which source frames to use.
@@ -120,6 +123,10 @@ class CaptureSettings:
             raise CaptureSettingsError(f"box {self.box}: expected x, y, width, height with width and height > 0")
         if self.box is not None and self.crop == "full":
             raise CaptureSettingsError(f"box {self.box}: a start box is for crop 'track'; 'full' reads whole frames")
+        if self.hand == "both" and self.crop == "full":
+            raise CaptureSettingsError("hand 'both' follows each hand in its own crop; crop 'full' reads one hand")
+        if self.hand == "both" and self.box is not None:
+            raise CaptureSettingsError(f"box {self.box}: a start box is one hand's; hand 'both' finds both itself")
         if not 0.0 <= self.smooth <= 1.0:
             raise CaptureSettingsError(f"smooth is {self.smooth}; expected a strength in [0, 1]")
         if self.focal is not None and not (np.isfinite(self.focal) and self.focal > 0.0):
@@ -238,16 +245,11 @@ def run_capture(
         HandMocapError: unreadable input, a model that breaks its contract, a setting out of range, or
             ``CaptureCancelledError``; the message names the file.
     """
+    if settings.hand == "both":
+        raise CaptureSettingsError(f"{settings.input}: hand 'both' captures a take of two hands: use capture_take")
     times = times or StageTimes()
-    source = open_frame_source(settings.input, settings.frame_range, settings.fps, report)
-    if source.selected_count > MAX_FRAMES:  # as the header counts them: refused before, not after, the capture
-        raise CaptureSettingsError(
-            f"{settings.input}: the range selects {source.selected_count} frames, over the {MAX_FRAMES} a capture "
-            "holds; capture it in parts with --start and --end"
-        )
+    source = _open_source(settings, report)
     models = models or CaptureModels.load(settings)
-    model = models.hand_model
-
     found = detect_sequence(
         source,
         models.detnet,
@@ -264,27 +266,154 @@ def run_capture(
         times=times,
         crop_views=CROP_VIEWS[: settings.crop_views],
     )
-    frame_index, uv, xyz, confidence = found.frame_index, found.uv, found.xyz, found.confidence
-    mirrored = found.hand == "left"
-    _report_lost_hand(settings, confidence, report)
+    _report_lost_hand(settings, found.confidence, report)
+    result = _hand_result(settings, source, models.hand_model, models.iknet, found, None, times)
+    _write_outputs(settings, result, should_cancel, times, outputs)
+    return result
 
+
+def capture_take(
+    settings: CaptureSettings,
+    report: Report = log_report,
+    progress: Progress = no_progress,
+    should_cancel: ShouldCancel = never_cancel,
+    times: StageTimes | None = None,
+    models: CaptureModels | None = None,
+    outputs: StagedFiles | None = None,
+) -> Take:
+    """Capture the hand or hands ``settings.hand`` names as a ``Take``: ``run_capture``'s one hand, or with
+    ``"both"`` each hand the footage shows (``two_hands``: a track per side, absent frames marked), each through the
+    same steps; arguments and errors as for ``run_capture``, the ``.npz`` written in the take's layout
+    (``core.take``).
+
+    Raises:
+        HandMocapError: as ``run_capture``, and when no hand is found on any frame.
+    """
+    if settings.hand != "both":
+        return Take((run_capture(settings, report, progress, should_cancel, times, models, outputs),))
+    times = times or StageTimes()
+    source = _open_source(settings, report)
+    models = models or CaptureModels.load(settings)
+    tracks = detect_hands(
+        source,
+        models.detnet,
+        models.detector,
+        tracker_settings=settings.tracker,
+        report=report,
+        progress=progress,
+        should_cancel=should_cancel,
+        times=times,
+        crop_views=CROP_VIEWS[: settings.crop_views],
+    )
+    hands = tuple(
+        _hand_result(settings, source, models.hand_model, models.iknet, track.detections, track.present, times)
+        for track in tracks.values()
+    )
+    take = Take(hands)
+    _report_hands(settings, take, report)
+    _write_outputs(settings, take, should_cancel, times, outputs)
+    return take
+
+
+def _open_source(settings: CaptureSettings, report: Report) -> FrameSource:
+    """The capture's frames, refused when the range selects more than a capture holds."""
+    source = open_frame_source(settings.input, settings.frame_range, settings.fps, report)
+    if source.selected_count > MAX_FRAMES:  # as the header counts them: refused before, not after, the capture
+        raise CaptureSettingsError(
+            f"{settings.input}: the range selects {source.selected_count} frames, over the {MAX_FRAMES} a capture "
+            "holds; capture it in parts with --start and --end"
+        )
+    return source
+
+
+def _write_outputs(
+    settings: CaptureSettings,
+    result: CaptureResult | Take,
+    should_cancel: ShouldCancel,
+    times: StageTimes,
+    outputs: StagedFiles | None,
+) -> None:
+    """Write ``settings.output`` (``.npz``) and ``settings.overlay`` together, or neither; earlier files stay until
+    both new ones are whole."""
+    if should_cancel():
+        raise CaptureCancelledError(f"{settings.input}: capture cancelled")
+    with joining(outputs) as files:
+        if settings.output is not None and Path(settings.output).suffix.lower() == ".npz":
+            with times.stage("save"):
+                result.save(settings.output, files)
+        if settings.overlay is not None:
+            with times.stage("overlay"):
+                replay = open_frame_source(settings.input, settings.frame_range, settings.fps, report=_quiet)
+                write_overlay(replay.frames(), result, settings.overlay, should_cancel, files)
+
+
+def _report_hands(settings: CaptureSettings, take: Take, report: Report) -> None:
+    """One line per hand of a two-hand capture: the frames it was in view, and its absent stretches; a warning for a
+    side found on no frame."""
+    for side in ("right", "left"):
+        if side not in take.sides:
+            report("WARNING", f"{settings.input}: no {side} hand found on any frame; the take holds the {take.label}")
+            continue
+        present = take[side].present
+        absent = key_plan.stretches(~present)
+        frames = take.frame_index
+        spans = ", ".join(f"{frames[a]}" if a == b else f"{frames[a]}-{frames[b]}" for a, b in absent)
+        line = f"{settings.input}: {side} hand in view on {int(present.sum())} of {len(present)} frames"
+        report("INFO", line + (f"; absent on frames {spans}" if spans else ""))
+
+
+def _hand_result(
+    settings: CaptureSettings,
+    source: FrameSource,
+    model: HandModel,
+    iknet: IKNetRunner,
+    found: SequenceDetections,
+    present: np.ndarray | None,
+    times: StageTimes,
+) -> CaptureResult:
+    """One hand's ``CaptureResult`` from DetNet's joints (steps 3 to 6 of the module docstring).
+
+    Args:
+        present: ``(T,)`` the frames with the hand (a hand of ``capture_take``'s two), or ``None`` (every frame): the
+            shape is fitted from those frames only, the filters run over each stretch of them on its own, and the
+            others keep zero confidence and the values of the nearest frame with the hand.
+    """
+    frame_index, uv, xyz, confidence = found.frame_index, found.uv.copy(), found.xyz.copy(), found.confidence
+    mirrored = found.hand == "left"
+    seen = found.readable if present is None else found.readable & present
     with times.stage("shape"):
-        beta = fit_shape_to_sequence(model, xyz[found.readable], confidence[found.readable])
+        beta = fit_shape_to_sequence(model, xyz[seen], confidence[seen])
         rest_joints = model.rest_joints(beta)
     with times.stage("iknet"):
         mirror = np.array([-1.0, 1.0, 1.0]) if mirrored else np.ones(3)
-        quat = models.iknet(kinematics.iknet_input(xyz * mirror, rest_joints))
+        quat = iknet(kinematics.iknet_input(xyz * mirror, rest_joints))
         if mirrored:
             quat = rotations.mirror_x(quat)
         quat = rotations.make_continuous(rotations.canonical(quat), axis=0)
     frame_time = source.frame_times(frame_index)  # a variable-rate video's timestamps, else None
     seconds = frame_index / source.fps if frame_time is None else frame_time
-    with times.stage("filter"):
-        uv, xyz, quat = _smooth(uv, xyz, quat, seconds, settings.smooth)
+    stretches = [slice(None)] if present is None else [slice(a, b + 1) for a, b in key_plan.stretches(present)]
     focal = settings.focal or focal_from_fov(source.image_size)
-    with times.stage("placement"):
-        root = _place(uv, xyz, confidence, rest_joints, source.image_size, focal, settings.smooth, seconds)
-    result = CaptureResult(
+    root = np.zeros((len(frame_index), 3))
+    for part in stretches:
+        with times.stage("filter"):
+            uv[part], xyz[part], quat[part] = _smooth(uv[part], xyz[part], quat[part], seconds[part], settings.smooth)
+        with times.stage("placement"):
+            root[part] = _place(
+                uv[part],
+                xyz[part],
+                confidence[part],
+                rest_joints,
+                source.image_size,
+                focal,
+                settings.smooth,
+                seconds[part],
+            )
+    if present is not None:
+        held = _nearest(present)
+        uv, xyz, quat, root = uv[held], xyz[held], quat[held], root[held]
+        confidence = np.where(present[:, None], confidence, 0.0)
+    return CaptureResult(
         joints_uv=uv,
         joints_xyz=xyz,
         quat_global=quat,
@@ -298,19 +427,20 @@ def run_capture(
         source=str(settings.input),
         focal=focal,
         frame_time=frame_time,
+        present=present,
     )
-    if should_cancel():
-        raise CaptureCancelledError(f"{settings.input}: capture cancelled")
-    # The outputs appear together or not at all, and earlier files stay until both new ones are whole.
-    with joining(outputs) as files:
-        if settings.output is not None and Path(settings.output).suffix.lower() == ".npz":
-            with times.stage("save"):
-                result.save(settings.output, files)
-        if settings.overlay is not None:
-            with times.stage("overlay"):
-                replay = open_frame_source(settings.input, settings.frame_range, settings.fps, report=_quiet)
-                write_overlay(replay.frames(), result, settings.overlay, should_cancel, files)
-    return result
+
+
+def _nearest(present: np.ndarray) -> np.ndarray:
+    """``(T,)`` for each frame the index of the nearest frame with ``present`` (itself where it is; the earlier of
+    two as near); all frames where none is."""
+    positions = np.arange(len(present))
+    if not present.any():
+        return positions
+    seen = np.flatnonzero(present)
+    after = np.clip(np.searchsorted(seen, positions), 0, len(seen) - 1)
+    before = np.clip(after - 1, 0, len(seen) - 1)
+    return np.where(np.abs(seen[before] - positions) <= np.abs(seen[after] - positions), seen[before], seen[after])
 
 
 def _report_lost_hand(settings: CaptureSettings, confidence: np.ndarray, report: Report) -> None:
