@@ -323,7 +323,7 @@ def test_rollback_tries_every_step_when_one_fails_and_raises_the_first_failure()
     _, rig = user_scene()
     scene = bpy.context.scene
     before = scene_state()
-    undo = apply._Undo.record(scene, rig)
+    undo = apply._Undo.record(scene, [rig])
     result, _, _ = fk_capture("right")
     new = write_capture_action(rig, result, "wave")  # gives the user's action, now unassigned, a fake user
     scene.frame_start, scene.frame_end, scene.render.fps = 40, 50, 12

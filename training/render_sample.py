@@ -1,6 +1,7 @@
 """Render the bundled sample footage: the open hand moving through gestures and turning, over a photo.
 
     .venv/bin/python -m training.render_sample --background coffee.png --out assets/samples
+    .venv/bin/python -m training.render_sample --background coffee.png --out assets/samples --two-hands
 
 Writes ``hand.mp4`` (3 s, 30 fps, 400×300, H.264-free ``mp4v``) and ``hand_truth.npz``: the ground
 truth as a ``CaptureResult`` (joints in pixels and in DetNet's frame, global rotations, β = 0,
@@ -8,6 +9,10 @@ truth as a ``CaptureResult`` (joints in pixels and in DetNet's frame, global rot
 (``addon.blender.apply.apply_capture`` with root motion and the capture camera), skinned, rendered by
 Cycles on the CPU with a transparent film and composited over the still background photo; the camera
 is still. Deterministic: the poses come from the pose sampler's named gestures.
+
+``--two-hands`` writes the two-hand sample instead, ``hands.mp4`` (3.5 s) and ``hands_truth.npz`` (a two-hand
+``Take``): both hands crossing once and the left one leaving the frame for a while (``two_hand_sample``), their two
+rigs keyed by ``apply.apply_take`` under the same lights, skin and photo.
 
 The background used for the shipped clip is scikit-image's ``coffee.png`` (CC0, photograph by Rachel
 Michetti), read from the scikit-image wheel; see ``assets/CREDITS.md``.
@@ -25,12 +30,14 @@ import bpy
 import cv2
 import numpy as np
 
-from addon.blender.apply import apply_capture
+from addon.blender.apply import apply_take
 from addon.core import kinematics, rotations
 from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import default_hand_model
+from addon.core.take import Take
 from addon.inference.placement import camera_matrix, focal_from_fov
 
+from . import two_hand_sample
 from .pose_sampler import GESTURES, PoseSampler, gesture_angles
 
 log = logging.getLogger(__name__)
@@ -113,7 +120,7 @@ SAMPLE_LIGHTS: tuple[Sun, ...] = (Sun("key", 4.0, (0.6, 0.3, 0.4)), Sun("fill", 
 
 
 def stage_scene(
-    result: CaptureResult,
+    result: CaptureResult | Take,
     samples: int,
     size: tuple[int, int] = SIZE,
     focal: float | None = None,
@@ -121,14 +128,16 @@ def stage_scene(
     lights: tuple[Sun, ...] = SAMPLE_LIGHTS,
     ambient: float = 0.35,
 ) -> bpy.types.Scene:
-    """An empty scene with the keyed rig, its capture camera, skin, lights and Cycles at ``samples``.
+    """An empty scene with the keyed rig (a rig per hand of a ``Take``), the capture camera, skin, lights and Cycles
+    at ``samples``.
 
     ``size`` is the render's (width, height) in pixels, ``focal`` the camera's focal length in pixels (the
     pipeline's 60° view of ``size`` by default), ``ambient`` the grey world colour.
     """
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
-    rig = apply_capture(scene, result, root_motion=True, focal=focal or focal_from_fov(size))
+    take = result if isinstance(result, Take) else Take((result,))
+    rigs = apply_take(scene, take, root_motion=True, focal=focal or focal_from_fov(size))
     material = bpy.data.materials.new("skin")
     material.use_nodes = True
     shader = material.node_tree.nodes["Principled BSDF"]
@@ -136,7 +145,7 @@ def stage_scene(
     shader.inputs["Roughness"].default_value = skin.roughness
     shader.inputs["Subsurface Weight"].default_value = skin.subsurface
     shader.inputs["Subsurface Scale"].default_value = 0.004  # metres: skin scatters a few millimetres
-    for child in rig.children:
+    for child in (child for rig in rigs for child in rig.children):
         if child.type == "MESH":
             child.data.materials.append(material)
     for sun in lights:
@@ -183,23 +192,27 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--background", type=Path, required=True, help="a photo (scaled and cropped to 400×300)")
     parser.add_argument("--out", type=Path, default=Path("assets/samples"))
     parser.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
+    parser.add_argument("--two-hands", action="store_true", help="the two-hand sample (hands.mp4, hands_truth.npz)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     background = fit_background(args.background)
-    result = ground_truth()
-    scene = stage_scene(result, args.samples)
+    truth = two_hand_sample.ground_truth() if args.two_hands else Take((ground_truth(),))
+    stem = Path(truth.source).stem
+    scene = stage_scene(truth, args.samples)
     args.out.mkdir(parents=True, exist_ok=True)
-    writer = cv2.VideoWriter(str(args.out / "hand.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), FPS, SIZE)
+    video, truth_path = args.out / f"{stem}.mp4", args.out / f"{stem}_truth.npz"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), FPS, SIZE)
     with tempfile.TemporaryDirectory() as folder:
         frame_path = Path(folder) / "frame.png"
-        for frame in range(scene.frame_start, scene.frame_start + result.num_frames):
+        for frame in range(scene.frame_start, scene.frame_start + truth.num_frames):
             scene.frame_set(frame)
             scene.render.filepath = str(frame_path)
             bpy.ops.render.render(write_still=True)
             writer.write(composite(cv2.imread(str(frame_path), cv2.IMREAD_UNCHANGED), background))
+            log.info("frame %d of %d", frame - scene.frame_start + 1, truth.num_frames)
     writer.release()
-    result.save(args.out / "hand_truth.npz")
-    log.info("wrote %s and %s (%d frames)", args.out / "hand.mp4", args.out / "hand_truth.npz", result.num_frames)
+    truth.save(truth_path)
+    log.info("wrote %s and %s (%d frames)", video, truth_path, truth.num_frames)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,9 @@
 """Headless Blender output of a capture: ``.blend``, ``.fbx`` or ``.bvh``, from the ``bpy`` module or a Blender binary.
 
 ``save_capture_output`` starts from an empty factory scene, builds the rig, writes the Action
-(``apply.apply_capture``) and saves or exports; it is for headless use (the command line, ``blender -b``),
+(``apply.apply_capture``; a rig and an Action per hand for a take of two, ``apply.apply_take``) and saves or
+exports; a ``.blend`` and an ``.fbx`` then hold both rigs, each with its animation, and a ``.bvh`` one skeleton of
+both hands (``joined_rig``: a root per hand). It is for headless use (the command line, ``blender -b``),
 since it discards whatever the session held. Every file appears complete or not at all: it is written under
 a temporary name in the target folder and renamed over the target. ``check_output_path`` says cheaply, without
 touching Blender data, whether a path can take the output at all, so that a caller can refuse it before a capture.
@@ -39,7 +41,9 @@ from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel
 from ..core.interrupts import interrupt_status, terminate_as_interrupt
 from ..core.key_plan import KeySettings, add_key_arguments, key_settings
-from .apply import apply_capture, check_frame_offset
+from ..core.take import Take
+from .apply import apply_take, check_frame_offset
+from .joined_rig import joined_rig
 from .written import is_whole
 
 log = logging.getLogger(__name__)
@@ -81,7 +85,7 @@ def check_output_path(path: str | os.PathLike) -> Path:
 
 
 def save_capture_output(
-    result: CaptureResult,
+    result: CaptureResult | Take,
     path: str | os.PathLike,
     hand_model: HandModel | None = None,
     frame_offset: int = 1,
@@ -90,10 +94,10 @@ def save_capture_output(
     outputs: StagedFiles | None = None,
     keys: KeySettings | None = None,
 ) -> Path:
-    """Build a rig for ``result`` in a fresh empty scene and write it, animated, to ``path``.
+    """Build a rig for ``result`` (one per hand of a take) in a fresh empty scene and write it, animated, to ``path``.
 
     Args:
-        result: the capture.
+        result: the capture: one hand, or a take of one or two.
         path: ``.blend`` (the whole scene: rig, mesh, Action, camera with root motion), ``.fbx`` (armature and
             mesh with shape keys, the animation baked per frame) or ``.bvh`` (the armature's animation).
         hand_model: the model the rig is built from (the bundled one by default).
@@ -112,32 +116,35 @@ def save_capture_output(
             (``apply.check_frame_offset``).
     """
     path = check_output_path(path)
-    check_frame_offset(result, frame_offset)
+    take = result if isinstance(result, Take) else Take((result,))
+    check_frame_offset(take.hands[0], frame_offset)
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
-    rig = apply_capture(scene, result, None, hand_model, frame_offset, root_motion, focal=focal, keys=keys)
-    scene.render.resolution_x, scene.render.resolution_y = result.image_size
-    bpy.context.view_layer.objects.active = rig  # a saved .blend opens with the rig active and selected
-    rig.select_set(True)
+    rigs = list(apply_take(scene, take, None, hand_model, frame_offset, root_motion, focal=focal, keys=keys))
+    scene.render.resolution_x, scene.render.resolution_y = take.image_size
+    for rig in rigs:  # a saved .blend opens with the rigs selected, the first active
+        rig.select_set(True)
+    bpy.context.view_layer.objects.active = rigs[0]
     writer = {".blend": write_blend, ".fbx": export_fbx, ".bvh": export_bvh}[path.suffix.lower()]
     try:
         with joining(outputs) as files:
-            writer(rig, files.stage(path))
+            writer(rigs, files.stage(path))
     except OSError as error:
         raise OutputError(f"{path}: could not write ({error.strerror or error})") from None
-    log.info("wrote %s (%d frames, %s hand)", path, result.num_frames, result.hand)
+    log.info("wrote %s (%d frames, %s)", path, take.num_frames, take.label)
     return path
 
 
-def write_blend(rig: bpy.types.Object, path: Path) -> None:
-    """Save the open file's data as ``path`` (a copy: the session keeps its own file name)."""
+def write_blend(rigs: list[bpy.types.Object], path: Path) -> None:
+    """Save the open file's data, ``rigs`` among it, as ``path`` (a copy: the session keeps its own file name)."""
     _run(path, bpy.ops.wm.save_as_mainfile, filepath=str(path), check_existing=False, copy=True)
 
 
-def export_fbx(rig: bpy.types.Object, path: Path) -> None:
-    """Export ``rig`` and its meshes (shape keys kept, so modifiers are not applied), the active Action baked on
-    every frame of the scene's range."""
-    with _selected(rig, [child for child in rig.children if child.type == "MESH"]):
+def export_fbx(rigs: list[bpy.types.Object], path: Path) -> None:
+    """Export ``rigs`` and their meshes (shape keys kept, so modifiers are not applied), each rig's active Action
+    baked on every frame of the scene's range (one take holding every rig's curves)."""
+    meshes = [child for rig in rigs for child in rig.children if child.type == "MESH"]
+    with _selected(rigs[0], [*rigs[1:], *meshes]):
         _run(
             path,
             bpy.ops.export_scene.fbx,
@@ -156,10 +163,11 @@ def export_fbx(rig: bpy.types.Object, path: Path) -> None:
         )
 
 
-def export_bvh(rig: bpy.types.Object, path: Path) -> None:
-    """Export ``rig``'s animation over the scene's range: armature axes (x right, y up, metres), with position
-    channels on the hand bone only."""
+def export_bvh(rigs: list[bpy.types.Object], path: Path) -> None:
+    """Export the rigs' animation over the scene's range: armature axes (x right, y up, metres), with position
+    channels on the hand bones only; two rigs as one skeleton (``joined_rig``), a root per hand."""
     scene = bpy.context.scene
+    rig = rigs[0] if len(rigs) == 1 else joined_rig(rigs)
     with _selected(rig, []):
         _run(
             path,
@@ -243,7 +251,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv is None:
         argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else sys.argv[1:]
     parser = argparse.ArgumentParser(prog="addon.blender.output", description="Write a capture .npz as Blender output.")
-    parser.add_argument("capture", type=Path, help="a CaptureResult .npz (handmocap capture -o take.npz)")
+    parser.add_argument("capture", type=Path, help="a capture .npz of one or two hands (handmocap capture -o take.npz)")
     parser.add_argument("output", type=Path, help="the file to write: .blend, .fbx or .bvh")
     parser.add_argument("--hand-model", type=Path, help="a hand model .npz or MANO .pkl instead of the bundled one")
     parser.add_argument(
@@ -255,7 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     try:
         with terminate_as_interrupt():
-            result = CaptureResult.load(args.capture)
+            result = Take.load(args.capture)
             model = HandModel.load(args.hand_model) if args.hand_model else None
             keys = key_settings(args)
             save_capture_output(result, args.output, model, args.frame_offset, args.root_motion, keys=keys)

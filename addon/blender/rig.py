@@ -110,7 +110,7 @@ def build_hand_rig(
 
     Returns:
         The armature object, in object mode. The active object and the user's mode are left as they were
-        (``_edit_mode``), after a failure too; on failure nothing it created is left in ``bpy.data``.
+        (``edit_mode``), after a failure too; on failure nothing it created is left in ``bpy.data``.
     """
     beta = np.asarray(beta, dtype=np.float64)
     if np.any(np.abs(beta) > SHAPE_KEY_RANGE):
@@ -138,7 +138,7 @@ def build_hand_rig(
 
 def _build_bones(rig: bpy.types.Object, geometry: RigGeometry, names: tuple[str, ...]) -> list[str]:
     """One edit-mode pass: bones with head, tail and roll, then parents. Returns the names Blender gave."""
-    with _edit_mode(rig) as edit_bones:
+    with edit_mode(rig) as edit_bones:
         heads = geometry.rest_joints[list(ARTICULATED_JOINTS)]
         tails = geometry.rest_joints[ARTICULATED_TAIL]
         bones = []
@@ -156,7 +156,7 @@ def _build_bones(rig: bpy.types.Object, geometry: RigGeometry, names: tuple[str,
 
 
 @contextlib.contextmanager
-def _edit_mode(rig: bpy.types.Object) -> Iterator[bpy.types.ArmatureEditBones]:
+def edit_mode(rig: bpy.types.Object) -> Iterator[bpy.types.ArmatureEditBones]:
     """``rig``'s edit bones in edit mode for the block; then the user's active object and mode again, after a
     failure too.
 

@@ -10,6 +10,8 @@ PALM_DETECTOR_MODEL = "models/palm_detector.onnx"
 HAND_MODEL = "hand_model.npz"
 SAMPLE_CLIP = "samples/hand.mp4"
 SAMPLE_TRUTH = "samples/hand_truth.npz"
+TWO_HAND_CLIP = "samples/hands.mp4"
+TWO_HAND_TRUTH = "samples/hands_truth.npz"
 """The bundled assets, relative to ``assets/``."""
 
 _PACKAGE_DIR = Path(__file__).resolve().parents[1]
