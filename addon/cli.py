@@ -3,7 +3,8 @@
 Commands arrive with the issues that build them; today:
 
 - ``handmocap capture INPUT -o OUT.npz [...]`` captures the hand in a video or image folder (``--help`` lists
-  the options) and writes the ``CaptureResult``, with ``--overlay preview.mp4`` for checking it by eye;
+  the options; ``--hand both`` both hands) and writes the ``CaptureResult`` (a ``Take`` of two hands), with
+  ``--overlay preview.mp4`` for checking it by eye;
   ``-o OUT.blend|OUT.fbx|OUT.bvh`` writes the rig with the capture's keys instead (needs the ``bpy`` module);
 - ``handmocap batch INPUTS... --out-dir DIR [--format npz|blend|fbx|bvh]`` captures many files on Dask
   distributed (a local cluster of ``--workers`` processes, or ``--scheduler tcp://HOST:8786``), skipping those
@@ -11,7 +12,8 @@ Commands arrive with the issues that build them; today:
 - ``handmocap bench [INPUT]`` times one capture per stage (on the bundled sample clip by default);
 - ``handmocap hand-model [PATH]`` loads the bundled open hand model (or a ``.npz``/MANO ``.pkl`` the
   user names) and prints what it holds;
-- ``handmocap info MODEL.onnx`` prints the contract and provenance an exported model carries.
+- ``handmocap info MODEL.onnx`` prints the contract and provenance an exported model carries; ``handmocap info
+  TAKE.npz`` what a capture holds (its hands, frames, the frames each hand is in view).
 
 Errors are one line naming the file, with exit status 1 (130 after Ctrl-C, 143 after SIGTERM, which is handled as
 Ctrl-C); nothing partial is written, and no earlier file is replaced until every new one is whole.
@@ -63,9 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     hand = commands.add_parser("hand-model", help="describe a hand model (default: the bundled open hand)")
     hand.add_argument("path", nargs="?", help="a hand_model .npz or an official MANO_RIGHT.pkl/MANO_LEFT.pkl")
     hand.set_defaults(handler=_describe_hand_model)
-    info = commands.add_parser("info", help="print the contract and provenance stored in an ONNX model")
-    info.add_argument("model", type=Path, help="a detnet.onnx or iknet.onnx")
-    info.set_defaults(handler=_describe_onnx_model)
+    info = commands.add_parser("info", help="describe an ONNX model (its contract, provenance) or a capture .npz")
+    info.add_argument("model", type=Path, help="a detnet.onnx or iknet.onnx, or a capture's .npz")
+    info.set_defaults(handler=_describe)
     capture = commands.add_parser("capture", help="capture the hand in a video or image folder into a file")
     capture.add_argument("input", type=Path, help="a video file, an image file, or a folder of numbered images")
     capture.add_argument(
@@ -105,7 +107,12 @@ def _box(text: str) -> tuple[int, int, int, int]:
 
 
 def _add_capture_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--hand", choices=("right", "left", "auto"), default="right", help="default: right")
+    parser.add_argument(
+        "--hand",
+        choices=("right", "left", "auto", "both"),
+        default="right",
+        help="the hand to capture, or both hands, each kept apart (default: right)",
+    )
     parser.add_argument(
         "--box",
         type=_box,
@@ -186,6 +193,16 @@ def _describe_hand_model(args: argparse.Namespace) -> int:
     ]
     sys.stdout.write("\n".join(lines) + "\n")
     return 0
+
+
+def _describe(args: argparse.Namespace) -> int:
+    if args.model.suffix.lower() == ".npz":
+        from .core.take import Take
+        from .core.take_summary import describe_take
+
+        sys.stdout.write(describe_take(Take.load(args.model), args.model) + "\n")
+        return 0
+    return _describe_onnx_model(args)
 
 
 def _describe_onnx_model(args: argparse.Namespace) -> int:
@@ -270,7 +287,7 @@ class _ProgressLine:
 
 
 def _capture(args: argparse.Namespace) -> int:
-    from .inference.pipeline import BLENDER_FORMATS, CaptureModels, run_capture
+    from .inference.pipeline import BLENDER_FORMATS, CaptureModels, capture_take
 
     settings = _capture_settings(args, args.input, args.output, args.overlay)
     # Blender output: import bpy now, so that a missing one is said before the capture rather than after it.
@@ -286,7 +303,7 @@ def _capture(args: argparse.Namespace) -> int:
         # Every output is written under a temporary name first; none replaces an earlier file until all are whole.
         with staged_files() as files:
             try:
-                result = run_capture(settings, report=report, progress=progress, models=models, outputs=files)
+                result = capture_take(settings, report=report, progress=progress, models=models, outputs=files)
             finally:
                 progress.clear()
             if save_blender is not None:
@@ -298,7 +315,7 @@ def _capture(args: argparse.Namespace) -> int:
         raise HandMocapError(f"{error.filename}: could not write ({error.strerror or error})") from None
     written = f"{args.output}" + (f" and {args.overlay}" if args.overlay else "")
     rate = f" at {progress.fps():.1f} fps" if progress.fps() > 0.0 else ""
-    summary = f"captured {result.num_frames} frames ({result.hand} hand){rate}"
+    summary = f"captured {result.num_frames} frames ({result.label}){rate}"
     log.info("%s; wrote %s", summary, written)
     return 0
 

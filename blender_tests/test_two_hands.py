@@ -5,12 +5,13 @@ import bpy
 import numpy as np
 import pytest
 
+from addon import cli
 from addon.blender import apply
 from addon.blender.apply import apply_take
 from addon.blender.keyframes import LOST_PROPERTY
 from addon.blender.output import save_capture_output
 from addon.core import bone_space
-from addon.core.assets import TWO_HAND_TRUTH, asset_path
+from addon.core.assets import TWO_HAND_CLIP, TWO_HAND_TRUTH, asset_path
 from addon.core.hand_model import default_hand_model
 from addon.core.skeleton import ARTICULATED_JOINTS, blender_bone_names
 from addon.core.take import Take
@@ -143,3 +144,19 @@ def test_each_file_carries_both_hands_with_their_motion(tmp_path, truth, suffix)
         assert names == {"__0", *blender_bone_names("right"), *blender_bone_names("left")}
         rigs = {"right": rig, "left": rig}
     assert worst_offset(rigs, joints, take) < 1e-4
+
+
+def test_the_capture_command_on_the_two_hand_sample_writes_a_blend_with_a_keyed_rig_per_side(tmp_path):
+    out = tmp_path / "take.blend"
+    command = ["capture", str(asset_path(TWO_HAND_CLIP)), "--hand", "both", "-o", str(out), "--crop-views", "1"]
+    assert cli.main(command) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    rigs = sorted((obj for obj in bpy.data.objects if obj.type == "ARMATURE"), key=lambda obj: obj.name)
+    assert [rig.name for rig in rigs] == ["HandRig.L", "HandRig.R"]
+    assert [rig.animation_data.action.name for rig in rigs] == ["hands.L", "hands.R"]
+    for rig, side in zip(rigs, ("left", "right"), strict=True):
+        assert {bone.name for bone in rig.data.bones} == set(blender_bone_names(side))
+        keyed = {len(fcurve.keyframe_points) for fcurve in curves(rig.animation_data.action)}
+        assert len(keyed) == 1 and 60 <= keyed.pop() <= 105  # one key per frame the hand was in view
+    markers = [marker.name for marker in bpy.context.scene.timeline_markers]
+    assert any(name.startswith("no left hand ") for name in markers)

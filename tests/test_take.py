@@ -107,3 +107,23 @@ def test_malformed_two_hand_files_are_refused_naming_the_file_and_the_member(tmp
         write_npz(path, members)
         with pytest.raises(CaptureResultError, match=rf"{name}\.npz: .*{message}"):
             Take.load(path)
+
+
+def test_info_describes_a_take_of_either_layout(tmp_path, capsys):
+    from addon import cli
+
+    path = two_hands().save(tmp_path / "both.npz")
+    assert cli.main(["info", str(path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == (
+        f"{path}: right and left hands (two-hand layout), 6 frames at 29.97 fps of clip.mp4, 640 x 480 px, "
+        "focal 500.0 px"
+    )
+    assert lines[1].startswith("  right hand: in view on 4 of 6 frames (absent on 15-17); mean joint confidence 0.")
+    assert lines[2].startswith("  left hand: in view on 2 of 6 frames (absent on 7-9, 15-17); mean joint confidence")
+    assert lines[2].endswith("; wrist placed in the camera") and len(lines) == 3
+    one = make_result(hand="left", root_cam=None).save(tmp_path / "one.npz")
+    assert cli.main(["info", str(one)]) == 0
+    text = capsys.readouterr().out
+    assert "left hand (one-hand layout), 5 frames" in text and text.rstrip().endswith("; wrist not placed")
+    assert cli.main(["info", str(tmp_path / "missing.npz")]) == 1

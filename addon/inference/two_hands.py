@@ -28,10 +28,10 @@ side's last hand and the grid are tried, and a search of those that found nothin
 next, doubling up to ``TrackerSettings.max_backoff``.
 
 **Crossings and occlusion.** When both sides' crops read the same hand (``same_hand``: each joint of one reading
-near one of the other's, within ``SAME_HAND`` of the hand's size on average), one of them has lost its own hand behind the other: the side whose joints
-jumped further from where they were (relative to the hand's size), or by the handedness head where there is one,
-loses the frame and looks for its hand again, away from the other's. A hand hidden behind the other is thus absent
-until it shows again, and keeps its side.
+near one of the other's, within ``SAME_HAND`` of the hand's size on average), one of them has lost its own hand
+behind the other: the side whose joints jumped further from where they were (relative to the hand's size), or by
+the handedness head where there is one, loses the frame and looks for its hand again, away from the other's. A hand
+hidden behind the other is thus absent until it shows again, and keeps its side.
 """
 
 from __future__ import annotations

@@ -1,0 +1,88 @@
+"""``handmocap capture`` with ``--hand both`` on the bundled two-hand sample, compared with its ground truth and with
+the one-hand sample captured by the same models in the same way (issue 38's bounds)."""
+
+import numpy as np
+import pytest
+
+from addon import cli
+from addon.core import bone_space, kinematics, rotations
+from addon.core.assets import SAMPLE_CLIP, SAMPLE_TRUTH, TWO_HAND_CLIP, TWO_HAND_TRUTH, asset_path
+from addon.core.capture_result import CaptureResult
+from addon.core.hand_model import default_hand_model
+from addon.core.take import Take
+from training import two_hand_sample
+
+WHOLE = 0.9
+"""A hand counts as in full view on a frame where the camera sees this share of it (``visible_fractions``)."""
+ERROR_RATIO = 1.2
+"""Issue 38: each hand's 2D error at most this many times the one-hand sample's."""
+
+
+@pytest.fixture(scope="module")
+def captures(tmp_path_factory):
+    """The README's command on the two-hand sample with ``--hand both`` and on the one-hand sample, default settings:
+    ``(Take, CaptureResult)``."""
+    folder = tmp_path_factory.mktemp("samples")
+    both, one = folder / "hands.npz", folder / "hand.npz"
+    assert cli.main(["capture", str(asset_path(TWO_HAND_CLIP)), "--hand", "both", "-o", str(both)]) == 0
+    assert cli.main(["capture", str(asset_path(SAMPLE_CLIP)), "-o", str(one)]) == 0
+    return Take.load(both), CaptureResult.load(one)
+
+
+@pytest.fixture(scope="module")
+def visible():
+    return two_hand_sample.visible_fractions()
+
+
+def test_the_truth_is_the_samples_motion_projected_and_holds_one_crossing_and_one_absence(visible):
+    truth = Take.load(asset_path(TWO_HAND_TRUTH))
+    again = two_hand_sample.ground_truth()
+    model = default_hand_model()
+    for side in ("right", "left"):
+        hand = truth[side]
+        for name in ("joints_uv", "quat_global", "root_cam", "present"):
+            assert np.array_equal(getattr(hand, name), getattr(again[side], name)), (side, name)
+        # A left hand's rotations act on the mirrored model (DESIGN.md, Handedness).
+        rest = model.rest_joints(hand.beta) @ (bone_space.MIRROR_X if side == "left" else np.eye(3))
+        joints = kinematics.forward_kinematics(hand.quat_global, rest, hand.root_cam)
+        assert np.allclose(two_hand_sample.project(joints), hand.joints_uv, atol=1e-6)
+        assert np.allclose(kinematics.normalize_joints(joints), hand.joints_xyz, atol=1e-9)
+        assert np.allclose(np.linalg.norm(hand.quat_global, axis=-1), 1.0)
+    order = np.sign(truth["left"].root_cam[:, 0] - truth["right"].root_cam[:, 0])
+    assert np.count_nonzero(np.diff(order)) == 1  # the hands cross once
+    assert truth["right"].present.all() and (visible["right"] > 0.99).all()
+    absent = np.flatnonzero(~truth["left"].present)
+    assert len(absent) >= 15 and np.all(np.diff(absent) == 1)  # the left hand away once, for half a second
+    assert np.all(visible["left"][absent] < 0.05)  # no joint in the picture, at most a sliver of skin
+    assert visible["left"].min() == 0.0 and 0.3 < visible["left"][:60].min() < 0.7  # half hidden while crossing
+    assert np.array_equal(rotations.canonical(truth["left"].quat_global), truth["left"].quat_global)
+
+
+def test_each_hand_is_captured_as_well_as_the_one_hand_sample_without_a_swap_or_a_pose_off_screen(
+    captures, visible, record_property
+):
+    take, one = captures
+    truth = Take.load(asset_path(TWO_HAND_TRUTH))
+    one_truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
+    assert take.sides == ("right", "left") and take.num_frames == truth.num_frames == 105
+    assert np.array_equal(take.frame_index, truth.frame_index)
+    one_error = np.linalg.norm(one.joints_uv - one_truth.joints_uv, axis=-1).mean(axis=1)
+    # The one-hand sample's error where its capture found the hand: 6.0 px (6.1 px over all frames).
+    reference = float(one_error[one.presence].mean())
+    record_property("one_hand_mean_2d_error_px", reference)
+    for side in take.sides:
+        hand, own = take[side], truth[side]
+        other = truth["left" if side == "right" else "right"]
+        whole = visible[side] >= WHOLE
+        error = np.linalg.norm(hand.joints_uv - own.joints_uv, axis=-1).mean(axis=1)
+        error_other = np.linalg.norm(hand.joints_uv - other.joints_uv, axis=-1).mean(axis=1)
+        record_property(f"{side}_mean_2d_error_px", float(error[whole & hand.present].mean()))
+        record_property(f"{side}_in_view_recall", float(hand.present[whole].mean()))
+        # Measured 5.8 px (right) and 5.1 px (left) with the shipped models, on 97 % and 95 % of the whole frames.
+        assert error[whole & hand.present].mean() <= ERROR_RATIO * reference, side
+        assert hand.present[whole].mean() >= 0.9, side
+        assert not np.any(hand.present & (error_other < error)), (side, np.flatnonzero(error_other < error))
+        assert not np.any(hand.present & (visible[side] == 0.0)), side  # nothing keyed while it is away
+        assert np.all(hand.confidence[~hand.present] == 0.0)
+    away = visible["left"] == 0.0
+    assert away.sum() >= 15 and not take["left"].present[away].any()
