@@ -129,7 +129,7 @@ def test_disabling_the_add_on_stops_a_running_capture(window_context, monkeypatc
             threading.Event().wait(0.01)
         raise CaptureCancelledError(f"{settings.input}: capture cancelled")
 
-    monkeypatch.setattr(worker, "run_capture", until_cancelled)
+    monkeypatch.setattr(worker, "capture_take", until_cancelled)
     before = scene_state()
     operator = modal_capture(window_context)
     assert started.wait(30)

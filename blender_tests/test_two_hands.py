@@ -160,3 +160,26 @@ def test_the_capture_command_on_the_two_hand_sample_writes_a_blend_with_a_keyed_
         assert len(keyed) == 1 and 60 <= keyed.pop() <= 105  # one key per frame the hand was in view
     markers = [marker.name for marker in bpy.context.scene.timeline_markers]
     assert any(name.startswith("no left hand ") for name in markers)
+
+
+def test_the_panels_both_hands_capture_builds_a_rig_per_side_around_the_cursor(registered):
+    settings = registered
+    settings.filepath, settings.hand, settings.crop_views = str(asset_path(TWO_HAND_CLIP)), "BOTH", "1"
+    settings.root_motion = True
+    scene = bpy.context.scene
+    scene.cursor.location = (0.4, -1.2, 0.3)
+    assert bpy.ops.handmocap.capture() == {"FINISHED"}
+    rigs = [bpy.data.objects["HandRig.R"], bpy.data.objects["HandRig.L"]]
+    assert bpy.context.view_layer.objects.active == rigs[0] and all(rig.select_get() for rig in rigs)
+    assert [rig.animation_data.action.name for rig in rigs] == ["hands.R", "hands.L"]
+    assert scene.camera is not None and scene.camera.parent == rigs[0]
+
+
+def test_both_hands_onto_an_existing_rig_is_refused_and_the_button_says_why(registered):
+    settings = registered
+    settings.filepath, settings.hand, settings.target = str(asset_path(TWO_HAND_CLIP)), "BOTH", "EXISTING"
+    bpy.ops.handmocap.build_rig(hand="RIGHT")
+    settings.target_rig = bpy.context.view_layer.objects.active
+    assert not bpy.ops.handmocap.capture.poll()
+    with pytest.raises(RuntimeError, match="Both hands build a new rig per hand"):
+        bpy.ops.handmocap.capture()

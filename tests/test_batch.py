@@ -12,6 +12,7 @@ from distributed import Client, LocalCluster
 from addon import cli
 from addon.batch import worker
 from addon.batch.jobs import BatchError, JobReport, collect_inputs, plan_jobs, source_hash
+from addon.core.assets import TWO_HAND_CLIP, asset_path
 from addon.core.capture_result import CaptureResult
 from addon.inference.pipeline import CaptureSettings
 from tests.media import synthetic_frames, write_image_folder, write_video
@@ -189,3 +190,16 @@ def test_a_refused_batch_leaves_no_output_folder_and_a_file_is_no_output_folder(
         assert batch(clashing[:1], out_dir) == 1
         assert message in caplog.text
     assert (tmp_path / "taken").read_text() == "a file"
+
+
+@pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason="needs the bpy module")
+def test_batch_with_both_hands_converts_the_two_hand_sample_into_an_fbx_of_both_rigs(tmp_path, capsys):
+    sample = asset_path(TWO_HAND_CLIP)
+    command = ["batch", str(sample), "--out-dir", str(tmp_path / "out"), "--hand", "both", "--format", "fbx"]
+    assert cli.main([*command, "--workers", "1", "--crop-views", "1"]) == 0
+    assert " on 1 Dask worker: 1 converted" in capsys.readouterr().out
+    data = (tmp_path / "out" / "hands.fbx").read_bytes()
+    assert data.startswith(b"Kaydara FBX Binary") and b"HandRig.R" in data and b"HandRig.L" in data
+    report = JobReport.load(tmp_path / "out" / "hands.report.json")
+    assert report.ok and report.hand == "right,left" and report.frames == 105
+    assert report.settings["hand"] == "both" and report.absent_frames["left"] >= 20 > report.absent_frames["right"]

@@ -78,10 +78,14 @@ class JobReport:
         settings_hash, settings: as in ``BatchJob``.
         frames: frames in the result (0 on error).
         fps: the result's frame rate (0 on error).
-        hand: ``"right"`` or ``"left"`` (``""`` on error).
-        mean_confidence: DetNet's joint confidence averaged over every frame and joint, in [0, 1].
+        hand: ``"right"`` or ``"left"``, ``"right,left"`` for both hands (``""`` on error; ``--hand both`` that
+            found one hand names it alone).
+        mean_confidence: DetNet's joint confidence averaged over every frame and joint, in [0, 1] (two hands: over
+            each hand's frames in view).
         lost_track_frames: frames whose mean joint confidence is below the tracker's ``min_confidence`` (the frames
-            it counts as lost; unreadable frames, with zero confidence, among them).
+            it counts as lost; unreadable frames, with zero confidence, among them); two hands: frames where neither
+            is in view.
+        absent_frames: per hand captured, the frames it is not in view (``CaptureResult.presence``).
         warnings: the capture's warnings (skipped frames, a missing frame rate), one line each.
         error: the one-line error of a failed job (``""`` when ``ok``).
         seconds: wall time of the job on its worker (hashing, capture and writing).
@@ -99,6 +103,7 @@ class JobReport:
     hand: str = ""
     mean_confidence: float = 0.0
     lost_track_frames: int = 0
+    absent_frames: dict[str, int] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
     error: str = ""
     seconds: float = 0.0

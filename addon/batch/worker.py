@@ -29,9 +29,9 @@ import numpy as np
 from distributed import get_worker
 from distributed.comm import get_address_host
 
-from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
-from ..inference.pipeline import CaptureModels, CaptureSettings, run_capture
+from ..core.take import Take
+from ..inference.pipeline import CaptureModels, CaptureSettings, capture_take
 from .jobs import BatchJob, JobReport, JobResult, source_hash
 
 log = logging.getLogger(__name__)
@@ -107,7 +107,7 @@ def run_job(job: BatchJob, slots: Mapping[str, int]) -> JobResult:
         log.debug("%s: %s: %s", job.input.name, level, message)
 
     try:
-        result = _capture(job, _threads(job.settings.threads, worker, slots), report)
+        take = _capture(job, _threads(job.settings.threads, worker, slots), report)
     except HandMocapError as error:
         seconds = time.perf_counter() - start
         outcome = JobReport.failure(job, str(error), source, warnings=tuple(warnings), seconds=seconds, worker=worker)
@@ -119,11 +119,12 @@ def run_job(job: BatchJob, slots: Mapping[str, int]) -> JobResult:
             source_hash=source,
             settings_hash=job.settings_hash,
             settings=job.fingerprint,
-            frames=result.num_frames,
-            fps=result.fps,
-            hand=result.hand,
-            mean_confidence=float(np.mean(result.confidence)),
-            lost_track_frames=int(np.sum(~job.settings.tracker.found_hand(result.confidence))),
+            frames=take.num_frames,
+            fps=take.fps,
+            hand=",".join(take.sides),
+            mean_confidence=_mean_confidence(take),
+            lost_track_frames=_lost_frames(take, job.settings),
+            absent_frames={hand.hand: int(np.sum(~hand.presence)) for hand in take},
             warnings=tuple(warnings),
             seconds=time.perf_counter() - start,
             worker=worker,
@@ -133,11 +134,27 @@ def run_job(job: BatchJob, slots: Mapping[str, int]) -> JobResult:
     return JobResult(outcome)
 
 
-def _capture(job: BatchJob, threads: int, report: Callable[[str, str], None]) -> CaptureResult:
-    """Run the capture on this process's models; ``run_capture`` writes ``.npz`` itself, Blender formats here."""
+def _mean_confidence(take: Take) -> float:
+    """DetNet's joint confidence averaged over every frame and joint of one hand, or of two over their frames in
+    view."""
+    if len(take) == 1:
+        return float(np.mean(take.hands[0].confidence))
+    return float(np.mean(np.concatenate([hand.confidence[hand.presence] for hand in take])))
+
+
+def _lost_frames(take: Take, settings: CaptureSettings) -> int:
+    """Frames where the tracker found no hand: one hand's below its ``min_confidence``, or two hands' where
+    neither is in view."""
+    if len(take) == 1:
+        return int(np.sum(~settings.tracker.found_hand(take.hands[0].confidence)))
+    return int(np.sum(~np.any([hand.presence for hand in take], axis=0)))
+
+
+def _capture(job: BatchJob, threads: int, report: Callable[[str, str], None]) -> Take:
+    """Run the capture on this process's models; ``capture_take`` writes ``.npz`` itself, Blender formats here."""
     settings = dataclasses.replace(job.settings, threads=threads)
     models = _CACHE.models(settings)
-    result = run_capture(settings, report=report, models=models)
+    result = capture_take(settings, report=report, models=models)
     if job.output.suffix != ".npz":
         write = _CACHE.blender_writer(job.output)
         with _CACHE.blender_lock:

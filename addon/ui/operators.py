@@ -1,10 +1,10 @@
-"""The operators: Capture (footage → a new action on a new or existing rig) and Build Rig.
+"""The operators: Capture (footage → a new action on a new or existing rig; both hands: a new rig each) and Build Rig.
 
 Both are thin: Capture hands a frozen ``CaptureSettings`` to a ``worker.CaptureJob`` and, back on the main thread,
-gives the job's result to ``blender.apply.apply_capture``; Build Rig calls ``blender.rig.build_hand_rig``. Errors a
+gives the job's take to ``blender.apply.apply_take``; Build Rig calls ``blender.rig.build_hand_rig``. Errors a
 user can act on become ``self.report({'ERROR'}, ...)`` and ``{'CANCELLED'}``. A capture that is cancelled or
 fails leaves the scene as it was: nothing touches Blender data before the capture succeeded, and
-``apply_capture`` removes what it created when it fails. What would make ``apply_capture`` refuse whatever the
+``apply_take`` removes what it created when it fails. What would make ``apply_take`` refuse whatever the
 capture gives (an existing rig that is not in the scene, is linked from a library, or has its NLA in tweak mode)
 is refused before the capture starts, as are a target without the hand's bones, a frame offset that would put the
 keys past Blender's last frame, and a ``//`` source path in a file never saved; the target, frame offset, root
@@ -23,7 +23,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..blender.apply import apply_capture, check_frame_span
+from ..blender.apply import apply_take, check_frame_span
 from ..blender.keyframes import KeyframeError, check_hand_bones
 from ..blender.rig import build_hand_rig, rig_name
 from ..blender.writable import refuse_unwritable
@@ -63,6 +63,8 @@ class _Destination:
         not writable, or without the bones of the hand to capture (either hand's for ``Auto``)."""
         settings = scene.handmocap
         target = settings.target_object()
+        if target is not None and settings.hand == "BOTH":
+            raise KeyframeError(f"{target.name}: Both hands build a new rig per hand; choose New Rig as the target")
         if target is not None:
             _check_target(scene, target)
             check_hand_bones(target, ("right", "left") if settings.hand == "AUTO" else (settings.hand.lower(),))
@@ -104,14 +106,16 @@ def _object_mode_problem(context: bpy.types.Context) -> str:
     return "" if context.mode == "OBJECT" else "Switch to Object Mode first"
 
 
-def _select(context: bpy.types.Context, rig: bpy.types.Object) -> None:
-    """Make ``rig`` the only selected object and the active one, where the view layer holds it."""
-    if rig.name not in context.view_layer.objects:
+def _select(context: bpy.types.Context, rigs: tuple[bpy.types.Object, ...] | list[bpy.types.Object]) -> None:
+    """Make ``rigs`` the only selected objects and the first the active one, where the view layer holds them."""
+    rigs = [rig for rig in rigs if rig.name in context.view_layer.objects]
+    if not rigs:
         return
     for obj in context.selected_objects:
         obj.select_set(False)
-    rig.select_set(True)
-    context.view_layer.objects.active = rig
+    for rig in rigs:
+        rig.select_set(True)
+    context.view_layer.objects.active = rigs[0]
 
 
 class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class naming)
@@ -125,6 +129,8 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
     def poll(cls, context: bpy.types.Context) -> bool:
         settings = context.scene.handmocap
         problem = _object_mode_problem(context) or settings.source_problem()
+        if not problem and settings.target == "EXISTING" and settings.hand == "BOTH":
+            problem = "Both hands build a new rig per hand: choose New Rig as the target"
         if not problem and settings.target == "EXISTING" and settings.target_rig is None:
             problem = "Choose the armature that gets the new action"
         if problem:
@@ -179,7 +185,7 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
 
     def _new_job(self, context: bpy.types.Context, progress: ProgressLines | None = None) -> CaptureJob | None:
         """A job for the scene's settings, or ``None`` after reporting why the settings are unusable (what
-        ``apply_capture`` would refuse only after the whole capture among them: the source is opened to count its
+        ``apply_take`` would refuse only after the whole capture among them: the source is opened to count its
         frames); remembers the destination."""
         scene = context.scene
         settings = scene.handmocap
@@ -243,10 +249,12 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
         destination = self._destination
         try:
             destination.check()
-            rig = apply_capture(
+            take = job.result
+            targets = {} if destination.target is None else {take.sides[0]: destination.target}
+            rigs = apply_take(
                 destination.scene,
-                job.result,
-                target=destination.target,
+                take,
+                targets,
                 hand_model=job.hand_model,
                 frame_offset=destination.frame_offset,
                 root_motion=destination.root_motion,
@@ -257,10 +265,11 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
         except USER_ERRORS as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        _select(context, rig)
-        action = rig.animation_data.action
-        self.report({"INFO"}, f"Captured {job.result.num_frames} frames into action {action.name!r} on {rig.name}")
-        log.info("captured %s into %s on %s", job.settings.input, action.name, rig.name)
+        _select(context, rigs)
+        placed = ", ".join(f"{rig.animation_data.action.name!r} on {rig.name}" for rig in rigs)
+        actions = "actions" if len(rigs) > 1 else "action"
+        self.report({"INFO"}, f"Captured {job.result.num_frames} frames into {actions} {placed}")
+        log.info("captured %s into %s", job.settings.input, placed)
         return {"FINISHED"}
 
 
@@ -295,7 +304,7 @@ class HANDMOCAP_OT_build_rig(bpy.types.Operator):  # noqa: N801  (Blender's clas
         except USER_ERRORS as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        _select(context, rig)
+        _select(context, [rig])
         # The model's provenance (``HandModel.source``) is a paragraph; the report names the file when it is the user's.
         model_note = f", hand model {Path(options.hand_model).name}" if options.hand_model else ""
         self.report({"INFO"}, f"Built {rig.name} ({hand} hand{model_note})")

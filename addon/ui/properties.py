@@ -26,6 +26,7 @@ HAND_ITEMS = (
     ("RIGHT", "Right", "The footage shows a right hand"),
     ("LEFT", "Left", "The footage shows a left hand (mirrored for the models and back)"),
     ("AUTO", "Auto", "Decide once per sequence from the models' confidence in both views"),
+    ("BOTH", "Both", "Both hands, each kept apart through crossings: a new rig per hand (HandRig.R, HandRig.L)"),
 )
 PATH_OPTIONS = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0) else set()
 """Paths may be ``//``-relative to the .blend (``source_path`` resolves them); Blender 4.5 added the flag saying so."""

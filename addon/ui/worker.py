@@ -1,4 +1,4 @@
-"""The capture worker behind ``HANDMOCAP_OT_capture``: ``run_capture`` in a background thread, or to completion
+"""The capture worker behind ``HANDMOCAP_OT_capture``: ``capture_take`` in a background thread, or to completion
 in the caller's thread when Blender has no window.
 
 Design: the whole numeric capture (decoding, DetNet, shape fit, IKNet, filters) runs in one worker thread;
@@ -16,10 +16,10 @@ import time
 from collections.abc import Callable
 from typing import TextIO
 
-from ..core.capture_result import CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel
-from ..inference.pipeline import CaptureModels, CaptureSettings, run_capture
+from ..core.take import Take
+from ..inference.pipeline import CaptureModels, CaptureSettings, capture_take
 from ..inference.report import Progress
 
 log = logging.getLogger(__name__)
@@ -34,7 +34,7 @@ class CaptureJob:
 
     Attributes:
         done, total: frames read so far and the expected total (``None`` while unknown), for a progress bar.
-        result: the capture, once it succeeded.
+        result: the capture (its hand, or both hands), once it succeeded.
         hand_model: the hand model the capture fitted its shape with (the rig is built from the same one).
         error: why it stopped, once it failed or was cancelled (``CaptureCancelledError``).
     """
@@ -44,7 +44,7 @@ class CaptureJob:
         self._on_progress = progress
         self.done = 0
         self.total: int | None = None
-        self.result: CaptureResult | None = None
+        self.result: Take | None = None
         self.hand_model: HandModel | None = None
         self.error: Exception | None = None
         self._cancelled = threading.Event()
@@ -55,7 +55,7 @@ class CaptureJob:
         """Load the models and capture, in the calling thread; the outcome goes to ``result`` or ``error``."""
         try:
             models = CaptureModels.load(self.settings)
-            self.result = run_capture(
+            self.result = capture_take(
                 self.settings,
                 report=self._report,
                 progress=self._progress,
@@ -87,7 +87,7 @@ class CaptureJob:
         self._cancelled.set()
 
     def should_cancel(self) -> bool:
-        """``run_capture``'s cancellation check."""
+        """``capture_take``'s cancellation check."""
         return self._cancelled.is_set()
 
     def messages(self) -> list[tuple[str, str]]:
