@@ -170,6 +170,12 @@ def build_character(
     return rig
 
 
+def deform_bones(pairs: Mapping[str, str]) -> dict[str, str]:
+    """A generated Rigify rig's mapped controls (``pairs``' values) → the deform bones that show them. (The forearm
+    watched with them is ``ORG-forearm``: ``DEF-hand``'s parent, ``DEF-forearm.R.001``, twists along with the hand.)"""
+    return {theirs: "DEF-" + theirs.replace("hand_fk", "hand").replace("hand_ik", "hand") for theirs in pairs.values()}
+
+
 # --- what an animator sees ---------------------------------------------------------------------------------------
 
 

@@ -20,7 +20,7 @@ from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import default_hand_model
 from addon.core.hand_transfer import WRIST_MODES
 from blender_tests import hand_rigs
-from blender_tests.hand_rigs import MIXAMO, MIXAMO_BARE, UNREAL, VRM, build_character, turn
+from blender_tests.hand_rigs import MIXAMO, MIXAMO_BARE, UNREAL, VRM, build_character, deform_bones, turn
 
 TOLERANCE_DEG = 2.0
 
@@ -113,12 +113,6 @@ def test_the_a_pose_arm_points_30_degrees_down():
     bone = target.data.bones["lowerarm_r"]
     direction = np.array(target.matrix_world.to_3x3() @ (bone.tail_local - bone.head_local))
     assert np.degrees(np.arcsin(-direction[2] / np.linalg.norm(direction))) == pytest.approx(30.0)
-
-
-def deform_bones(pairs: dict[str, str]) -> dict[str, str]:
-    """A generated Rigify rig's mapped controls → the deform bones that show them. (The forearm watched with them is
-    ``ORG-forearm``: ``DEF-hand``'s parent, ``DEF-forearm.R.001``, twists along with the hand.)"""
-    return {theirs: "DEF-" + theirs.replace("hand_fk", "hand").replace("hand_ik", "hand") for theirs in pairs.values()}
 
 
 @pytest.mark.parametrize("wrist", WRIST_MODES)

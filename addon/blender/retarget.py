@@ -21,25 +21,32 @@ rig's fingers hang below ``DEF-hand.R``, which follows the hand control), the so
 place until those bones stop moving. On a Rigify arm the hand is keyed on the control its IK-FK switch shows
 (``rigify_arm``: ``hand_ik.R`` in IK, as generated, ``hand_fk.R`` in FK), and the report says so.
 
+Both hands of a take (``retarget_hands``: its ``HandRig.R`` and ``HandRig.L``) bake onto the target's two hands in
+one Action: each rig drives the target's hand of its own side, through that side's pairs of the map, planned and
+checked as one hand is before anything is created; both sides' curves share the Action's one slot, and a refusal
+of either side, or two rigs of one side, leaves the target as it was. ``retarget_capture`` is the one-hand case.
+
 Bone maps are saved as JSON in the extension's user folder (``bone_map_folder``) or at any given path.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
 import numpy as np
 
-from ..core import hand_transfer, palm, retarget, rotations
+from ..core import hand_transfer, palm, retarget
 from ..core.hand_transfer import WRIST_MODES
 from ..core.retarget import BoneMap, RetargetError
 from ..core.skeleton import blender_bone_names
 from ..inference.report import Report, log_report
 from . import hand_frames, rigify_arm
 from .keyframes import assign_action, rest_axes, rotation_path, set_keys, write_fcurve
+from .pose_reading import source_posed, target_pose
 from .writable import refuse_unwritable
 
 log = logging.getLogger(__name__)
@@ -130,69 +137,98 @@ def retarget_capture(
         missing, the target's NLA is in tweak mode, the wrist mode is unknown, or the map does not fit the target
         (a missing bone, fewer than two knuckles, no hand bone for a wrist mode that keys it).
     """
-    hand = source_hand(source_rig)
-    if target_rig is None or target_rig.type != "ARMATURE" or target_rig == source_rig:
+    return retarget_hands(
+        [source_rig],
+        target_rig,
+        bone_map,
+        wrist,
+        limits,
+        action_name,
+        frame_range=frame_range,
+        push_to_nla=push_to_nla,
+        report=report,
+    )
+
+
+def retarget_hands(
+    source_rigs: Sequence[bpy.types.Object],
+    target_rig: bpy.types.Object,
+    bone_map: BoneMap | str | None = None,
+    wrist: str = "fingers",
+    limits: Mapping[str, float] | None = None,
+    action_name: str | None = None,
+    *,
+    frame_range: tuple[int, int] | None = None,
+    push_to_nla: bool = False,
+    report: Report = log_report,
+) -> bpy.types.Action:
+    """Bake our hand rigs (one or two, one per side: a take's ``HandRig.R`` and ``HandRig.L``) onto the target's
+    hands of the same sides, in one new Action: each side as ``retarget_capture`` bakes one, through the same bone
+    map (which names both sides' bones; detected per side when ``None``).
+
+    Args:
+        source_rigs: our hand rigs, no side twice, each with its capture as its active action.
+        limits: ``{our bone name: largest angle, radians}`` for the bones of either side (``hand.L``, …).
+        action_name: the new Action's name (default ``<source action>_<target>``, the side's ``.R``/``.L`` left out
+            for two hands).
+        frame_range: first and last frame (default: from the first to the last frame of the sources' actions).
+        target_rig, bone_map, wrist, push_to_nla, report: as for ``retarget_capture`` (one report line per side).
+
+    Returns:
+        The new Action, keying both hands. On failure it is removed and the target is as before.
+
+    Raises:
+        RetargetError: as ``retarget_capture``, for either side, and for two rigs of one side.
+    """
+    sides = [source_hand(rig) for rig in source_rigs]
+    if not sides:
+        raise RetargetError("no hand rig to retarget: make a captured hand rig the active object")
+    repeated = sorted({side for side in sides if sides.count(side) > 1})
+    if repeated:
+        names = ", ".join(rig.name for rig in source_rigs)
+        raise RetargetError(f"{names}: more than one {repeated[0]}-hand rig; retarget one hand rig per side")
+    if target_rig is None or target_rig.type != "ARMATURE" or target_rig in source_rigs:
         raise RetargetError(
             f"{getattr(target_rig, 'name', 'nothing')} cannot take the capture: choose another armature"
         )
     refuse_unwritable(target_rig, RetargetError)
     if wrist not in WRIST_MODES:
         raise RetargetError(f"wrist mode {wrist!r}: expected one of {', '.join(WRIST_MODES)}")
-    if bone_map is None:
-        bone_map = detect_bone_map(target_rig, hand)
-    elif isinstance(bone_map, str):
+    if isinstance(bone_map, str):
         bone_map = load_bone_map(bone_map)
-    keys_hand = wrist != "fingers"
-    our_hand = blender_bone_names(hand)[0]
-    pairs = rigify_arm.hand_control(target_rig, _checked_pairs(target_rig, bone_map, hand), hand, keys_hand, report)
-    if keys_hand and our_hand not in pairs:
-        raise RetargetError(f"bone map {bone_map.name} maps no hand bone ({our_hand}); wrist mode {wrist!r} keys it")
-    layout = hand_frames.hand_layout(pairs, hand, target_rig.name)
-    keyed = [our_hand] * keys_hand + list(layout.fingers)
-    source_action = source_rig.animation_data.action if source_rig.animation_data else None
-    if source_action is None:
-        raise RetargetError(f"{source_rig.name} has no active action to retarget")
-    if source_rig.animation_data.action_slot is None:
-        raise RetargetError(
-            f"{source_rig.name}: its action {source_action.name} has no slot assigned; pick one in the Action editor"
-        )
-    start, end = frame_range or (round(source_action.frame_range[0]), round(source_action.frame_range[1]))
+    target_names = [bone.name for bone in sorted(target_rig.data.bones, key=lambda bone: len(bone.parent_recursive))]
+    bakes = [
+        _plan(rig, side, target_rig, target_names, bone_map, wrist, report)
+        for rig, side in zip(source_rigs, sides, strict=True)
+    ]
+    limits = dict(limits or {})
+    unknown = [name for name in limits if not any(name in bake.pairs for bake in bakes)]
+    if unknown:
+        raise RetargetError(f"limits name bones the map does not carry: {', '.join(unknown)}")
+    if frame_range is None:
+        ranges = [bake.source_action.frame_range for bake in bakes]
+        frame_range = (round(min(first for first, _ in ranges)), round(max(last for _, last in ranges)))
+    start, end = frame_range
     frames = np.arange(int(start), int(end) + 1, dtype=np.float64)
     if len(frames) == 0:
         raise RetargetError(f"frame range {start}–{end} is empty")
-    angle_limits = _limit_array(limits, pairs, keyed)
-    source_palm, source_fingers = _source_frames(source_rig, hand, layout, frames)
-    source_world = hand_frames.world_rotation(source_rig)
-
-    target_names = [bone.name for bone in sorted(target_rig.data.bones, key=lambda bone: len(bone.parent_recursive))]
-    target = hand_frames.target_hand(target_rig, target_names, pairs, layout, hand)
-    keyed_bones = [pairs[ours] for ours in keyed]
-    read = sorted({target_names.index(name) for name in keyed_bones} | {target.palm_bone})
+    for bake in bakes:
+        bake.prepare(frames, limits)
 
     animation = target_rig.animation_data
     previous = None if animation is None else (animation.action, animation.action_slot)
     fake_user = None if previous is None or previous[0] is None else previous[0].use_fake_user
+    keyed_bones = [name for bake in bakes for name in bake.keyed_bones]
     modes = {name: target_rig.pose.bones[name].rotation_mode for name in keyed_bones}
-    action = bpy.data.actions.new(action_name or f"{source_action.name}_{target_rig.name}")
+    action = bpy.data.actions.new(action_name or f"{_take_name(bakes)}_{target_rig.name}")
     track = None
     try:
         slot = action.slots.new(id_type="OBJECT", name=target_rig.name)
         channelbag = action.layers.new("Layer").strips.new(type="KEYFRAME").channelbag(slot, ensure=True)
         if not push_to_nla:
             assign_action(target_rig, action, slot)  # before evaluating: the user's action stops driving the arm
-        target_posed, target_basis = _target_pose(target_rig, target_names, read, frames, action)
-        hand_basis = target_basis[:, target.hand] if keys_hand else None  # the hand's own pose, before the keys
-
-        def solve(posed: np.ndarray, basis: np.ndarray) -> np.ndarray:
-            """``(T, K, 4)`` the keyed bones' pose rotations, given ``_target_pose``'s evaluation."""
-            if hand_basis is not None:
-                basis = basis.copy()
-                basis[:, target.hand] = hand_basis
-            return hand_transfer.transfer_rotations(
-                source_palm, source_fingers, source_world, target, wrist, posed, basis, angle_limits
-            )
-
-        fcurves = _write_rotations(channelbag, keyed_bones, frames, solve(target_posed, target_basis))
+        for bake in bakes:
+            bake.write(channelbag, frames, action)
         for name in keyed_bones:
             target_rig.pose.bones[name].rotation_mode = "QUATERNION"
         if push_to_nla:
@@ -200,30 +236,135 @@ def retarget_capture(
             track.name = action.name
             track.strips.new(action.name, int(frames[0]), action).action_slot = slot
         if _has_constraints(target_rig):
-            for solves in range(2, MAX_SOLVES + 2):  # the number the next solve would be; the first is done
-                posed, basis = _target_pose(target_rig, target_names, read, frames, action, every_frame=True)
-                if _settled(posed, target_posed) and _settled(basis, target_basis):
-                    break
-                if solves > MAX_SOLVES:
-                    log.warning(
-                        "%s: the bones above the mapped ones still move after %d solves", target_rig.name, MAX_SOLVES
-                    )
-                    break
-                target_posed, target_basis = posed, basis
-                _overwrite_rotations(fcurves, frames, solve(posed, basis))
+            for bake in bakes:
+                bake.settle(frames, action)
     except BaseException:
         try:
             _undo(target_rig, previous, fake_user, track, modes)
         finally:
             bpy.data.actions.remove(action)
         raise
-    hand_note = f"the hand on {pairs[our_hand]} ({wrist})" if keys_hand else "the hand untouched"
-    report(
-        "INFO",
-        f"{target_rig.name}: {len(layout.fingers)} finger bones keyed ({pairs[layout.fingers[0]]} …), {hand_note}, "
-        f"frames {start}–{end}, bone map {bone_map.name}",
-    )
+    for bake in bakes:
+        report("INFO", bake.summary(start, end))
     return action
+
+
+def _take_name(bakes: list[_HandBake]) -> str:
+    """The sources' action name; two hands' without their sides (``hands.R`` and ``hands.L`` → ``hands``)."""
+    name = bakes[0].source_action.name
+    if len(bakes) > 1:
+        for suffix in (".R", ".L", "_R", "_L"):
+            name = name.removesuffix(suffix)
+    return name
+
+
+@dataclass
+class _HandBake:
+    """One side's part of a bake: what is keyed, from which of our rig's bones, and the solve."""
+
+    rig: bpy.types.Object
+    hand: str
+    target_rig: bpy.types.Object
+    target_names: list[str]
+    bone_map: BoneMap
+    pairs: dict[str, str]
+    layout: hand_frames.HandLayout
+    keyed: list[str]
+    wrist: str
+    source_action: bpy.types.Action
+    target: hand_transfer.TargetHand | None = None
+    read: list[int] | None = None
+    solve_inputs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    evaluated: tuple[np.ndarray, np.ndarray] | None = None
+    hand_basis: np.ndarray | None = None
+    fcurves: list[bpy.types.FCurve] | None = None
+
+    @property
+    def keyed_bones(self) -> list[str]:
+        """The target's bones this side keys, in ``keyed`` order."""
+        return [self.pairs[ours] for ours in self.keyed]
+
+    def prepare(self, frames: np.ndarray, limits: Mapping[str, float]) -> None:
+        """Read our rig's frames at ``frames`` and the target's rest frames (nothing is created)."""
+        angle_limits = _limit_array(limits, self.keyed)
+        source_palm, source_fingers = _source_frames(self.rig, self.hand, self.layout, frames)
+        source_world = hand_frames.world_rotation(self.rig)
+        self.solve_inputs = (source_palm, source_fingers, source_world, angle_limits)
+        self.target = hand_frames.target_hand(self.target_rig, self.target_names, self.pairs, self.layout, self.hand)
+        self.read = sorted({self.target_names.index(name) for name in self.keyed_bones} | {self.target.palm_bone})
+
+    def solve(self, posed: np.ndarray, basis: np.ndarray) -> np.ndarray:
+        """``(T, K, 4)`` the keyed bones' pose rotations, given ``target_pose``'s evaluation."""
+        if self.hand_basis is not None:
+            basis = basis.copy()
+            basis[:, self.target.hand] = self.hand_basis
+        source_palm, source_fingers, source_world, angle_limits = self.solve_inputs
+        return hand_transfer.transfer_rotations(
+            source_palm, source_fingers, source_world, self.target, self.wrist, posed, basis, angle_limits
+        )
+
+    def write(self, channelbag: bpy.types.ActionChannelbag, frames: np.ndarray, action: bpy.types.Action) -> None:
+        """Evaluate the target once, solve, and write this side's curves into ``channelbag``."""
+        posed, basis = target_pose(self.target_rig, self.target_names, self.read, frames, action)
+        self.evaluated = (posed, basis)
+        # The hand's own pose, before the keys (``relative`` mode turns it).
+        self.hand_basis = basis[:, self.target.hand] if self.wrist != "fingers" else None
+        self.fcurves = _write_rotations(channelbag, self.keyed_bones, frames, self.solve(posed, basis))
+
+    def settle(self, frames: np.ndarray, action: bpy.types.Action) -> None:
+        """Solve again, the keys in place, until the bones above the keyed ones stop moving (constraints that follow
+        the keys: a generated Rigify rig's ``DEF-hand``)."""
+        for solves in range(2, MAX_SOLVES + 2):  # the number the next solve would be; the first is done
+            posed, basis = target_pose(self.target_rig, self.target_names, self.read, frames, action, every_frame=True)
+            if _settled(posed, self.evaluated[0]) and _settled(basis, self.evaluated[1]):
+                return
+            if solves > MAX_SOLVES:
+                log.warning(
+                    "%s: the bones above the mapped ones still move after %d solves", self.target_rig.name, MAX_SOLVES
+                )
+                return
+            self.evaluated = (posed, basis)
+            _overwrite_rotations(self.fcurves, frames, self.solve(posed, basis))
+
+    def summary(self, start: int, end: int) -> str:
+        """The report line of this side: the bones keyed, what the hand does, the frames and the map."""
+        our_hand = blender_bone_names(self.hand)[0]
+        keys_hand = self.wrist != "fingers"
+        hand_note = f"the hand on {self.pairs[our_hand]} ({self.wrist})" if keys_hand else "the hand untouched"
+        fingers = self.layout.fingers
+        return (
+            f"{self.target_rig.name}: {len(fingers)} finger bones keyed ({self.pairs[fingers[0]]} …), {hand_note}, "
+            f"frames {start}–{end}, bone map {self.bone_map.name}"
+        )
+
+
+def _plan(
+    source_rig: bpy.types.Object,
+    hand: str,
+    target_rig: bpy.types.Object,
+    target_names: list[str],
+    bone_map: BoneMap | None,
+    wrist: str,
+    report: Report,
+) -> _HandBake:
+    """``source_rig``'s side of a bake, checked against the target and the map (``retarget_capture``'s refusals)."""
+    if bone_map is None:
+        bone_map = detect_bone_map(target_rig, hand)
+    keys_hand = wrist != "fingers"
+    our_hand = blender_bone_names(hand)[0]
+    pairs = rigify_arm.hand_control(target_rig, _checked_pairs(target_rig, bone_map, hand), hand, keys_hand, report)
+    if keys_hand and our_hand not in pairs:
+        raise RetargetError(f"bone map {bone_map.name} maps no hand bone ({our_hand}); wrist mode {wrist!r} keys it")
+    layout = hand_frames.hand_layout(pairs, hand, target_rig.name)
+    source_action = source_rig.animation_data.action if source_rig.animation_data else None
+    if source_action is None:
+        raise RetargetError(f"{source_rig.name} has no active action to retarget")
+    if source_rig.animation_data.action_slot is None:
+        raise RetargetError(
+            f"{source_rig.name}: its action {source_action.name} has no slot assigned; pick one in the Action editor"
+        )
+    keyed = [our_hand] * keys_hand + list(layout.fingers)
+    return _HandBake(source_rig, hand, target_rig, target_names, bone_map, pairs, layout, keyed, wrist, source_action)
 
 
 def _source_frames(
@@ -232,7 +373,7 @@ def _source_frames(
     """Our posed palm frame ``(T, 3, 3)`` and the posed anatomical frames of ``layout.fingers`` ``(T, N, 3, 3)``,
     our armature space, at ``frames``."""
     names = blender_bone_names(hand)
-    posed = _source_posed(rig, hand, frames)
+    posed = source_posed(rig, hand, frames)
     rest = rest_axes(rig, names)
     palm_rest = hand_frames.rest_palm(rig, names[0], layout.knuckles, hand)
     columns = [names.index(name) for name in layout.fingers]
@@ -251,49 +392,9 @@ def _checked_pairs(target: bpy.types.Object, bone_map: BoneMap, hand: str) -> di
     return pairs
 
 
-def _limit_array(limits: Mapping[str, float] | None, pairs: dict[str, str], keyed: list[str]) -> np.ndarray:
-    """``(K,)`` the angle limit of each keyed bone (``keyed``, our names), ``inf`` where none is given."""
-    limits = dict(limits or {})
-    unknown = [name for name in limits if name not in pairs]
-    if unknown:
-        raise RetargetError(f"limits name bones the map does not carry: {', '.join(unknown)}")
+def _limit_array(limits: Mapping[str, float], keyed: list[str]) -> np.ndarray:
+    """``(K,)`` the angle limit, radians, of each keyed bone (``keyed``, our names), ``inf`` where none is given."""
     return np.array([limits.get(ours, np.inf) for ours in keyed], dtype=np.float64)
-
-
-def _channelbag(action: bpy.types.Action, slot: bpy.types.ActionSlot) -> bpy.types.ActionChannelbag | None:
-    for layer in action.layers:
-        for strip in layer.strips:
-            bag = strip.channelbag(slot)
-            if bag is not None:
-                return bag
-    return None
-
-
-def _source_posed(rig: bpy.types.Object, hand: str, frames: np.ndarray) -> np.ndarray:
-    """``(T, 16, 3, 3)`` our bones' posed frames (armature space) from the F-curves of the active action's assigned
-    slot at ``frames``; a channel without a curve keeps the bone's current value."""
-    names = blender_bone_names(hand)
-    animation = rig.animation_data
-    bag = _channelbag(animation.action, animation.action_slot)
-    if bag is None:
-        raise RetargetError(
-            f"{rig.name}: its action {animation.action.name} holds no keys for its slot "
-            f"{animation.action_slot.name_display}"
-        )
-    local = np.empty((len(frames), len(names), 4))
-    for column, name in enumerate(names):
-        pose_bone = rig.pose.bones[name]
-        if pose_bone.rotation_mode != "QUATERNION":
-            raise RetargetError(f"{rig.name}: bone {name} rotates in {pose_bone.rotation_mode}, not quaternions")
-        for component in range(4):
-            fcurve = bag.fcurves.find(rotation_path(name), index=component)
-            if fcurve is None:
-                local[:, column, component] = pose_bone.rotation_quaternion[component]
-            else:
-                local[:, column, component] = [fcurve.evaluate(frame) for frame in frames]
-    rest = rest_axes(rig, names)
-    parents = [names.index(rig.data.bones[name].parent.name) if rig.data.bones[name].parent else -1 for name in names]
-    return hand_transfer.posed_rotations(rest, parents, rotations.normalize(local))
 
 
 def _write_rotations(
@@ -330,47 +431,6 @@ def _has_constraints(target: bpy.types.Object) -> bool:
 def _settled(now: np.ndarray, before: np.ndarray) -> bool:
     """Whether two evaluations (``(T, M, …)`` and ``(T or 1, M, …)``) agree within ``SETTLED``."""
     return bool(np.max(np.abs(now - before), initial=0.0) <= SETTLED)
-
-
-def _target_pose(
-    target: bpy.types.Object,
-    names: list[str],
-    read: list[int],
-    frames: np.ndarray,
-    action: bpy.types.Action,
-    every_frame: bool = False,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The target's evaluated posed frames ``(T or 1, M, 3, 3)`` and pose rotations ``(T or 1, M, 4)``, read for the
-    bones ``read`` (indices into ``names``: the keyed bones and the fingers' palm bone) and their ancestors: per frame
-    when ``every_frame`` or when its animation (NLA tracks, drivers, an active action other than the new ``action``)
-    can move them, once otherwise; the other rows hold identities."""
-    bones = target.data.bones
-    needed = {names[position] for position in read}
-    needed |= {ancestor.name for name in list(needed) for ancestor in bones[name].parent_recursive}
-    animation = target.animation_data
-    moving = every_frame or (
-        animation is not None
-        and (len(animation.nla_tracks) > 0 or len(animation.drivers) > 0 or animation.action not in (None, action))
-    )
-    scene = bpy.context.scene
-    current = (scene.frame_current, scene.frame_subframe)
-    steps = frames if moving else frames[:1]
-    if not moving:
-        bpy.context.view_layer.update()  # pose matrices as the present channels give them (a script may have set some)
-    posed = np.tile(np.eye(3), (len(steps), len(names), 1, 1))
-    basis = np.tile(rotations.identity_quat(), (len(steps), len(names), 1))
-    rows = [(names.index(name), target.pose.bones[name]) for name in needed]
-    try:
-        for step, frame in enumerate(steps):
-            if moving:
-                scene.frame_set(int(frame))
-            for row, pose_bone in rows:
-                posed[step, row] = np.array(pose_bone.matrix.to_quaternion().to_matrix())
-                basis[step, row] = pose_bone.matrix_basis.to_quaternion()
-    finally:
-        if moving:
-            scene.frame_set(current[0], subframe=current[1])
-    return posed, basis
 
 
 def _undo(
