@@ -4,7 +4,8 @@ Rigify rig, both shaped unlike ours. In camera mode, on every frame, each target
 its own side's source hand, its fingers' curl (the last bone of each finger against the hand's direction) within
 0.1° and every finger bone's direction in the palm frame within 0.1°, while the other side's source curls differently
 by over 20° (the hands are not swapped); both hands' keys are in the one new Action. Two rigs of one side are
-refused with the target as before."""
+refused with the target as before, and the panel's Retarget bakes the active rig and the selected rig of its other
+hand as the function does."""
 
 from __future__ import annotations
 
@@ -166,3 +167,25 @@ def test_two_rigs_of_one_side_are_refused_and_the_target_is_as_before(take):
     assert target.animation_data.action == users and {action.name for action in bpy.data.actions} == actions
     assert keys_of(users).keys() == keys.keys() and all(np.array_equal(keys_of(users)[k], keys[k]) for k in keys)
     assert {bone.name: bone.rotation_mode for bone in target.pose.bones} == modes
+
+
+def test_the_panels_retarget_bakes_the_active_rig_and_the_selected_rig_of_its_other_hand(registered, take):
+    sources = take_rigs(take)
+    target = build_character(MIXAMO, 5, rotation=(np.pi / 2, 0.0, 0.0), scale=0.01)
+    by_function = keys_of(retarget_hands([sources["right"], sources["left"]], target, wrist="camera"))
+    settings = bpy.context.scene.handmocap_retarget
+    settings.target_rig, settings.wrist = target, "CAMERA"
+    view_layer = bpy.context.view_layer
+    for obj in view_layer.objects:
+        obj.select_set(obj in sources.values())
+    view_layer.objects.active = sources["right"]  # as a Both capture leaves its rigs
+    assert bpy.ops.handmocap.retarget_detect() == {"FINISHED"}
+    assert {pair.source for pair in settings.pairs} == set(blender_bone_names("right") + blender_bone_names("left"))
+    assert bpy.ops.handmocap.retarget() == {"FINISHED"}
+    by_panel = keys_of(target.animation_data.action)
+    assert by_panel.keys() == by_function.keys() and len(by_panel) == 32 * 4
+    assert max(np.max(np.abs(by_panel[key] - by_function[key])) for key in by_panel) < 1e-6
+    sources["left"].select_set(False)  # the right hand alone, as one hand retargets
+    assert bpy.ops.handmocap.retarget() == {"FINISHED"}
+    right = detect_bone_map(target, "right").for_hand("right")
+    assert keyed_bones(target.animation_data.action) == set(right.values())

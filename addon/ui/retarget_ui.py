@@ -4,9 +4,10 @@
 that says where it lives (``Scene.handmocap_retarget``, added by ``register``). The operators are thin: Detect fills
 the pairs from the preset that fits the target (``blender.retarget.detect_bone_map``), Save and Load write and read
 the pairs as a JSON bone map, Retarget bakes the active hand rig's action onto the target in the chosen wrist mode
-(``blender.retarget.retarget_capture``), its report lines (the bones keyed, a Rigify switch hiding them) shown as the
-operator's. A ``HandMocapError`` becomes ``self.report({'ERROR'}, ...)`` and
-``{'CANCELLED'}``. Panels draw ``HANDMOCAP_UL_bone_pairs`` over ``pairs`` with ``active_pair`` as its index.
+(``blender.retarget.retarget_hands``; with a selected hand rig of the other side, as a two-hand capture leaves them,
+both hands in one Action, Detect then mapping both sides), its report lines (the bones keyed, a Rigify switch hiding
+them) shown as the operator's. A ``HandMocapError`` becomes ``self.report({'ERROR'}, ...)`` and ``{'CANCELLED'}``.
+Panels draw ``HANDMOCAP_UL_bone_pairs`` over ``pairs`` with ``active_pair`` as its index.
 """
 
 from __future__ import annotations
@@ -119,6 +120,17 @@ def _run(operator: bpy.types.Operator, work: Callable[[], str]) -> set[str]:
     return {"FINISHED"}
 
 
+def captured_rigs(context: bpy.types.Context) -> list[bpy.types.Object]:
+    """The hand rigs to retarget: the active object, when it is one of our hand rigs, and the selected hand rig of the
+    other side (a two-hand capture's pair), if exactly one is selected; ``[]`` when the active object is none."""
+    active = context.active_object
+    side = _captured_hand(active)
+    if side is None:
+        return []
+    others = [obj for obj in context.selected_objects if obj != active and _captured_hand(obj) not in (None, side)]
+    return [active, *others] if len(others) == 1 else [active]
+
+
 def _captured_hand(obj: bpy.types.Object | None) -> str | None:
     """``"right"`` or ``"left"`` when ``obj`` is one of our hand rigs, else ``None``."""
     if obj is None or obj.type != "ARMATURE":
@@ -146,8 +158,10 @@ class HANDMOCAP_OT_retarget_detect(bpy.types.Operator):  # noqa: N801
     def execute(self, context: bpy.types.Context) -> set[str]:
         settings = retarget_settings(context)
 
-        # The capture's side, when the active object is one of our rigs: its bones are the ones to map.
-        hand = _captured_hand(context.active_object)
+        # The capture's side, when the active object is one of our rigs: its bones are the ones to map (both sides'
+        # for a selected pair of them).
+        rigs = captured_rigs(context)
+        hand = _captured_hand(rigs[0]) if len(rigs) == 1 else None
 
         def detect() -> str:
             return settings.set_bone_map(retarget.detect_bone_map(settings.target_rig, hand), hand)
@@ -235,7 +249,7 @@ class HANDMOCAP_OT_retarget_map_load(_BoneMapFile, bpy.types.Operator):  # noqa:
 
 
 class HANDMOCAP_OT_retarget(bpy.types.Operator):  # noqa: N801
-    """Bake the active hand rig's capture onto the target armature as a new action, through the bone map"""
+    """Bake the active hand rig's capture (with the selected rig of its other hand) onto the target as a new action"""
 
     bl_idname = "handmocap.retarget"
     bl_label = "Retarget"
@@ -261,8 +275,8 @@ class HANDMOCAP_OT_retarget(bpy.types.Operator):  # noqa: N801
 
         def bake() -> str:
             bone_map = settings.bone_map() if len(settings.pairs) else None
-            action = retarget.retarget_capture(
-                context.active_object,
+            action = retarget.retarget_hands(
+                captured_rigs(context) or [context.active_object],
                 settings.target_rig,
                 bone_map,
                 wrist=settings.wrist.lower(),
