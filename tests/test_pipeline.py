@@ -8,9 +8,10 @@ import pytest
 
 from addon import cli
 from addon.core import rotations
+from addon.core.assets import SAMPLE_CLIP, asset_path
 from addon.core.capture_result import CaptureResult
 from addon.core.skeleton import JOINT_NAMES
-from addon.inference.frame_source import FrameRange
+from addon.inference.frame_source import FrameRange, open_frame_source
 from addon.inference.pipeline import CaptureSettings, run_capture
 from addon.inference.report import CaptureCancelledError
 from tests.media import count_video_frames, shipped_models, synthetic_frames, write_image_folder, write_video
@@ -62,20 +63,24 @@ def test_cli_capture_writes_every_design_array_and_a_matching_overlay(tmp_path, 
 
 
 def test_left_hand_capture_of_a_mirrored_clip_is_the_mirrored_right_hand_capture(tmp_path):
-    # 128 px wide frames: the full-frame crop needs no resampling, so mirroring commutes with cropping exactly.
-    frames = synthetic_frames(6, size=(128, 96), seed=1)
+    # Whole frames of the sample (400 px wide), so both captures read the same hand through the same path. DetNet's
+    # crop is resampled (224 px, turned upright), and OpenCV's warp rounds coordinates to 1/32 px, which mirroring
+    # does not commute with: measured 0.17 px mean and 4.1 px at most between the two, where a mirror done wrong
+    # would move the joints by the hand's width.
+    frames = [frame.image for frame in open_frame_source(asset_path(SAMPLE_CLIP), FrameRange(step=15)).frames()]
     original = write_image_folder(tmp_path / "original", frames)
     mirrored = write_image_folder(tmp_path / "mirrored", [np.ascontiguousarray(f[:, ::-1]) for f in frames])
     right, _ = capture(original, hand="right", crop="full")
     left, _ = capture(mirrored, hand="left", crop="full")
     assert left.hand == "left" and right.hand == "right"
     flip = np.array([-1.0, 1.0, 1.0])
-    assert np.allclose(left.joints_uv[..., 0], 127 - right.joints_uv[..., 0], atol=1e-4)
-    assert np.allclose(left.joints_uv[..., 1], right.joints_uv[..., 1], atol=1e-4)
-    assert np.allclose(left.joints_xyz, right.joints_xyz * flip, atol=1e-5)
-    assert np.allclose(left.quat_global, rotations.mirror_x(right.quat_global), atol=1e-5)
-    assert np.allclose(left.root_cam, right.root_cam * flip, atol=1e-6)
-    assert np.allclose(left.beta, right.beta) and np.allclose(left.confidence, right.confidence, atol=1e-6)
+    unmirrored_uv = np.stack([frames[0].shape[1] - 1 - left.joints_uv[..., 0], left.joints_uv[..., 1]], axis=-1)
+    difference_px = np.linalg.norm(unmirrored_uv - right.joints_uv, axis=-1)
+    assert difference_px.mean() < 0.5 and difference_px.max() < 6.0
+    assert np.abs(left.joints_xyz - right.joints_xyz * flip).max() < 0.02
+    assert np.abs(left.quat_global - rotations.mirror_x(right.quat_global)).max() < 0.06
+    assert np.abs(left.root_cam - right.root_cam * flip).max() < 2e-3
+    assert np.abs(left.beta - right.beta).max() < 0.01 and np.abs(left.confidence - right.confidence).max() < 0.01
 
 
 def test_auto_hand_picks_a_view_and_equals_that_explicit_capture(tmp_path):

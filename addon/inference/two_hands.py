@@ -69,8 +69,11 @@ SAME_PALM = 0.25
 joints is that hand's palm."""
 CONFIRM_FRAMES = 3
 """Frames in a row a hand found by a search must be found on before it counts (module docstring)."""
-PRESENCE_THRESHOLD = 0.5
-"""Where DetNet has a presence head, a reading below this probability holds no hand."""
+PRESENCE_THRESHOLD = 0.2
+"""Where DetNet has a presence head, a reading below this probability holds no hand. Not MediaPipe's 0.5: the
+shipped DetNet's head, held to MediaPipe's own by the distillation, reads 0.2–0.5 on many rendered frames whose
+joints it finds (the one-hand sample's hand, captured as both hands, was absent on 15 of its 90 frames at 0.5, on 1
+at 0.2), while crops without a hand read near 0."""
 HANDEDNESS_CLIP = 4.0
 """Largest log-odds one reading of the handedness head counts for (a probability of about 0.98)."""
 REFUSE_HANDEDNESS = 0.2
