@@ -7,7 +7,7 @@ palm detector beside MediaPipe's own pipeline.
 
 A set is a folder of photos; one with ``labels_21kp.json`` (``{"label_kind": …, "images": {path: {"hands": [{"kp":
 [[x, y, v] × 21], "side": …}]}}}``, pixels, DESIGN.md joint order, ``v`` 0 where a joint is not labelled) has
-labelled hands. Such photos are for evaluation only: never committed, never trained on (README, "Real photos").
+labelled hands. Such photos are for evaluation only: never committed, never trained on (README, "Training and export").
 
 **Crops.** Every labelled hand is cut out upright (wrist → middle MCP up, from its labels) at each model's own size
 and margin (``CropFraming`` with ``upright=True``), read by the model alone (one view), and its joints mapped back

@@ -24,10 +24,10 @@ of a model that says how far off each ratio may be:
   short) cannot pull the whole shape after it.
 
 ``ratio_error`` and ``outlier_scale`` were chosen on held-out rendered sequences of known β for the least bone-length
-error (``benchmarks/shape_fit_eval.py``; figures in ``assets/models/MODEL_CARD.md``, "Hand shape"). With the shipped
-DetNet, whose sequence ratios are off by 5–25 % per bone while hands' ratios differ by 0.1–7 %, no fit came closer to
-the true bones than the average hand, so the choice is the strongest prior tried: the fit moves β only where many
-bones agree. Run the benchmark again when DetNet changes.
+error (``benchmarks/shape_fit_eval.py``; figures in ``assets/models/HISTORY.md``, "Hand shape"). With the
+renders-only DetNet shipped then, whose sequence ratios were off by 5–25 % per bone while hands' ratios differ by
+0.1–7 %, no fit came closer to the true bones than the average hand, so the choice is the strongest prior tried: the
+fit moves β only where many bones agree. Run the benchmark again when DetNet changes.
 
 Rest joints are linear in β, so the residuals are smooth and a few Levenberg–Marquardt steps converge.
 """
