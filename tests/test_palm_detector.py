@@ -11,6 +11,7 @@ from addon.core.model_contract import ModelContractError
 from addon.core.skeleton import REFERENCE_BONE
 from addon.inference.frame_source import open_frame_source
 from addon.inference.palm_detector import INPUT_SIZE, NUM_ANCHORS, PalmDetection, PalmDetector, anchors, decode
+from addon.inference.tracker import CropBox
 
 _, MIDDLE_MCP = REFERENCE_BONE
 
@@ -90,3 +91,17 @@ def test_a_model_that_is_not_a_palm_detector_is_refused():
     with pytest.raises(ModelContractError, match=r"handmocap\.model"):
         PalmDetector(asset_path("models/detnet.onnx"))
     assert INPUT_SIZE == 192
+
+
+def test_a_large_frame_reaches_the_detector_by_one_bilinear_warp_as_mediapipe_letterboxes_it():
+    # Stripes 3 px apart: averaging a 1920 × 1080 frame down to 192 px first blurs them, one warp does not.
+    stripes = np.zeros((1080, 1920, 3), np.uint8)
+    stripes[:, ::3] = 255
+    detector = PalmDetector(threads=1)
+    seen = []
+    run = detector.session.run
+    detector.session.run = lambda names, feeds: seen.append(feeds["images"]) or run(names, feeds)
+    detector(stripes)
+    letterbox = CropBox.full_frame((1920, 1080), INPUT_SIZE)
+    assert np.array_equal(seen[0][0], letterbox.extract(stripes, average_down=False).astype(np.float32))
+    assert not np.array_equal(seen[0][0], letterbox.extract(stripes).astype(np.float32))

@@ -1,13 +1,15 @@
 """MediaPipe's palm detector (converted to ONNX, ``assets/models/palm_detector.onnx``): every hand in a frame.
 
 The frame is letterboxed into the detector's 192 × 192 input (the square around the whole frame, as
-``CropBox.full_frame`` frames it, black where the frame ends). The network scores 2016 SSD anchors and regresses
-at each a palm box (centre, width, height) and seven palm keypoints (0 the wrist's centre, 2 the middle finger's
-MCP, …), all in input pixels relative to the anchor. Decoding follows MediaPipe's graph
-(``palm_detection_cpu.pbtxt``): ``anchors`` as its ``SsdAnchorsCalculator`` lays them out, scores through a
-sigmoid, candidates at or above ``score_threshold``, then weighted non-maximum suppression (overlap above
-``NMS_OVERLAP`` by intersection over union: the cluster's boxes and keypoints averaged by score, the best
-score kept), and the letterbox removed.
+``CropBox.full_frame`` frames it, black where the frame ends) by one bilinear warp, as MediaPipe's
+``ImageToTensorCalculator`` makes what the detector was trained on; not averaged down first as DetNet's crops are (on
+105 real whole photos it found 94 of the 98 hands MediaPipe's pipeline finds with one warp, 91 averaged first). The
+network scores 2016 SSD anchors and regresses at each a palm box (centre, width, height) and seven palm keypoints (0
+the wrist's centre, 2 the middle finger's MCP, …), all in input pixels relative to the anchor. Decoding follows
+MediaPipe's graph (``palm_detection_cpu.pbtxt``): ``anchors`` as its ``SsdAnchorsCalculator`` lays them out, scores
+through a sigmoid, candidates at or above ``score_threshold``, then weighted non-maximum suppression (overlap above
+``NMS_OVERLAP`` by intersection over union: the cluster's boxes and keypoints averaged by score, the best score kept),
+and the letterbox removed.
 
 ``hand_box`` turns a palm into the square crop around its hand, as MediaPipe's ``palm_detection_detection_to_roi``
 does: turned upright by the wrist → middle-MCP keypoints, shifted half a palm towards the fingers, 2.6 × the
@@ -147,7 +149,7 @@ class PalmDetector:
         """Every palm in one ``(H, W, 3)`` uint8 RGB frame, best first."""
         height, width = image.shape[:2]
         letterbox = CropBox.full_frame((width, height), INPUT_SIZE)
-        crop = letterbox.extract(image)[None].astype(np.float32)
+        crop = letterbox.extract(image, average_down=False)[None].astype(np.float32)
         boxes, logits = self.session.run(None, {"images": crop})
         check_finite(self.path, {"boxes": boxes, "scores": logits})
         palms = []

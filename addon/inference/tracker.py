@@ -98,13 +98,14 @@ class CropBox:
         matrix = self.matrix
         return np.asarray(xy, dtype=np.float64) @ matrix[:, :2].T + matrix[:, 2]
 
-    def extract(self, image: np.ndarray) -> np.ndarray:
+    def extract(self, image: np.ndarray, average_down: bool = True) -> np.ndarray:
         """The box's pixels of ``(H, W, C)`` uint8 ``image`` as ``(crop_size, crop_size, C)`` uint8, black outside.
 
-        Sampling is bilinear; a box much larger than its crop is first averaged down (``AREA_BEFORE_WARP``).
+        Sampling is bilinear; a box much larger than its crop is first averaged down (``AREA_BEFORE_WARP``) unless
+        ``average_down`` is False (one bilinear warp, as MediaPipe's models were trained on).
         """
         size, matrix, dimensions = self.crop_size, self.matrix, image.ndim
-        if self.scale > AREA_BEFORE_WARP:
+        if average_down and self.scale > AREA_BEFORE_WARP:
             region = self._covered_region(image.shape[1], image.shape[0])
             if region is None:
                 return np.zeros((size, size, *image.shape[2:]), image.dtype)
