@@ -2,6 +2,7 @@
 frame, frames without a hand are bridged (no keys, the Action's list, a timeline marker each), and a new rig stands at
 the 3D cursor with its camera made the scene's."""
 
+import dataclasses
 import math
 
 import bpy
@@ -81,8 +82,13 @@ def test_reduced_keys_of_the_sample_evaluate_within_the_tolerances_on_every_fram
 
 def test_frames_without_a_hand_are_bridged_and_marked(sample_capture):
     scene = bpy.context.scene
+    # The shipped DetNet is sure of the sample's hand on every frame: two stretches (frames 40-43 and 60) are made
+    # unsure here, as a capture leaves frames where DetNet finds no hand (confidence below the tracker's 0.3).
+    confidence = sample_capture.confidence.copy()
+    confidence[[40, 41, 42, 43, 60]] = 0.05
+    sample_capture = dataclasses.replace(sample_capture, confidence=confidence)
     lost = lost_frames(sample_capture.confidence)
-    assert 0 < lost.sum() < 10  # the sample has a few such frames (the README's warning)
+    assert lost.sum() == 5
     rig = apply_capture(scene, sample_capture, keys=KeySettings())
     action = rig.animation_data.action
     frames = capture_frames(sample_capture)
