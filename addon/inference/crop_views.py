@@ -79,8 +79,9 @@ CROP_VIEW_COUNTS: tuple[int, ...] = (1, 3, 5)
 DEFAULT_CROP_VIEWS = 5
 """A capture's views unless it asks for others: all of ``CROP_VIEWS``. With the shipped DetNet (the MediaPipe trunk)
 five views read 768 held-out renders better than the crop alone (PCK@0.1 83.9 against 82.7 %, 3D AUC 0.857 against
-0.848) and the two-hand sample's right hand too (7.1 px mean 2D error with the crop alone), the one-hand sample a
-little worse (6.13 against 5.76 px), for five times DetNet's time (model card, "Test-time views")."""
+0.848) and find the two-hand sample's hands on more frames (162 hand-frames against 150, at 7.0 and 6.5 px mean 2D
+error against 7.0 and 6.6), the one-hand sample a little worse (6.13 against 5.76 px), for five times DetNet's time
+(model card, "Test-time views")."""
 
 
 def detect_views(
