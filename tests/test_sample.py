@@ -112,7 +112,6 @@ def test_search_finds_the_left_hand_of_the_mirrored_sample(tmp_path, record_prop
     mirrored_truth[..., 0] = truth.image_size[0] - 1 - mirrored_truth[..., 0]
     error_px = np.linalg.norm(result.joints_uv - mirrored_truth, axis=-1)
     record_property("mean_2d_error_px_mirrored_left", float(error_px.mean()))
-    # Measured 5.8 px over these frames with the shipped models (run 13's 11.6 px
-    # matched the same 15 frames captured unmirrored as a right hand); resampling need not be mirror-exact, so the
-    # bound is looser.
+    # Measured 6.8 px over these frames with the shipped models; resampling need not be mirror-exact, so the bound
+    # is looser.
     assert result.hand == "left" and error_px.mean() < 25.0
