@@ -346,10 +346,12 @@ def _batch(args: argparse.Namespace) -> int:
     if args.format != "npz" and args.scheduler is None and importlib.util.find_spec("bpy") is None:
         raise HandMocapError(f"--format {args.format} needs Blender's bpy module (bash scripts/setup.sh blender)")
     if not args.verbose:
-        # Dask's own notes and traces (a task that failed and is retried, workers stopped by Ctrl-C) only with -v:
-        # each failure is in its file's report and the summary. The variable reaches the local workers too.
-        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
-        logging.getLogger("distributed").setLevel(logging.ERROR)
+        # Dask's own notes and traces (a task that failed and is retried, workers stopped by Ctrl-C, a worker's
+        # heartbeat to a local scheduler already closing, which it logs as an ERROR with a traceback on a busy
+        # machine) only with -v: each failure is in its file's report and the summary. The variable reaches the
+        # local workers too.
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "critical")
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
     try:
         from .batch.runner import ProgressLine, check_scheduler_address, run_batch
     except ModuleNotFoundError as error:

@@ -5,7 +5,7 @@
 The sequences are ``benchmarks/render_shape_sequences.py``'s. Each is captured once per crop-view count (1 and 5)
 without smoothing (DetNet's own joints and confidences; cached in ``DATA/captures``, named by the DetNet file's
 hash), then fitted with each prior of a grid (``ShapeFitSettings.ratio_error`` × ``outlier_scale``). Printed, as
-Markdown tables for the model card:
+Markdown tables for the model card (assets/models/HISTORY.md, "Hand shape"):
 
 - per prior, over the held-out captures: the mean |β error| (over the 10 components), the mean bone-length error
   (over the 20 bones, mm and % of the true length) and the mean |hand length error| (wrist → middle fingertip at

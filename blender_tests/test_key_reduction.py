@@ -82,8 +82,9 @@ def test_reduced_keys_of_the_sample_evaluate_within_the_tolerances_on_every_fram
 
 def test_frames_without_a_hand_are_bridged_and_marked(sample_capture):
     scene = bpy.context.scene
-    # The shipped DetNet is sure of the sample's hand on every frame: two stretches (frames 40-43 and 60) are made
-    # unsure here, as a capture leaves frames where DetNet finds no hand (confidence below the tracker's 0.3).
+    # The shipped DetNet is sure of the sample's hand on every frame (with the fixture's one view): two stretches
+    # (frames 40-43 and 60) are made unsure here, as a capture leaves frames where DetNet finds no hand (confidence
+    # below the tracker's 0.3).
     confidence = sample_capture.confidence.copy()
     confidence[[40, 41, 42, 43, 60]] = 0.05
     sample_capture = dataclasses.replace(sample_capture, confidence=confidence)

@@ -65,8 +65,8 @@ def test_cli_capture_writes_every_design_array_and_a_matching_overlay(tmp_path, 
 def test_left_hand_capture_of_a_mirrored_clip_is_the_mirrored_right_hand_capture(tmp_path):
     # Whole frames of the sample (400 px wide), so both captures read the same hand through the same path. DetNet's
     # crop is resampled (224 px, turned upright), and OpenCV's warp rounds coordinates to 1/32 px, which mirroring
-    # does not commute with: measured 0.17 px mean and 4.1 px at most between the two, where a mirror done wrong
-    # would move the joints by the hand's width.
+    # does not commute with: measured 0.17 px mean and 4.1 px at most between the two (xyz 0.007, quaternions 0.03,
+    # root 6e-4, β 0.003, confidence 0.003), where a mirror done wrong would move the joints by the hand's width.
     frames = [frame.image for frame in open_frame_source(asset_path(SAMPLE_CLIP), FrameRange(step=15)).frames()]
     original = write_image_folder(tmp_path / "original", frames)
     mirrored = write_image_folder(tmp_path / "mirrored", [np.ascontiguousarray(f[:, ::-1]) for f in frames])

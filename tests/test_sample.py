@@ -53,7 +53,7 @@ def captures_by_views(tmp_path_factory):
     return captures
 
 
-def test_the_sample_is_read_as_closely_with_one_crop_view_as_with_five(captures_by_views, record_property):
+def test_the_sample_is_read_closely_with_one_crop_view_and_with_five(captures_by_views, record_property):
     truth = CaptureResult.load(asset_path(SAMPLE_TRUTH))
     mean_error_px = {}
     for views, result in captures_by_views.items():

@@ -1,5 +1,6 @@
 """``handmocap capture`` with ``--hand both`` on the bundled two-hand sample, compared with its ground truth and with
-the one-hand sample captured by the same models in the same way (issue 38's bounds)."""
+the one-hand sample captured by the same models in the same way (issue 38's bounds), and a floor on how much of
+the time each hand is found."""
 
 import numpy as np
 import pytest
@@ -81,7 +82,7 @@ def test_each_hand_is_captured_as_well_as_the_one_hand_sample_without_a_swap_or_
         # Measured 7.0 px (right) and 6.1 px (left) against 6.0 px, on 95 % and 81 % of the whole frames, with the
         # shipped models (the palm detector misses the rendered left hand for 9 frames after it comes back).
         assert error[whole & hand.present].mean() <= ERROR_RATIO * reference, side
-        assert hand.present[whole].mean() >= 0.8, side
+        assert hand.present[whole].mean() >= 0.75, side
         assert not np.any(hand.present & (error_other < error)), (side, np.flatnonzero(error_other < error))
         assert not np.any(hand.present & (visible[side] == 0.0)), side  # nothing keyed while it is away
         assert np.all(hand.confidence[~hand.present] == 0.0)

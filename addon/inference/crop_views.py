@@ -1,6 +1,6 @@
 """Test-time views: DetNet on a crop and on turned, zoomed copies of it, the answers mapped back and combined.
 
-A view turns the S × S crop about its centre (crop pixel (S − 1) / 2: 63.5 for 128 px) by ``angle_degrees`` and
+A view turns the S × S crop about its centre (crop pixel (S − 1) / 2: 111.5 for 224 px) by ``angle_degrees`` and
 zooms it by ``zoom``; the copy's corners, which come from outside the crop, reflect its edges
 (``cv2.BORDER_REFLECT_101``: black corners cost more accuracy than the views gain). Every view's uv is mapped back
 through the inverse transform, and its xyz, whose x and y are the crop's u and v axes (camera axes, OpenCV: x right,
@@ -10,7 +10,8 @@ crop itself in ``CROP_VIEWS``, so the tracker's thresholds keep the meaning they
 
 ``CROP_VIEWS`` (the crop, then ±10° and ±20° turns zoomed 1.1×): the median and the reflected corners were picked
 in a first look at turns alone on the held-out renders (seed 1), the zoom and the five views on 768 renders of a
-validation seed (7), and the choice was then measured once on seed 1: see the model card's "Test-time views".
+validation seed (7), and the choice was then measured once on seed 1, with the renders-only DetNet:
+``assets/models/HISTORY.md``, "Test-time views".
 """
 
 from __future__ import annotations
@@ -79,9 +80,9 @@ CROP_VIEW_COUNTS: tuple[int, ...] = (1, 3, 5)
 DEFAULT_CROP_VIEWS = 5
 """A capture's views unless it asks for others: all of ``CROP_VIEWS``. With the shipped DetNet (the MediaPipe trunk)
 five views read 768 held-out renders better than the crop alone (PCK@0.1 83.9 against 82.7 %, 3D AUC 0.857 against
-0.848) and find the two-hand sample's hands on more frames (162 hand-frames against 150, at 7.0 and 6.5 px mean 2D
-error against 7.0 and 6.6), the one-hand sample a little worse (6.13 against 5.76 px), for five times DetNet's time
-(model card, "Test-time views")."""
+0.848) and find the two-hand sample's hands on more frames (162 hand-frames against 150; mean 2D error of the right
+and left hands 7.0 and 6.5 px against 7.0 and 6.6, on every frame where the hand is found and in the truth), the
+one-hand sample a little worse (6.13 against 5.76 px), for five times DetNet's time (model card, "Test-time views")."""
 
 
 def detect_views(

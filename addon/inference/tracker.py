@@ -102,7 +102,7 @@ class CropBox:
         """The box's pixels of ``(H, W, C)`` uint8 ``image`` as ``(crop_size, crop_size, C)`` uint8, black outside.
 
         Sampling is bilinear; a box much larger than its crop is first averaged down (``AREA_BEFORE_WARP``) unless
-        ``average_down`` is False (one bilinear warp, as MediaPipe's models were trained on).
+        ``average_down`` is False (one bilinear warp, as MediaPipe's palm detector was trained on).
         """
         size, matrix, dimensions = self.crop_size, self.matrix, image.ndim
         if average_down and self.scale > AREA_BEFORE_WARP:

@@ -72,8 +72,8 @@ CONFIRM_FRAMES = 3
 PRESENCE_THRESHOLD = 0.2
 """Where DetNet has a presence head, a reading below this probability holds no hand. Not MediaPipe's 0.5: the
 shipped DetNet's head, held to MediaPipe's own by the distillation, reads 0.2–0.5 on many rendered frames whose
-joints it finds (the one-hand sample's hand, captured as both hands, was absent on 15 of its 90 frames at 0.5, on 1
-at 0.2), while crops without a hand read near 0."""
+joints it finds (the one-hand sample's hand, captured as both hands with one view, was absent on 25 of its 90
+frames at 0.5, on 1 at 0.2), while the search's crops without a hand read 0.00–0.04."""
 HANDEDNESS_CLIP = 4.0
 """Largest log-odds one reading of the handedness head counts for (a probability of about 0.98)."""
 REFUSE_HANDEDNESS = 0.2

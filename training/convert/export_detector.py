@@ -63,7 +63,8 @@ def letterboxed_sample_frames() -> torch.Tensor:
     source = open_frame_source(asset_path(SAMPLE_CLIP), FrameRange(end=46, step=45))
     frames = [frame.image for frame in source.frames() if frame.image is not None]
     boxes = [CropBox.full_frame((frame.shape[1], frame.shape[0]), INPUT_SIZE) for frame in frames]
-    return torch.from_numpy(np.stack([box.extract(f) for box, f in zip(boxes, frames, strict=True)]).astype(np.float32))
+    crops = [box.extract(f, average_down=False) for box, f in zip(boxes, frames, strict=True)]
+    return torch.from_numpy(np.stack(crops).astype(np.float32))
 
 
 def export_detector(out: Path, model: str = "palm_detection_full") -> float:
