@@ -266,17 +266,7 @@ class CaptureResult:
         Returns:
             The path written.
         """
-        path = Path(path)
-        if path.suffix.lower() != ".npz":
-            raise CaptureResultError(f"{path}: a capture result is saved as .npz")
-        if not path.parent.is_dir():
-            raise CaptureResultError(f"{path}: folder {path.parent} does not exist")
-        try:
-            with joining(files) as staged:
-                write_npz(staged.stage(path), self.arrays())
-        except OSError as error:
-            raise CaptureResultError(f"{path}: could not write ({error.strerror or error})") from None
-        return path
+        return save_capture_arrays(path, self.arrays(), files)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> CaptureResult:
@@ -349,3 +339,21 @@ def _scalar(arrays: dict[str, np.ndarray], name: str, path: Path) -> float:
     if value.size != 1 or value.dtype.kind not in "iuf":
         raise CaptureResultError(f"{path}: {name} holds {value.dtype} of shape {value.shape}, expected one number")
     return float(value.reshape(()))
+
+
+def save_capture_arrays(
+    path: str | os.PathLike, arrays: dict[str, np.ndarray], files: StagedFiles | None = None
+) -> Path:
+    """Write a capture file's ``arrays`` (``CaptureResult.arrays``, ``Take.arrays``) to the ``.npz`` at ``path``
+    atomically, as ``CaptureResult.save`` says; errors name the file."""
+    path = Path(path)
+    if path.suffix.lower() != ".npz":
+        raise CaptureResultError(f"{path}: a capture result is saved as .npz")
+    if not path.parent.is_dir():
+        raise CaptureResultError(f"{path}: folder {path.parent} does not exist")
+    try:
+        with joining(files) as staged:
+            write_npz(staged.stage(path), arrays)
+    except OSError as error:
+        raise CaptureResultError(f"{path}: could not write ({error.strerror or error})") from None
+    return path

@@ -32,9 +32,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import StagedFiles, joining
-from .capture_result import HANDS, HANDS_LIMIT, MEMBER_GROUPED, MEMBER_LIMITS, CaptureResult, CaptureResultError
-from .npz_file import read_npz, write_npz
+from .atomic import StagedFiles
+from .capture_result import (
+    HANDS,
+    HANDS_LIMIT,
+    MEMBER_GROUPED,
+    MEMBER_LIMITS,
+    CaptureResult,
+    CaptureResultError,
+    save_capture_arrays,
+)
+from .npz_file import read_npz
 
 SHARED_FIELDS: tuple[str, ...] = ("frame_index", "fps", "image_size", "source", "focal", "frame_time")
 """The ``CaptureResult`` fields every hand of a take has alike: they describe the footage."""
@@ -129,19 +137,9 @@ class Take:
     def save(self, path: str | os.PathLike, files: StagedFiles | None = None) -> Path:
         """Write the take's ``.npz`` atomically, as ``CaptureResult.save`` does (``files``: a set of staged files
         to join, renamed together by their owner)."""
-        path = Path(path)
         if len(self.hands) == 1:
             return self.hands[0].save(path, files)
-        if path.suffix.lower() != ".npz":
-            raise CaptureResultError(f"{path}: a capture result is saved as .npz")
-        if not path.parent.is_dir():
-            raise CaptureResultError(f"{path}: folder {path.parent} does not exist")
-        try:
-            with joining(files) as staged:
-                write_npz(staged.stage(path), self.arrays())
-        except OSError as error:
-            raise CaptureResultError(f"{path}: could not write ({error.strerror or error})") from None
-        return path
+        return save_capture_arrays(path, self.arrays(), files)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Take:
