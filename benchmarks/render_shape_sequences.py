@@ -28,11 +28,10 @@ from addon.inference.placement import camera_matrix, focal_from_fov
 from training.backgrounds import TEST_BACKGROUNDS
 from training.pose_sampler import GESTURES, PoseSampler, gesture_angles
 from training.render_data import sample_tone, skin_colour
-from training.render_sample import GESTURE_ORDER, SAMPLE_LIGHTS, Skin, composite, stage_scene
+from training.render_sample import GESTURE_ORDER, SAMPLE_LIGHTS, SIZE, Skin, composite, fit_background, stage_scene
 
 log = logging.getLogger("render_shape_sequences")
 
-SIZE = (400, 300)
 FPS = 30.0
 BETA_LIMIT = 2.0
 GESTURES_PER_SEQUENCE = 5
@@ -85,18 +84,6 @@ def _wrist_rotations(rng: np.random.Generator, frames: int) -> np.ndarray:
     tilt = tilt_amplitude * np.sin(4.0 * np.pi * time)[:, None] * np.array([1.0, 0.0, 0.0])
     swing = rotations.multiply(rotations.from_axis_angle(turn), rotations.from_axis_angle(tilt))
     return rotations.multiply(swing, facing)
-
-
-def fit_background(path: Path) -> np.ndarray:
-    """The photo scaled to cover ``SIZE`` and centre-cropped, BGR uint8."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise SystemExit(f"{path}: not a readable image")
-    width, height = SIZE
-    scale = max(width / image.shape[1], height / image.shape[0])
-    image = cv2.resize(image, (round(image.shape[1] * scale), round(image.shape[0] * scale)), cv2.INTER_AREA)
-    top, left = (image.shape[0] - height) // 2, (image.shape[1] - width) // 2
-    return image[top : top + height, left : left + width]
 
 
 def render_sequence(truth: CaptureResult, skin: Skin, background: np.ndarray, samples: int, video: Path) -> None:
