@@ -2,9 +2,9 @@ import json
 
 from training.export import read_metadata
 from training.export_model import export_iknet
-from training.iknet_losses import IKLossWeights
 from training.lineage import flat_lineage
 from training.loop import LoopConfig, train
+from training.losses.iknet_losses import IKLossWeights
 from training.models.iknet import IKNetConfig
 from training.train_iknet import IKNetTask
 

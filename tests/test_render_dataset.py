@@ -22,8 +22,8 @@ from training.backgrounds import (
     BackgroundPool,
     procedural_background,
 )
-from training.detnet_losses import detnet_losses, heatmap_loss, heatmap_targets
 from training.loop import load_checkpoint
+from training.losses.detnet_losses import detnet_losses, heatmap_loss, heatmap_targets
 from training.models.detnet import DetNet, DetNetConfig
 from training.render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, colour_transform
 from training.train_detnet import main

@@ -2,7 +2,7 @@ import numpy as np
 import torch
 
 from addon.core import kinematics, rotations
-from training import torch_kinematics
+from training.models import torch_kinematics
 
 
 def random_quats(rng, shape):

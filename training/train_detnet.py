@@ -13,8 +13,8 @@ stopped run resumes where it stopped. ``--init-from`` takes another run's checkp
 
 ``--variant mediapipe`` (``training.models.landmark_detnet``) starts from MediaPipe's real-trained landmark network
 (the pinned wheel is fetched once, ``training.convert``), reads 224 px upright crops turned by up to ±30° in
-training (as the tracker gives them), and adds the distillation terms of ``training.lwf`` to DetNet's loss. Keep it
-in float32 (no ``--bf16``): autocast moves the converted network's landmarks by up to 20 px and is no faster here.
+training (as the tracker gives them), and adds the distillation terms of ``training.losses.lwf`` to DetNet's loss. Keep
+it in float32 (no ``--bf16``): autocast moves the converted network's landmarks by up to 20 px and is no faster here.
 """
 
 from __future__ import annotations
@@ -29,10 +29,10 @@ import torch
 
 from .backgrounds import training_backgrounds
 from .detnet_data import ToyHandConfig, ToyHandDataset
-from .detnet_losses import DetNetLossWeights, detnet_losses
 from .loop import LoopConfig, load_checkpoint
 from .loop_cli import add_loop_arguments, train_from_arguments
-from .lwf import DistillationWeights, FrozenOriginal, distillation_losses
+from .losses.detnet_losses import DetNetLossWeights, detnet_losses
+from .losses.lwf import DistillationWeights, FrozenOriginal, distillation_losses
 from .models.detnet import DetNetConfig, readout
 from .models.landmark_detnet import FROZEN_SIDES, LandmarkDetNetOutput
 from .models.variants import DETNET_VARIANTS, build_detnet, variant_framing
@@ -57,7 +57,8 @@ class DetNetTask:
 
     Besides the loss terms it logs two read-out metrics of the batch (not optimised): ``uv_px``, the mean
     2D error of visible joints in crop pixels, and ``xyz``, the mean 3D error of samples with 3D labels in
-    reference-bone lengths. The ``mediapipe`` variant's loss also holds the distillation terms (``training.lwf``).
+    reference-bone lengths. The ``mediapipe`` variant's loss also holds the distillation terms
+    (``training.losses.lwf``).
     """
 
     name = "detnet"

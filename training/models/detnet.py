@@ -316,7 +316,7 @@ def cell_to_crop_pixels(cell: torch.Tensor, stride: float = MAP_STRIDE) -> torch
 
     With ``stride`` crop pixels per cell (4 here), cell ``k`` covers crop pixels ``4k … 4k + 3``, whose centre is
     ``4k + 1.5``: ``p = (k + 0.5) · 4 − 0.5``. The same formula places the heatmap targets
-    (``training.detnet_losses.heatmap_targets``).
+    (``training.losses.detnet_losses.heatmap_targets``).
     """
     return (cell + 0.5) * stride - 0.5
 

@@ -29,7 +29,7 @@ from torch import nn
 
 from addon.core.skeleton import NUM_JOINTS
 
-from ..torch_kinematics import hand_frame_axes, matrix_to_quat, quat_conjugate, quat_multiply, swing_chain
+from .torch_kinematics import hand_frame_axes, matrix_to_quat, quat_conjugate, quat_multiply, swing_chain
 
 INPUT_ROWS = 4 * NUM_JOINTS
 

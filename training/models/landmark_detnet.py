@@ -10,7 +10,7 @@ hand presence, handedness, 21 world landmarks in metres). Here:
   inverted residuals; DetNet's three heads (``training.models.detnet``: heatmaps, delta maps, location maps, with
   the two coordinate channels) read that 28 × 28 volume, one cell covering 8 × 8 crop pixels;
 - its own heads stay, so the fine-tuned net still says whether a hand is there and which one, and its landmarks
-  can be held to the frozen original's on every training image (learning without forgetting, ``training.lwf``);
+  can be held to the frozen original's on every training image (learning without forgetting, ``training.losses.lwf``);
 - the layers up to the stage ``DetNetConfig.frozen_until`` names (by default the stem and the stages to 28 × 28;
   or also the 14 × 14 stage) keep MediaPipe's weights: they are not trained, which also makes a training step
   cheaper (no gradient through them) and lets the frozen original's forward pass start from the features this net

@@ -13,7 +13,7 @@ import torch
 
 from addon.core.skeleton import ROOT_JOINT
 
-from .torch_kinematics import forward_kinematics
+from ..models.torch_kinematics import forward_kinematics
 
 
 @dataclass(frozen=True)

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F  # noqa: N812 (torch's own idiom)
 
-from .convert.torch_graph import TfliteModule
-from .models.landmark_detnet import MAP_STRIDE, TAPS, LandmarkDetNetOutput, kept_heads, landmark_graph
+from ..convert.torch_graph import TfliteModule
+from ..models.landmark_detnet import MAP_STRIDE, TAPS, LandmarkDetNetOutput, kept_heads, landmark_graph
 
 
 @dataclass(frozen=True)

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .models.detnet import CROP_SIZE, MAP_SIZE, DetNetMaps, cell_to_crop_pixels
-from .torch_kinematics import bone_vectors
+from ..models.detnet import CROP_SIZE, MAP_SIZE, DetNetMaps, cell_to_crop_pixels
+from ..models.torch_kinematics import bone_vectors
 
 HEATMAP_SIGMA_CELLS = 1.0
 """Standard deviation of the target Gaussians, in map cells (the paper's σ = 1; 4 crop pixels)."""
