@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_render.py [--count 64] [--shard-size 32] [--samples 8] [--threads 0]
 
-Runs ``training.render_data`` into two temporary folders with the same seed and settings, prints the images
+Runs ``training.render.render_data`` into two temporary folders with the same seed and settings, prints the images
 per hour of each run, whether every label array of the two runs is identical, and the largest mean absolute
 difference between an image and its twin (8-bit units; Cycles may differ by a few levels between runs where
 threads finish tiles in a different order).

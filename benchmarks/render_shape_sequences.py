@@ -26,9 +26,17 @@ from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import default_hand_model
 from addon.inference.placement import camera_matrix, focal_from_fov
 from training.backgrounds import TEST_BACKGROUNDS
-from training.pose_sampler import GESTURES, PoseSampler, gesture_angles
-from training.render_data import sample_tone, skin_colour
-from training.render_sample import GESTURE_ORDER, SAMPLE_LIGHTS, SIZE, Skin, composite, fit_background, stage_scene
+from training.render.pose_sampler import GESTURES, PoseSampler, gesture_angles
+from training.render.render_data import sample_tone, skin_colour
+from training.render.render_sample import (
+    GESTURE_ORDER,
+    SAMPLE_LIGHTS,
+    SIZE,
+    Skin,
+    composite,
+    fit_background,
+    stage_scene,
+)
 
 log = logging.getLogger("render_shape_sequences")
 

@@ -11,8 +11,8 @@ import pytest
 from addon.core import rotations
 from addon.core.hand_model import default_hand_model
 from addon.inference.placement import project
-from training.pose_sampler import PoseSampler
-from training.render_data import (
+from training.render.pose_sampler import PoseSampler
+from training.render.render_data import (
     FOREARM_NEAREST_M,
     HELD_OUT_TONES,
     forearm_length,

@@ -15,7 +15,7 @@ from addon.core.assets import TWO_HAND_CLIP, TWO_HAND_TRUTH, asset_path
 from addon.core.hand_model import default_hand_model
 from addon.core.skeleton import ARTICULATED_JOINTS, blender_bone_names
 from addon.core.take import Take
-from training import two_hand_sample
+from training.render import two_hand_sample
 
 CHECKED_FRAMES = (0, 30, 50, 64, 90, 104)
 """Frames of the sample the bones are compared on: both hands in view, crossing, the left one about to leave, back."""

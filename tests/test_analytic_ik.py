@@ -2,7 +2,7 @@ import numpy as np
 
 from addon.core import analytic_ik, kinematics, rotations
 from addon.core.hand_model import default_hand_model
-from training.pose_sampler import PoseSampler
+from training.render.pose_sampler import PoseSampler
 
 
 def test_swing_ik_reproduces_clean_joints_and_the_wrist_rotation():

@@ -175,7 +175,8 @@ def test_evaluation_of_an_onnx_model_on_freihand_writes_its_report(untrained_det
 
 
 def write_render(folder: Path, hands: list[np.ndarray], hidden: str) -> Path:
-    """One complete shard of ``training.render_data``'s layout: RGBA renders of the hands, ``hidden`` joint hidden."""
+    """One complete shard of ``training.render.render_data``'s layout: RGBA renders of the hands, ``hidden`` joint
+    hidden."""
     shard = folder / "shard_00000"
     shard.mkdir(parents=True)
     K = np.array([[300.0, 0.0, (RENDER_SIZE - 1) / 2], [0.0, 300.0, (RENDER_SIZE - 1) / 2], [0.0, 0.0, 1.0]])

@@ -17,7 +17,7 @@ from addon.core.model_contract import IKNET_CONTRACT
 from addon.core.skeleton import NUM_JOINTS
 from training import evaluate_iknet, posdata
 from training.models.iknet import INPUT_ROWS
-from training.pose_sampler import PoseSampler
+from training.render.pose_sampler import PoseSampler
 
 SAMPLES = 8
 DETNET_ERROR = 0.05

@@ -8,7 +8,7 @@ import pytest
 
 from tests.test_render_dataset import write_shard
 from training.backgrounds import BackgroundPool
-from training.pack_renders import main, pack_renders
+from training.render.pack_renders import main, pack_renders
 from training.render_dataset import RenderedHandDataset
 
 

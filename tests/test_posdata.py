@@ -22,7 +22,7 @@ from training.export_model import export_detnet
 from training.ik_data import corrupt_joints, make_ik_samples
 from training.loop import load_checkpoint
 from training.models.iknet import IKNetConfig
-from training.pose_sampler import PoseSampler
+from training.render.pose_sampler import PoseSampler
 from training.render_dataset import RenderedHandDataset
 from training.train_iknet import IKNetTask
 from training.train_iknet import main as train_iknet_main
@@ -32,7 +32,7 @@ SHARD_SIZES = (3, 2)
 
 
 def write_posed_shard(folder: Path, count: int, seed: int) -> dict[str, np.ndarray]:
-    """A shard as ``training.render_data`` writes it, with labels posed by the hand model: ``xyz`` is the FK of
+    """A shard as ``training.render.render_data`` writes it, with labels posed by the hand model: ``xyz`` is the FK of
     ``quat_global`` at ``beta`` (sampled poses), placed 0.5 m in front of the camera; grey discs at the joints."""
     poses = PoseSampler(default_hand_model()).sample(np.random.default_rng(seed), count)
     joints = poses.joints - 0.5 * (poses.joints.min(axis=1) + poses.joints.max(axis=1))[:, None]

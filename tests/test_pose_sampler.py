@@ -3,7 +3,7 @@ import pytest
 
 from addon.core import kinematics, rotations
 from addon.core.hand_model import default_hand_model
-from training.pose_sampler import FLEX, GESTURES, TWIST, PoseSampler, gesture_angles
+from training.render.pose_sampler import FLEX, GESTURES, TWIST, PoseSampler, gesture_angles
 
 
 @pytest.fixture(scope="module")

@@ -63,8 +63,8 @@ def fake_hand(k: int, depth: float) -> np.ndarray:
 
 
 def write_shard(folder: Path, count: int = 4, orthographic: bool = False, labels: bool = True) -> dict:
-    """A shard as ``training.render_data`` writes it: transparent RGBA renders with a coloured disc at every joint,
-    and (``labels``) its ``labels.npz``. ``orthographic``: a far camera with a long lens, nearly affine."""
+    """A shard as ``training.render.render_data`` writes it: transparent RGBA renders with a coloured disc at every
+    joint, and (``labels``) its ``labels.npz``. ``orthographic``: a far camera with a long lens, nearly affine."""
     depth, focal = (450.0, 200000.0) if orthographic else (0.45, 200.0)
     intrinsics = np.array([[focal, 0.0, (SIZE - 1) / 2], [0.0, focal, (SIZE - 1) / 2], [0.0, 0.0, 1.0]])
     xyz = np.stack([fake_hand(k, depth) for k in range(count)])

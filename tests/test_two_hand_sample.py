@@ -11,7 +11,7 @@ from addon.core.assets import SAMPLE_CLIP, SAMPLE_TRUTH, TWO_HAND_CLIP, TWO_HAND
 from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import default_hand_model
 from addon.core.take import Take
-from training import two_hand_sample
+from training.render import two_hand_sample
 
 WHOLE = 0.9
 """A hand counts as in full view on a frame where the camera sees this share of it (``visible_fractions``)."""

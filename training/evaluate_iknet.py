@@ -35,7 +35,7 @@ from addon.core.skeleton import ARTICULATED_TAIL, JOINT_NAMES
 from addon.inference.runners import open_session
 
 from .posdata import PosData, load_posdata
-from .pose_sampler import PoseSampler
+from .render.pose_sampler import PoseSampler
 
 log = logging.getLogger(__name__)
 

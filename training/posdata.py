@@ -4,8 +4,8 @@
         --backgrounds BGDIR --out posdata.npz [--limit N] [--seed S] [--augment mild|none] [--crop-views 1|3|5] \\
         [--provider cpu|cuda]
 
-Each rendered image (``training.render_data``) is cropped as ``RenderedHandDataset`` crops it, composited over the
-training backgrounds (``training.backgrounds.training_backgrounds``), and read by the DetNet ONNX model through the
+Each rendered image (``training.render.render_data``) is cropped as ``RenderedHandDataset`` crops it, composited over
+the training backgrounds (``training.backgrounds.training_backgrounds``), and read by the DetNet ONNX model through the
 product's ``DetNetRunner``. The crop is ``MILD_AUGMENT`` by default: the product's tracker crops 1.3 × the joint box
 of the *previous* frame's prediction, smoothed, so at run time the crop's centre and side are a few percent off the
 exact box and the footage is compressed and noisy; never turned in the image plane (the tracker does not turn its
@@ -116,7 +116,7 @@ def image_labels(dataset: RenderedHandDataset, index: int) -> dict[str, np.ndarr
     if missing:
         folders = ", ".join(str(folder) for folder in dataset.data_dirs)
         raise ValueError(
-            f"{folders}: image {index} has no {', '.join(missing)} labels (not a training.render_data set)"
+            f"{folders}: image {index} has no {', '.join(missing)} labels (not a training.render.render_data set)"
         )
     return {
         "xyz_true": kinematics.normalize_joints(labels["xyz"]),

@@ -1,4 +1,4 @@
-"""DetNet batches from rendered shards (``training.render_data``) composited over backgrounds, with augmentation.
+"""DetNet batches from rendered shards (``training.render.render_data``) composited over backgrounds, with augmentation.
 
 A sample is one rendered image: the crop its ``CropFraming`` gives (``addon.core.crop_framing``; by default the
 square the tracker crops for the 128 px variants: 1.3 × the larger side of the 2D joint box, about the box's
@@ -46,7 +46,7 @@ from addon.core.crop_framing import CropFraming, crop_matrix, joint_square, turn
 from addon.core.skeleton import NUM_JOINTS
 
 from .backgrounds import BackgroundPool
-from .pack_renders import PACKED_SUFFIX
+from .render.pack_renders import PACKED_SUFFIX
 
 log = logging.getLogger(__name__)
 
@@ -164,7 +164,7 @@ class RenderedHandDataset:
 
     Args:
         data_dirs: render folders (``DIR/shard_XXXXX/labels.npz``, ``…/<k:05d>.png``, or ``.webp`` where
-            ``training.pack_renders`` packed them); each needs a complete shard.
+            ``training.render.pack_renders`` packed them); each needs a complete shard.
         backgrounds: where the backgrounds come from.
         augment: training augmentation; ``None`` gives the evaluation crop (exactly the framing, no changes).
         fraction_2d_only: fraction of samples whose 3D labels are withheld (``has_3d`` false, ``xyz`` zeros).
@@ -324,7 +324,7 @@ class RenderedHandDataset:
 
     def labels(self, index: int) -> dict[str, np.ndarray]:
         """The raw labels of image ``index``: row ``k`` of every array in its shard's ``labels.npz``, unchanged
-        (``training.render_data``'s fields as far as the shard has them: ``uv`` ``(21, 2)``, ``xyz`` ``(21, 3)``
+        (``training.render.render_data``'s fields as far as the shard has them: ``uv`` ``(21, 2)``, ``xyz`` ``(21, 3)``
         camera metres, ``visible``, ``beta`` ``(10,)``, ``quat_global`` ``(21, 4)``, ``intrinsics``, ``tone``, …),
         before any crop, turn or normalisation."""
         shard, k = self._locate(index)

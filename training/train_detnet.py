@@ -1,7 +1,7 @@
 """Train DetNet: ``python -m training.train_detnet --run-dir DIR [--variant lite|paper|mediapipe] [--steps N]``.
 
 Batches come from the dataset named by ``--data``: ``toy`` (painted stick hands, ``training.detnet_data``;
-the default) or ``rendered``, Blender renders (``training.render_data``) composited over background photos
+the default) or ``rendered``, Blender renders (``training.render.render_data``) composited over background photos
 with augmentation (``training.render_dataset``)::
 
     python -m training.train_detnet --run-dir DIR --data rendered --data-dir RENDERS [RENDERS ...] --backgrounds BG

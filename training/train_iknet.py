@@ -28,7 +28,7 @@ from .loop_cli import add_loop_arguments, train_from_arguments
 from .losses.iknet_losses import IKLossWeights, iknet_losses
 from .models.iknet import IKNet, IKNetConfig
 from .posdata import PosData, load_posdata
-from .pose_sampler import PoseSampler, PoseSamplerConfig
+from .render.pose_sampler import PoseSampler, PoseSamplerConfig
 
 DEFAULT_POSDATA_FRACTION = 0.5
 

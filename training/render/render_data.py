@@ -1,6 +1,6 @@
 """Render labelled hand images for DetNet: the bundled rig posed by the pose sampler, Cycles on the CPU.
 
-    .venv/bin/python -m training.render_data --out renders --count 10000 --seed 0 [--size 128] [--samples 8] \
+    .venv/bin/python -m training.render.render_data --out renders --count 10000 --seed 0 [--size 128] [--samples 8] \
         [--split train|test] [--shard-size 64] [--threads 0]
 
 Each image is a right hand (the rig of ``addon.blender.apply.apply_capture``) with a random pose and global

@@ -1,8 +1,8 @@
 """Pack a render folder into a smaller copy, every image re-encoded as WebP.
 
-``python -m training.pack_renders SRC OUT [--quality 90] [--max-images N]``
+``python -m training.render.pack_renders SRC OUT [--quality 90] [--max-images N]``
 
-``training.render_data`` writes each 128 × 128 RGBA image as a PNG of about 14 kB. WebP at quality 90 keeps the
+``training.render.render_data`` writes each 128 × 128 RGBA image as a PNG of about 14 kB. WebP at quality 90 keeps the
 alpha channel exactly (lossless) and the colour within a few levels, in about 1.8 kB. On 640 of seed 8's renders:
 13.6 kB as PNG, 1.76 kB as WebP (quality 80: 1.32 kB), and with each shard's labels (1.35 kB an image) 15.2 against
 3.2 kB; on 64 of them the colour of the hand's pixels moved by 1.8 levels on average (quality 80: 2.5). So a set of
@@ -140,7 +140,7 @@ def _write_manifest(source: Path, out: Path, packed: list[str], settings: dict[s
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("source", type=Path, help="a render folder (training.render_data --out)")
+    parser.add_argument("source", type=Path, help="a render folder (training.render.render_data --out)")
     parser.add_argument("out", type=Path, help="the packed copy")
     parser.add_argument("--quality", type=int, default=90, help="WebP quality of the colour, 1-100 (default 90)")
     parser.add_argument("--max-images", type=int, help="pack whole shards, in order, up to this many images")

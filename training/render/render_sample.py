@@ -1,7 +1,7 @@
 """Render the bundled sample footage: the open hand moving through gestures and turning, over a photo.
 
-    .venv/bin/python -m training.render_sample --background coffee.png --out assets/samples
-    .venv/bin/python -m training.render_sample --background coffee.png --out assets/samples --two-hands
+    .venv/bin/python -m training.render.render_sample --background coffee.png --out assets/samples
+    .venv/bin/python -m training.render.render_sample --background coffee.png --out assets/samples --two-hands
 
 Writes ``hand.mp4`` (3 s, 30 fps, 400×300, H.264-free ``mp4v``) and ``hand_truth.npz``: the ground
 truth as a ``CaptureResult`` (joints in pixels and in DetNet's frame, global rotations, β = 0,
