@@ -25,7 +25,7 @@ from addon.core import kinematics, rotations
 from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import default_hand_model
 from addon.inference.placement import camera_matrix, focal_from_fov
-from training.backgrounds import TEST_BACKGROUNDS
+from training.data.backgrounds import TEST_BACKGROUNDS
 from training.render.pose_sampler import GESTURES, PoseSampler, gesture_angles
 from training.render.render_data import sample_tone, skin_colour
 from training.render.render_sample import (

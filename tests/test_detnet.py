@@ -14,7 +14,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from addon.core.kinematics import bone_directions
 from addon.core.skeleton import NUM_JOINTS, REFERENCE_BONE, ROOT_JOINT
-from training.detnet_data import ToyHandConfig, ToyHandDataset
+from training.data.detnet_data import ToyHandConfig, ToyHandDataset
 from training.loop import LoopConfig, load_checkpoint, train
 from training.losses.detnet_losses import DetNetLossWeights, delta_targets, detnet_losses, heatmap_loss, heatmap_targets
 from training.models.detnet import (

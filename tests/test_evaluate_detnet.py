@@ -10,7 +10,7 @@ from addon.inference.placement import project
 from addon.inference.runners import Detections
 from tests.test_hand_datasets import hand_in_camera, paint, write_freihand
 from training import evaluate_detnet
-from training.backgrounds import TEST_BACKGROUNDS
+from training.data.backgrounds import TEST_BACKGROUNDS
 from training.evaluate_detnet import (
     auc,
     compute_metrics,

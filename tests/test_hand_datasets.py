@@ -11,7 +11,7 @@ from addon.core import kinematics, rotations
 from addon.core.hand_model import default_hand_model
 from addon.core.skeleton import FINGER_JOINT_KINDS, FINGERS, JOINT_INDEX, JOINT_NAMES
 from addon.inference.placement import project
-from training.hand_datasets import (
+from training.data.hand_datasets import (
     RHD_TO_JOINT,
     FreiHandDataset,
     HandDatasetError,

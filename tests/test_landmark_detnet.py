@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from training.convert.torch_graph import TfliteModule
-from training.detnet_data import ToyHandConfig, ToyHandDataset
+from training.data.detnet_data import ToyHandConfig, ToyHandDataset
 from training.loop import LoopConfig, load_checkpoint, parameter_groups, train
 from training.losses.lwf import DistillationWeights, FrozenOriginal, distillation_losses
 from training.models.detnet import DetNetConfig, readout

@@ -11,7 +11,7 @@ from onnx import numpy_helper
 from addon.core.assets import DETNET_MODEL, IKNET_MODEL, asset_path
 from addon.core.crop_framing import CropFraming
 from training import train_iknet
-from training.detnet_data import ToyHandConfig, ToyHandDataset
+from training.data.detnet_data import ToyHandConfig, ToyHandDataset
 from training.export import read_metadata
 from training.export_model import export_detnet, readout_parity, sample_hand_crops
 from training.loop import LoopConfig, load_checkpoint, train

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from tests.test_render_dataset import write_shard
-from training.backgrounds import BackgroundPool
+from training.data.backgrounds import BackgroundPool
+from training.data.render_dataset import RenderedHandDataset
 from training.render.pack_renders import main, pack_renders
-from training.render_dataset import RenderedHandDataset
 
 
 @pytest.fixture

@@ -16,14 +16,14 @@ from addon.inference.crop_views import CROP_VIEWS, detect_views
 from addon.inference.runners import DetNetRunner
 from tests.test_render_dataset import write_shard
 from training import posdata
-from training.backgrounds import training_backgrounds
+from training.data.backgrounds import training_backgrounds
+from training.data.ik_data import corrupt_joints, make_ik_samples
+from training.data.render_dataset import RenderedHandDataset
 from training.evaluate_detnet import sha256
 from training.export_model import export_detnet
-from training.ik_data import corrupt_joints, make_ik_samples
 from training.loop import load_checkpoint
 from training.models.iknet import IKNetConfig
 from training.render.pose_sampler import PoseSampler
-from training.render_dataset import RenderedHandDataset
 from training.train_iknet import IKNetTask
 from training.train_iknet import main as train_iknet_main
 

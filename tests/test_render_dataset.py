@@ -15,17 +15,17 @@ from addon.core import kinematics, rotations
 from addon.core.crop_framing import CropFraming
 from addon.core.hand_model import default_hand_model
 from addon.core.skeleton import NUM_JOINTS, PARENTS, REFERENCE_BONE, ROOT_JOINT
-from training.backgrounds import (
+from training.data.backgrounds import (
     BACKGROUND_LICENCES,
     TEST_BACKGROUNDS,
     TRAIN_BACKGROUNDS,
     BackgroundPool,
     procedural_background,
 )
+from training.data.render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, colour_transform
 from training.loop import load_checkpoint
 from training.losses.detnet_losses import detnet_losses, heatmap_loss, heatmap_targets
 from training.models.detnet import DetNet, DetNetConfig
-from training.render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, colour_transform
 from training.train_detnet import main
 
 SIZE = 120

@@ -6,7 +6,7 @@
 
 Instead of ``--data-dir`` (rendered shards, composited over the held-out ``TEST_BACKGROUNDS`` of
 ``--backgrounds``), ``--freihand ROOT`` or ``--rhd ROOT`` evaluates on a research dataset the user has
-(``training.hand_datasets``; ``--split evaluation`` by default). The model runs through the product's
+(``training.data.hand_datasets``; ``--split evaluation`` by default). The model runs through the product's
 ``DetNetRunner``, so the shipped graph and its contract checks are what is measured. ``--crop-views N`` measures
 what a capture with ``N`` views reads instead (``addon.inference.crop_views``: the median over the crop and its
 turned, zoomed copies; the confidence stays the crop's own); the default, 1, is the model alone.
@@ -61,9 +61,9 @@ from addon.core.skeleton import JOINT_NAMES, ROOT_JOINT
 from addon.inference.crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, detect_views
 from addon.inference.runners import Detections, DetNetRunner
 
-from .backgrounds import TEST_BACKGROUNDS, BackgroundPool
-from .hand_datasets import FreiHandDataset, RhdDataset
-from .render_dataset import BOX_MARGIN, RenderedHandDataset, render_split
+from .data.backgrounds import TEST_BACKGROUNDS, BackgroundPool
+from .data.hand_datasets import FreiHandDataset, RhdDataset
+from .data.render_dataset import BOX_MARGIN, RenderedHandDataset, render_split
 
 log = logging.getLogger(__name__)
 

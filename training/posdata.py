@@ -5,8 +5,8 @@
         [--provider cpu|cuda]
 
 Each rendered image (``training.render.render_data``) is cropped as ``RenderedHandDataset`` crops it, composited over
-the training backgrounds (``training.backgrounds.training_backgrounds``), and read by the DetNet ONNX model through the
-product's ``DetNetRunner``. The crop is ``MILD_AUGMENT`` by default: the product's tracker crops 1.3 × the joint box
+the training backgrounds (``training.data.backgrounds.training_backgrounds``), and read by the DetNet ONNX model through
+the product's ``DetNetRunner``. The crop is ``MILD_AUGMENT`` by default: the product's tracker crops 1.3 × the joint box
 of the *previous* frame's prediction, smoothed, so at run time the crop's centre and side are a few percent off the
 exact box and the footage is compressed and noisy; never turned in the image plane (the tracker does not turn its
 crop, and a turn would also turn the 3D labels and their rotations) and without drawn occluders. ``--augment none``
@@ -52,10 +52,10 @@ from addon.core.skeleton import NUM_JOINTS
 from addon.inference.crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, detect_views
 from addon.inference.runners import Detections, DetNetRunner
 
-from .backgrounds import training_backgrounds
+from .data.backgrounds import training_backgrounds
+from .data.ik_data import IKSamples
+from .data.render_dataset import AugmentConfig, RenderedHandDataset
 from .evaluate_detnet import errors_3d_mm, sample_indices, sha256
-from .ik_data import IKSamples
-from .render_dataset import AugmentConfig, RenderedHandDataset
 
 log = logging.getLogger(__name__)
 

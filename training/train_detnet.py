@@ -1,12 +1,12 @@
 """Train DetNet: ``python -m training.train_detnet --run-dir DIR [--variant lite|paper|mediapipe] [--steps N]``.
 
-Batches come from the dataset named by ``--data``: ``toy`` (painted stick hands, ``training.detnet_data``;
+Batches come from the dataset named by ``--data``: ``toy`` (painted stick hands, ``training.data.detnet_data``;
 the default) or ``rendered``, Blender renders (``training.render.render_data``) composited over background photos
-with augmentation (``training.render_dataset``)::
+with augmentation (``training.data.render_dataset``)::
 
     python -m training.train_detnet --run-dir DIR --data rendered --data-dir RENDERS [RENDERS ...] --backgrounds BG
 
-``BG`` holds the background files (``training.backgrounds`` says how to fetch them); only ``TRAIN_BACKGROUNDS``
+``BG`` holds the background files (``training.data.backgrounds`` says how to fetch them); only ``TRAIN_BACKGROUNDS``
 are used. The run folder (outside the repository) holds the checkpoint, the loss CSV and its plot, and a
 stopped run resumes where it stopped. ``--init-from`` takes another run's checkpoint or an exported ``lite`` or
 ``paper`` or ``mediapipe`` DetNet (``training.onnx_import``).
@@ -27,8 +27,9 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from .backgrounds import training_backgrounds
-from .detnet_data import ToyHandConfig, ToyHandDataset
+from .data.backgrounds import training_backgrounds
+from .data.detnet_data import ToyHandConfig, ToyHandDataset
+from .data.render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, render_split
 from .loop import LoopConfig, load_checkpoint
 from .loop_cli import add_loop_arguments, train_from_arguments
 from .losses.detnet_losses import DetNetLossWeights, detnet_losses
@@ -37,11 +38,10 @@ from .models.detnet import DetNetConfig, readout
 from .models.landmark_detnet import FROZEN_SIDES, LandmarkDetNetOutput
 from .models.variants import DETNET_VARIANTS, build_detnet, variant_framing
 from .onnx_import import detnet_checkpoint_from_onnx
-from .render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, render_split
 
 
 class DetNetDataset(Protocol):
-    """A source of batches in the format of ``training.detnet_data``."""
+    """A source of batches in the format of ``training.data.detnet_data``."""
 
     def description(self) -> dict[str, Any]: ...
 
@@ -172,7 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--data", choices=DATASETS, default="toy", help="where the batches come from")
     parser.add_argument("--data-dir", type=Path, nargs="+", help="render folders, for --data rendered")
-    parser.add_argument("--backgrounds", type=Path, help="background folder (training.backgrounds), --data rendered")
+    parser.add_argument(
+        "--backgrounds", type=Path, help="background folder (training.data.backgrounds), --data rendered"
+    )
     parser.add_argument(
         "--fraction-2d-only", type=float, default=0.0, help="rendered samples trained as if without 3D labels"
     )

@@ -22,7 +22,7 @@ import torch
 
 from addon.core.hand_model import HandModel, default_hand_model
 
-from .ik_data import IKSamples, JointNoiseConfig, corrupt_joints, make_ik_samples
+from .data.ik_data import IKSamples, JointNoiseConfig, corrupt_joints, make_ik_samples
 from .loop import LoopConfig
 from .loop_cli import add_loop_arguments, train_from_arguments
 from .losses.iknet_losses import IKLossWeights, iknet_losses

@@ -117,7 +117,7 @@ def weighted_map_loss(
 def detnet_losses(
     maps: DetNetMaps, batch: dict[str, torch.Tensor], weights: DetNetLossWeights | None = None
 ) -> dict[str, torch.Tensor]:
-    """The paper's loss terms for a batch in the format of ``training.detnet_data``.
+    """The paper's loss terms for a batch in the format of ``training.data.detnet_data``.
 
     Args:
         maps: DetNet's output for ``batch["images"]`` (the crop and map sides are read off the two).

@@ -12,7 +12,7 @@ Training composites every render with JPEG compression among its augmentations (
 packing's loss is of the same kind.
 
 ``OUT`` holds the same shard folders (``shard_XXXXX/labels.npz``, ``…/<k:05d>.webp``), read by
-``training.render_dataset`` like the PNG ones, and a ``manifest.json``: the source's, listing only the packed
+``training.data.render_dataset`` like the PNG ones, and a ``manifest.json``: the source's, listing only the packed
 shards, with ``packed`` (source folder, format, quality) among the settings each run's data description records.
 ``--max-images`` packs whole shards, in order, while their total stays within it. A stopped pack resumes: a shard
 whose ``labels.npz`` is already in ``OUT`` (copied after its images) is skipped; the manifest, rewritten after each

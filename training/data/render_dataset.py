@@ -45,8 +45,8 @@ from addon.core import kinematics
 from addon.core.crop_framing import CropFraming, crop_matrix, joint_square, turn_matrix
 from addon.core.skeleton import NUM_JOINTS
 
+from ..render.pack_renders import PACKED_SUFFIX
 from .backgrounds import BackgroundPool
-from .render.pack_renders import PACKED_SUFFIX
 
 log = logging.getLogger(__name__)
 
@@ -160,7 +160,7 @@ def _read_render(path: Path) -> np.ndarray:
 
 
 class RenderedHandDataset:
-    """Samples and batches in DetNet's batch format (``training.detnet_data``) from rendered shards.
+    """Samples and batches in DetNet's batch format (``training.data.detnet_data``) from rendered shards.
 
     Args:
         data_dirs: render folders (``DIR/shard_XXXXX/labels.npz``, ``…/<k:05d>.png``, or ``.webp`` where

@@ -11,7 +11,7 @@ import numpy as np
 from addon.core import kinematics
 from addon.core.skeleton import NUM_JOINTS, PARENTS
 
-from .render.pose_sampler import PoseBatch
+from ..render.pose_sampler import PoseBatch
 
 
 @dataclass(frozen=True)
