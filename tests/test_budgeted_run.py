@@ -5,7 +5,7 @@ import pytest
 
 from tests.test_evaluate_detnet import hand_in_camera, write_backgrounds, write_render
 from training.budgeted_run import Calibration, affordable_steps, main, seconds_per_step
-from training.loop import load_checkpoint
+from training.runs.loop import load_checkpoint
 
 TOY_RUN = ["--variant", "lite", "--batch-size", "2", "--warmup-steps", "2", "--log-every", "1", "--no-progress"]
 

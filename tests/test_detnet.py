@@ -15,7 +15,6 @@ from torch.utils.flop_counter import FlopCounterMode
 from addon.core.kinematics import bone_directions
 from addon.core.skeleton import NUM_JOINTS, REFERENCE_BONE, ROOT_JOINT
 from training.data.detnet_data import ToyHandConfig, ToyHandDataset
-from training.loop import LoopConfig, load_checkpoint, train
 from training.losses.detnet_losses import DetNetLossWeights, delta_targets, detnet_losses, heatmap_loss, heatmap_targets
 from training.models.detnet import (
     MAP_SIZE,
@@ -28,6 +27,7 @@ from training.models.detnet import (
     cell_to_crop_pixels,
     readout,
 )
+from training.runs.loop import LoopConfig, load_checkpoint, train
 from training.train_detnet import DetNetTask, main
 
 REPOSITORY = Path(__file__).resolve().parents[1]

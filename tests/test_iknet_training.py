@@ -13,13 +13,13 @@ from addon import cli
 from addon.core import kinematics, rotations
 from addon.core.assets import DETNET_MODEL, asset_path
 from addon.core.model_contract import IKNET_CONTRACT, ModelContractError, check_contract
-from training import loop
 from training.export import read_metadata
 from training.export_model import export_iknet
 from training.export_model import main as export_main
-from training.loop import LoopConfig, load_checkpoint, train
 from training.models.iknet import IKNet, IKNetConfig
-from training.run_dirs import outside_repository
+from training.runs import loop
+from training.runs.loop import LoopConfig, load_checkpoint, train
+from training.runs.run_dirs import outside_repository
 from training.train_detnet import main as cli_train_detnet
 from training.train_iknet import IKNetTask
 from training.train_iknet import main as cli_train_iknet
@@ -82,7 +82,7 @@ def test_tiny_training_lowers_the_loss_and_resumes(tmp_path):
 @pytest.mark.parametrize("native", [False, True])
 def test_bf16_autocast_is_warned_of_only_where_the_cpu_would_emulate_it(tmp_path, monkeypatch, caplog, native):
     monkeypatch.setattr(loop, "bf16_is_native", lambda: native)
-    with caplog.at_level(logging.WARNING, logger="training.loop"):
+    with caplog.at_level(logging.WARNING, logger="training.runs.loop"):
         train(IKNetTask(TINY), dataclasses.replace(tiny_loop(1), bf16=True), tmp_path, progress=False)
     assert ("without native bfloat16" in caplog.text) != native
 

@@ -8,7 +8,6 @@ import torch
 
 from training.convert.torch_graph import TfliteModule
 from training.data.detnet_data import ToyHandConfig, ToyHandDataset
-from training.loop import LoopConfig, load_checkpoint, parameter_groups, train
 from training.losses.lwf import DistillationWeights, FrozenOriginal, distillation_losses
 from training.models.detnet import DetNetConfig, readout
 from training.models.landmark_detnet import (
@@ -21,6 +20,7 @@ from training.models.landmark_detnet import (
     anchored_readout,
     landmark_graph,
 )
+from training.runs.loop import LoopConfig, load_checkpoint, parameter_groups, train
 from training.train_detnet import DetNetTask
 
 CONFIG = DetNetConfig(variant="mediapipe")

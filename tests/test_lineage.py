@@ -2,10 +2,10 @@ import json
 
 from training.export import read_metadata
 from training.export_model import export_iknet
-from training.lineage import flat_lineage
-from training.loop import LoopConfig, train
 from training.losses.iknet_losses import IKLossWeights
 from training.models.iknet import IKNetConfig
+from training.runs.lineage import flat_lineage
+from training.runs.loop import LoopConfig, train
 from training.train_iknet import IKNetTask
 
 TINY = IKNetConfig(width=64, depth=2)

@@ -14,11 +14,11 @@ from training import train_iknet
 from training.data.detnet_data import ToyHandConfig, ToyHandDataset
 from training.export import read_metadata
 from training.export_model import export_detnet, readout_parity, sample_hand_crops
-from training.loop import LoopConfig, load_checkpoint, train
 from training.models.detnet import DetNet, DetNetConfig, DetNetInference
 from training.models.landmark_detnet import LandmarkDetNet, LandmarkDetNetInference
 from training.models.variants import build_detnet
 from training.onnx_import import detnet_checkpoint_from_onnx
+from training.runs.loop import LoopConfig, load_checkpoint, train
 from training.train_detnet import DetNetTask, load_source
 
 ONE_STEP = LoopConfig(steps=1, batch_size=2, learning_rate=1e-5, warmup_steps=1, log_every=1, checkpoint_every=1)

@@ -21,9 +21,9 @@ from training.data.ik_data import corrupt_joints, make_ik_samples
 from training.data.render_dataset import RenderedHandDataset
 from training.evaluate_detnet import sha256
 from training.export_model import export_detnet
-from training.loop import load_checkpoint
 from training.models.iknet import IKNetConfig
 from training.render.pose_sampler import PoseSampler
+from training.runs.loop import load_checkpoint
 from training.train_iknet import IKNetTask
 from training.train_iknet import main as train_iknet_main
 

@@ -23,9 +23,9 @@ from training.data.backgrounds import (
     procedural_background,
 )
 from training.data.render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, colour_transform
-from training.loop import load_checkpoint
 from training.losses.detnet_losses import detnet_losses, heatmap_loss, heatmap_targets
 from training.models.detnet import DetNet, DetNetConfig
+from training.runs.loop import load_checkpoint
 from training.train_detnet import main
 
 SIZE = 120

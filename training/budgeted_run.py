@@ -42,9 +42,9 @@ from addon.core.atomic import replacing
 
 from . import evaluate_detnet, train_detnet
 from .export_model import export_detnet
-from .loop import CHECKPOINT_NAME, LoopConfig, TrainingTask, load_checkpoint, train, training_device
-from .loop_cli import loop_config, train_from_arguments
-from .run_dirs import outside_repository
+from .runs.loop import CHECKPOINT_NAME, LoopConfig, TrainingTask, load_checkpoint, train, training_device
+from .runs.loop_cli import loop_config, train_from_arguments
+from .runs.run_dirs import outside_repository
 
 log = logging.getLogger(__name__)
 

@@ -20,7 +20,7 @@ import onnx
 import onnxruntime
 import torch
 
-from training.lineage import flat_lineage
+from training.runs.lineage import flat_lineage
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +93,7 @@ def read_metadata(path: Path) -> dict[str, str]:
 def provenance(data: Mapping[str, Any], config: Mapping[str, Any], metrics: Mapping[str, Any]) -> dict[str, str]:
     """The provenance fields (``model_contract.PROVENANCE_FIELDS``) for a model trained from this checkout.
 
-    ``training_data`` is ``data`` with its ``init_from`` chain flattened (``training.lineage.flat_lineage``).
+    ``training_data`` is ``data`` with its ``init_from`` chain flattened (``training.runs.lineage.flat_lineage``).
     """
     return {
         "training_commit": _git_commit(),

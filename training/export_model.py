@@ -29,11 +29,11 @@ from addon.inference.tracker import TrackerSettings, framed_box
 
 from .convert.mediapipe_wheel import provenance as source_provenance
 from .export import export_onnx, provenance
-from .loop import check_task, load_checkpoint
 from .models.detnet import DetNetConfig, DetNetInference
 from .models.iknet import INPUT_ROWS, IKNet, IKNetConfig
 from .models.landmark_detnet import SOURCE_MODEL, UV_SOURCES, LandmarkDetNet, LandmarkDetNetInference
 from .models.variants import build_detnet, variant_framing
+from .runs.loop import check_task, load_checkpoint
 
 log = logging.getLogger(__name__)
 

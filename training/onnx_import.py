@@ -44,10 +44,10 @@ from torch import nn
 from addon.core.crop_framing import CropFraming
 
 from .export_model import readout_parity, sample_hand_crops
-from .lineage import SOURCE_KEY, flat_lineage
 from .models.detnet import DetNet, DetNetConfig, DetNetInference
 from .models.landmark_detnet import LandmarkDetNet, LandmarkDetNetInference
 from .models.variants import build_detnet
+from .runs.lineage import SOURCE_KEY, flat_lineage
 
 INFERENCE_PREFIX = "detnet."
 """How the exported graph names DetNet's parameters: ``DetNetInference`` holds the net as ``detnet``."""
@@ -57,7 +57,7 @@ PARITY_TOLERANCE = 1e-4
 
 
 def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) -> dict[str, Any]:
-    """The ``training.loop`` checkpoint fields a fine-tune starts from, rebuilt from an exported DetNet.
+    """The ``training.runs.loop`` checkpoint fields a fine-tune starts from, rebuilt from an exported DetNet.
 
     ``calibration_images`` are ``(N, S, S, 3)`` RGB crops in [0, 255] at the variant's crop size ``S`` (128, or 224
     for ``mediapipe``; training batches, N of 32 or more)

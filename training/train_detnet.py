@@ -30,14 +30,14 @@ import torch
 from .data.backgrounds import training_backgrounds
 from .data.detnet_data import ToyHandConfig, ToyHandDataset
 from .data.render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, render_split
-from .loop import LoopConfig, load_checkpoint
-from .loop_cli import add_loop_arguments, train_from_arguments
 from .losses.detnet_losses import DetNetLossWeights, detnet_losses
 from .losses.lwf import DistillationWeights, FrozenOriginal, distillation_losses
 from .models.detnet import DetNetConfig, readout
 from .models.landmark_detnet import FROZEN_SIDES, LandmarkDetNetOutput
 from .models.variants import DETNET_VARIANTS, build_detnet, variant_framing
 from .onnx_import import detnet_checkpoint_from_onnx
+from .runs.loop import LoopConfig, load_checkpoint
+from .runs.loop_cli import add_loop_arguments, train_from_arguments
 
 
 class DetNetDataset(Protocol):
@@ -53,7 +53,7 @@ DATASETS = ("toy", "rendered")
 
 
 class DetNetTask:
-    """DetNet on a ``DetNetDataset``, as a ``training.loop.TrainingTask``.
+    """DetNet on a ``DetNetDataset``, as a ``training.runs.loop.TrainingTask``.
 
     Besides the loss terms it logs two read-out metrics of the batch (not optimised): ``uv_px``, the mean
     2D error of visible joints in crop pixels, and ``xyz``, the mean 3D error of samples with 3D labels in
@@ -160,7 +160,7 @@ def build_dataset(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command line of ``main``: the data, the loss weights, and the loop options (``training.loop_cli``)."""
+    """The command line of ``main``: the data, the loss weights, and the loop options (``training.runs.loop_cli``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", choices=DETNET_VARIANTS, default=DetNetConfig.variant)
     parser.add_argument(

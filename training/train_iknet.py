@@ -23,19 +23,19 @@ import torch
 from addon.core.hand_model import HandModel, default_hand_model
 
 from .data.ik_data import IKSamples, JointNoiseConfig, corrupt_joints, make_ik_samples
-from .loop import LoopConfig
-from .loop_cli import add_loop_arguments, train_from_arguments
 from .losses.iknet_losses import IKLossWeights, iknet_losses
 from .models.iknet import IKNet, IKNetConfig
 from .posdata import PosData, load_posdata
 from .render.pose_sampler import PoseSampler, PoseSamplerConfig
+from .runs.loop import LoopConfig
+from .runs.loop_cli import add_loop_arguments, train_from_arguments
 
 DEFAULT_POSDATA_FRACTION = 0.5
 
 
 class IKNetTask:
     """IKNet on the pose sampler, and on DetNet's predictions when ``posdata`` is given, as a
-    ``training.loop.TrainingTask``.
+    ``training.runs.loop.TrainingTask``.
 
     Args:
         posdata: ``training.posdata`` samples, read with the same ``hand_model``.

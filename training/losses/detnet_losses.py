@@ -10,7 +10,7 @@ each summed over joints, coordinates and cells and averaged over the samples of 
 count only samples with 3D labels (``has_3d``); 2D-only samples (internet images with keypoints) still
 train the heatmaps. Joints that are not visible have a zero target heatmap, so they drop out of the 3D
 terms too. The paper's weight regulariser is the optimiser's decoupled weight decay
-(``training.loop.LoopConfig.weight_decay``), not a term here.
+(``training.runs.loop.LoopConfig.weight_decay``), not a term here.
 
 Targets: H^GT_j is a Gaussian of σ = 1 map cell centred at joint j's 2D annotation; L^GT_j is joint j's
 xyz and D^GT_b the unit direction of bone b, the same at every cell (only the cells near the joint, where

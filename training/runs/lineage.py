@@ -1,7 +1,7 @@
 """A run's chain of ``init_from`` ancestors as one flat list, for the provenance an exported model carries.
 
 A checkpoint's data description nests its source run's whole description under ``initialised_from``
-(``training.loop``), and that one nests its own source's: after ten fine-tunes the description repeats the
+(``training.runs.loop``), and that one nests its own source's: after ten fine-tunes the description repeats the
 same background licences and augmentation settings ten times over. ``flat_lineage`` keeps the final run's
 description whole and lists every ancestor, newest first, by checkpoint, steps and only the fields where its
 data differed from the final run's (a field the ancestor did not have reads ``None``).
@@ -19,7 +19,7 @@ def flat_lineage(data: Mapping[str, Any]) -> dict[str, Any]:
     """``data`` with its nested ``initialised_from`` chain replaced by a list of ancestors, newest first.
 
     Each ancestor is ``{"checkpoint": path, "step": steps it ran, "data_differences": {field: its value}}``, with
-    ``"optimizer_carried": True`` when the run after it also took its optimiser state (``training.loop``);
+    ``"optimizer_carried": True`` when the run after it also took its optimiser state (``training.runs.loop``);
     a description without a source comes back unchanged, and one already flat stays as it is. A source whose
     own description is already flat (a run started from an exported model, ``training.onnx_import``) has its
     listed ancestors appended, their differences restated against ``data``.

@@ -59,7 +59,7 @@ def train_from_arguments(
 ) -> TrainingResult:
     """Train ``task`` with the options ``add_loop_arguments`` added, logging the outcome.
 
-    ``load_source`` reads ``--init-from`` (``training.loop.train``); without one, an exported ``.onnx`` source
+    ``load_source`` reads ``--init-from`` (``training.runs.loop.train``); without one, an exported ``.onnx`` source
     is refused (only the trainers that can rebuild a checkpoint from their exports pass one).
     """
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")

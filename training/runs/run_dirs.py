@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-_REPOSITORY = Path(__file__).resolve().parents[1]
+_REPOSITORY = Path(__file__).resolve().parents[2]
+"""The checkout: this file is ``training/runs/run_dirs.py`` in it."""
 
 
 def outside_repository(run_dir: Path) -> Path:
