@@ -11,8 +11,8 @@ from addon.core.model_contract import DETNET_CONTRACT, check_contract, detnet_co
 from addon.inference.frame_source import FrameRange, open_frame_source
 from addon.inference.runners import DetNetRunner
 from addon.inference.tracker import framed_box
-from training.export import read_metadata
-from training.export_model import export_detnet, readout_parity, sample_hand_crops
+from training.export.export_model import export_detnet, readout_parity, sample_hand_crops
+from training.export.onnx_export import read_metadata
 from training.models.landmark_detnet import FRAMING
 
 

@@ -21,7 +21,7 @@ from training.evaluate_detnet import (
     sample_indices,
     summary_2d,
 )
-from training.export_model import export_detnet
+from training.export.export_model import export_detnet
 
 RENDER_SIZE = 256
 

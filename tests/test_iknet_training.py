@@ -13,9 +13,9 @@ from addon import cli
 from addon.core import kinematics, rotations
 from addon.core.assets import DETNET_MODEL, asset_path
 from addon.core.model_contract import IKNET_CONTRACT, ModelContractError, check_contract
-from training.export import read_metadata
-from training.export_model import export_iknet
-from training.export_model import main as export_main
+from training.export.export_model import export_iknet
+from training.export.export_model import main as export_main
+from training.export.onnx_export import read_metadata
 from training.models.iknet import IKNet, IKNetConfig
 from training.runs import loop
 from training.runs.loop import LoopConfig, load_checkpoint, train

@@ -1,7 +1,7 @@
 import json
 
-from training.export import read_metadata
-from training.export_model import export_iknet
+from training.export.export_model import export_iknet
+from training.export.onnx_export import read_metadata
 from training.losses.iknet_losses import IKLossWeights
 from training.models.iknet import IKNetConfig
 from training.runs.lineage import flat_lineage

@@ -12,12 +12,12 @@ from addon.core.assets import DETNET_MODEL, IKNET_MODEL, asset_path
 from addon.core.crop_framing import CropFraming
 from training import train_iknet
 from training.data.detnet_data import ToyHandConfig, ToyHandDataset
-from training.export import read_metadata
-from training.export_model import export_detnet, readout_parity, sample_hand_crops
+from training.export.export_model import export_detnet, readout_parity, sample_hand_crops
+from training.export.onnx_export import read_metadata
+from training.export.onnx_import import detnet_checkpoint_from_onnx
 from training.models.detnet import DetNet, DetNetConfig, DetNetInference
 from training.models.landmark_detnet import LandmarkDetNet, LandmarkDetNetInference
 from training.models.variants import build_detnet
-from training.onnx_import import detnet_checkpoint_from_onnx
 from training.runs.loop import LoopConfig, load_checkpoint, train
 from training.train_detnet import DetNetTask, load_source
 

@@ -20,7 +20,7 @@ from training.data.backgrounds import training_backgrounds
 from training.data.ik_data import corrupt_joints, make_ik_samples
 from training.data.render_dataset import RenderedHandDataset
 from training.evaluate_detnet import sha256
-from training.export_model import export_detnet
+from training.export.export_model import export_detnet
 from training.models.iknet import IKNetConfig
 from training.render.pose_sampler import PoseSampler
 from training.runs.loop import load_checkpoint

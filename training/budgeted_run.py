@@ -10,7 +10,7 @@ and a checkpoint; the run's schedule (warm-up, then cosine decay to 1 %) then sp
 seconds left buy, less ``--margin`` of them. A run folder that already holds a checkpoint resumes to its own
 length, without calibration and without a budget.
 
-Then OUT/detnet.onnx is exported (``training.export_model.export_detnet``, its parity checked), evaluated on
+Then OUT/detnet.onnx is exported (``training.export.export_model.export_detnet``, its parity checked), evaluated on
 the held-out renders when ``--test-dir`` is given (``training.evaluate_detnet``, report in OUT/evaluation/),
 the run's loss curve is copied to OUT, and OUT/summary.json records the device, the calibration, the steps,
 each phase's seconds and the model's sha256. The summary is rewritten as each phase ends (calibration, training,
@@ -41,7 +41,7 @@ import torch
 from addon.core.atomic import replacing
 
 from . import evaluate_detnet, train_detnet
-from .export_model import export_detnet
+from .export.export_model import export_detnet
 from .runs.loop import CHECKPOINT_NAME, LoopConfig, TrainingTask, load_checkpoint, train, training_device
 from .runs.loop_cli import loop_config, train_from_arguments
 from .runs.run_dirs import outside_repository

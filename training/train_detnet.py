@@ -9,7 +9,7 @@ with augmentation (``training.data.render_dataset``)::
 ``BG`` holds the background files (``training.data.backgrounds`` says how to fetch them); only ``TRAIN_BACKGROUNDS``
 are used. The run folder (outside the repository) holds the checkpoint, the loss CSV and its plot, and a
 stopped run resumes where it stopped. ``--init-from`` takes another run's checkpoint or an exported ``lite`` or
-``paper`` or ``mediapipe`` DetNet (``training.onnx_import``).
+``paper`` or ``mediapipe`` DetNet (``training.export.onnx_import``).
 
 ``--variant mediapipe`` (``training.models.landmark_detnet``) starts from MediaPipe's real-trained landmark network
 (the pinned wheel is fetched once, ``training.convert``), reads 224 px upright crops turned by up to ±30° in
@@ -30,12 +30,12 @@ import torch
 from .data.backgrounds import training_backgrounds
 from .data.detnet_data import ToyHandConfig, ToyHandDataset
 from .data.render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, render_split
+from .export.onnx_import import detnet_checkpoint_from_onnx
 from .losses.detnet_losses import DetNetLossWeights, detnet_losses
 from .losses.lwf import DistillationWeights, FrozenOriginal, distillation_losses
 from .models.detnet import DetNetConfig, readout
 from .models.landmark_detnet import FROZEN_SIDES, LandmarkDetNetOutput
 from .models.variants import DETNET_VARIANTS, build_detnet, variant_framing
-from .onnx_import import detnet_checkpoint_from_onnx
 from .runs.loop import LoopConfig, load_checkpoint
 from .runs.loop_cli import add_loop_arguments, train_from_arguments
 
@@ -127,7 +127,7 @@ def load_source(path: Path, task: DetNetTask) -> dict[str, Any]:
     """The checkpoint ``--init-from`` names, or one rebuilt from an exported ``.onnx`` DetNet.
 
     The rebuilt net's BatchNorm statistics come from ``CALIBRATION_CROPS`` crops of ``task``'s data (batch
-    generator seeded 0; ``training.onnx_import``).
+    generator seeded 0; ``training.export.onnx_import``).
     """
     if path.suffix != ".onnx":
         return load_checkpoint(path)

@@ -21,7 +21,7 @@ def flat_lineage(data: Mapping[str, Any]) -> dict[str, Any]:
     Each ancestor is ``{"checkpoint": path, "step": steps it ran, "data_differences": {field: its value}}``, with
     ``"optimizer_carried": True`` when the run after it also took its optimiser state (``training.runs.loop``);
     a description without a source comes back unchanged, and one already flat stays as it is. A source whose
-    own description is already flat (a run started from an exported model, ``training.onnx_import``) has its
+    own description is already flat (a run started from an exported model, ``training.export.onnx_import``) has its
     listed ancestors appended, their differences restated against ``data``.
     """
     final = _fields(data)

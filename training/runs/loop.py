@@ -130,7 +130,7 @@ def train(
     schedule), drawing the batches that follow its source's; it is recorded in the checkpoint's data
     description and ignored once the run has its own. ``load_source`` reads it (default ``load_checkpoint``;
     any function returning a checkpoint's ``task``, ``model_config``, ``model``, ``step`` and ``data``, e.g.
-    ``training.onnx_import`` for an exported model, whose ``name``, if any, is recorded instead of the path).
+    ``training.export.onnx_import`` for an exported model, whose ``name``, if any, is recorded instead of the path).
     ``carry_optimizer`` also loads the source checkpoint's AdamW state (first and second moments, step counts)
     under this run's learning rate, weight decay and schedule; a source without one (an exported model) is
     refused, naming it.

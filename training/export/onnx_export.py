@@ -20,7 +20,7 @@ import onnx
 import onnxruntime
 import torch
 
-from training.runs.lineage import flat_lineage
+from ..runs.lineage import flat_lineage
 
 log = logging.getLogger(__name__)
 
@@ -119,7 +119,7 @@ def _parity(
 
 
 def _git_commit() -> str:
-    repository = Path(__file__).resolve().parents[1]
+    repository = Path(__file__).resolve().parents[2]  # this file is training/export/onnx_export.py
     try:
         commit = subprocess.run(
             ["git", "-C", str(repository), "rev-parse", "HEAD"], capture_output=True, text=True, check=True

@@ -43,11 +43,11 @@ from torch import nn
 
 from addon.core.crop_framing import CropFraming
 
+from ..models.detnet import DetNet, DetNetConfig, DetNetInference
+from ..models.landmark_detnet import LandmarkDetNet, LandmarkDetNetInference
+from ..models.variants import build_detnet
+from ..runs.lineage import SOURCE_KEY, flat_lineage
 from .export_model import readout_parity, sample_hand_crops
-from .models.detnet import DetNet, DetNetConfig, DetNetInference
-from .models.landmark_detnet import LandmarkDetNet, LandmarkDetNetInference
-from .models.variants import build_detnet
-from .runs.lineage import SOURCE_KEY, flat_lineage
 
 INFERENCE_PREFIX = "detnet."
 """How the exported graph names DetNet's parameters: ``DetNetInference`` holds the net as ``detnet``."""

@@ -1,8 +1,8 @@
 """Export a checkpoint (or an untrained DetNet) to ONNX with its contract in the metadata.
 
-    python -m training.export_model iknet --checkpoint RUN/checkpoint.pt --out assets/models/iknet.onnx \
+    python -m training.export.export_model iknet --checkpoint RUN/checkpoint.pt --out assets/models/iknet.onnx \
         [--evaluation evaluation.json]
-    python -m training.export_model detnet --untrained --variant lite --out assets/models/detnet.onnx
+    python -m training.export.export_model detnet --untrained --variant lite --out assets/models/detnet.onnx
 
 The contract fields come from ``addon.core.model_contract``; provenance (commit, data, configs,
 final training losses) from the checkpoint.
@@ -27,13 +27,13 @@ from addon.inference.frame_source import FrameRange, open_frame_source
 from addon.inference.runners import DETNET_HEAD_OUTPUTS, DETNET_OUTPUTS
 from addon.inference.tracker import TrackerSettings, framed_box
 
-from .convert.mediapipe_wheel import provenance as source_provenance
-from .export import export_onnx, provenance
-from .models.detnet import DetNetConfig, DetNetInference
-from .models.iknet import INPUT_ROWS, IKNet, IKNetConfig
-from .models.landmark_detnet import SOURCE_MODEL, UV_SOURCES, LandmarkDetNet, LandmarkDetNetInference
-from .models.variants import build_detnet, variant_framing
-from .runs.loop import check_task, load_checkpoint
+from ..convert.mediapipe_wheel import provenance as source_provenance
+from ..models.detnet import DetNetConfig, DetNetInference
+from ..models.iknet import INPUT_ROWS, IKNet, IKNetConfig
+from ..models.landmark_detnet import SOURCE_MODEL, UV_SOURCES, LandmarkDetNet, LandmarkDetNetInference
+from ..models.variants import build_detnet, variant_framing
+from ..runs.loop import check_task, load_checkpoint
+from .onnx_export import export_onnx, provenance
 
 log = logging.getLogger(__name__)
 

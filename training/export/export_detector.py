@@ -1,6 +1,6 @@
 """Export MediaPipe's palm detector to ONNX with the project's contract: the product's hand detector.
 
-    python -m training.convert.export_detector --out assets/models/palm_detector.onnx [--model palm_detection_full]
+    python -m training.export.export_detector --out assets/models/palm_detector.onnx [--model palm_detection_full]
 
 The converted network (``torch_graph``) is wrapped so that it takes what every handmocap model takes, RGB in
 0..255 (÷ 255 inside, MediaPipe's [0, 1]), and returns its raw outputs, renamed: ``boxes`` ``(N, 2016, 18)`` and the
@@ -27,11 +27,11 @@ from addon.inference.frame_source import FrameRange, open_frame_source
 from addon.inference.palm_detector import INPUT_SIZE
 from addon.inference.tracker import CropBox
 
-from ..export import export_onnx, provenance
-from .mediapipe_wheel import MODELS, read_model
-from .mediapipe_wheel import provenance as source_provenance
-from .tflite_graph import read_tflite
-from .torch_graph import TfliteModule
+from ..convert.mediapipe_wheel import MODELS, read_model
+from ..convert.mediapipe_wheel import provenance as source_provenance
+from ..convert.tflite_graph import read_tflite
+from ..convert.torch_graph import TfliteModule
+from .onnx_export import export_onnx, provenance
 
 log = logging.getLogger(__name__)
 
