@@ -9,9 +9,9 @@ from addon.core.skeleton import JOINT_INDEX, JOINT_NAMES, ROOT_JOINT
 from addon.inference.placement import project
 from addon.inference.runners import Detections
 from tests.test_hand_datasets import hand_in_camera, paint, write_freihand
-from training import evaluate_detnet
 from training.data.backgrounds import TEST_BACKGROUNDS
-from training.evaluate_detnet import (
+from training.evaluation import evaluate_detnet
+from training.evaluation.evaluate_detnet import (
     auc,
     compute_metrics,
     confidence_metrics,

@@ -1,4 +1,5 @@
-"""training.evaluate_iknet: IKNet and the swing baseline on sampled poses and on DetNet's predictions (posdata)."""
+"""training.evaluation.evaluate_iknet: IKNet and the swing baseline on sampled poses and on DetNet's predictions
+(posdata)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from addon.core.assets import DETNET_MODEL, asset_path
 from addon.core.hand_model import default_hand_model
 from addon.core.model_contract import IKNET_CONTRACT
 from addon.core.skeleton import NUM_JOINTS
-from training import evaluate_iknet, posdata
+from training.evaluation import evaluate_iknet, posdata
 from training.models.iknet import INPUT_ROWS
 from training.render.pose_sampler import PoseSampler
 
@@ -56,8 +57,8 @@ def iknet_onnx(tmp_path_factory) -> Path:
 
 
 def write_posdata_file(path: Path, count: int, seed: int) -> Path:
-    """A posdata file as ``training.posdata`` writes it, of sampled poses: ``xyz_true`` is the normalised FK of the
-    labels, ``xyz_pred`` that plus ``DETNET_ERROR`` Gaussian noise (a stand-in DetNet)."""
+    """A posdata file as ``training.evaluation.posdata`` writes it, of sampled poses: ``xyz_true`` is the normalised FK
+    of the labels, ``xyz_pred`` that plus ``DETNET_ERROR`` Gaussian noise (a stand-in DetNet)."""
     generator = np.random.default_rng(seed)
     poses = PoseSampler(default_hand_model()).sample(generator, count)
     xyz_true = kinematics.normalize_joints(poses.joints)

@@ -15,11 +15,11 @@ from addon.core.skeleton import NUM_JOINTS
 from addon.inference.crop_views import CROP_VIEWS, detect_views
 from addon.inference.runners import DetNetRunner
 from tests.test_render_dataset import write_shard
-from training import posdata
 from training.data.backgrounds import training_backgrounds
 from training.data.ik_data import corrupt_joints, make_ik_samples
 from training.data.render_dataset import RenderedHandDataset
-from training.evaluate_detnet import sha256
+from training.evaluation import posdata
+from training.evaluation.evaluate_detnet import sha256
 from training.export.export_model import export_detnet
 from training.models.iknet import IKNetConfig
 from training.render.pose_sampler import PoseSampler

@@ -11,7 +11,7 @@ seconds left buy, less ``--margin`` of them. A run folder that already holds a c
 length, without calibration and without a budget.
 
 Then OUT/detnet.onnx is exported (``training.export.export_model.export_detnet``, its parity checked), evaluated on
-the held-out renders when ``--test-dir`` is given (``training.evaluate_detnet``, report in OUT/evaluation/),
+the held-out renders when ``--test-dir`` is given (``training.evaluation.evaluate_detnet``, report in OUT/evaluation/),
 the run's loss curve is copied to OUT, and OUT/summary.json records the device, the calibration, the steps,
 each phase's seconds and the model's sha256. The summary is rewritten as each phase ends (calibration, training,
 export, evaluation), so a command stopped partway still leaves what it measured.
@@ -40,7 +40,8 @@ import torch
 
 from addon.core.atomic import replacing
 
-from . import evaluate_detnet, train_detnet
+from . import train_detnet
+from .evaluation import evaluate_detnet
 from .export.export_model import export_detnet
 from .runs.loop import CHECKPOINT_NAME, LoopConfig, TrainingTask, load_checkpoint, train, training_device
 from .runs.loop_cli import loop_config, train_from_arguments

@@ -4,7 +4,7 @@ Every batch is drawn fresh from the pose sampler (random gesture mixes, global r
 of it corrupted by the DetNet noise model; the run folder (outside the repository) holds the
 checkpoint, the loss CSV and its plot, and a stopped run resumes where it stopped.
 
-With ``--posdata FILE`` (repeatable; ``training.posdata``: DetNet's predictions on the training renders, the
+With ``--posdata FILE`` (repeatable; ``training.evaluation.posdata``: DetNet's predictions on the training renders, the
 paper's 3DPosData) a share ``--posdata-fraction`` of every batch (default 0.5) is drawn from those files instead,
 their input built from DetNet's xyz as the product builds it; the rest still comes from the pose sampler.
 Fine-tune a trained run with ``--init-from RUN/checkpoint.pt --posdata posdata.npz`` into a new ``--run-dir``.
@@ -23,9 +23,9 @@ import torch
 from addon.core.hand_model import HandModel, default_hand_model
 
 from .data.ik_data import IKSamples, JointNoiseConfig, corrupt_joints, make_ik_samples
+from .evaluation.posdata import PosData, load_posdata
 from .losses.iknet_losses import IKLossWeights, iknet_losses
 from .models.iknet import IKNet, IKNetConfig
-from .posdata import PosData, load_posdata
 from .render.pose_sampler import PoseSampler, PoseSamplerConfig
 from .runs.loop import LoopConfig
 from .runs.loop_cli import add_loop_arguments, train_from_arguments
@@ -38,7 +38,7 @@ class IKNetTask:
     ``training.runs.loop.TrainingTask``.
 
     Args:
-        posdata: ``training.posdata`` samples, read with the same ``hand_model``.
+        posdata: ``training.evaluation.posdata`` samples, read with the same ``hand_model``.
         posdata_fraction: share of each batch drawn from ``posdata``, in (0, 1].
     """
 
@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> None:
     defaults = LoopConfig(steps=60_000, batch_size=512, learning_rate=1e-3, warmup_steps=500, checkpoint_every=1000)
     add_loop_arguments(parser, defaults)
     parser.add_argument("--width", type=int, default=IKNetConfig.width)
-    parser.add_argument("--posdata", type=Path, action="append", help="a training.posdata file (repeatable)")
+    parser.add_argument("--posdata", type=Path, action="append", help="a training.evaluation.posdata file (repeatable)")
     parser.add_argument(
         "--posdata-fraction",
         type=float,

@@ -41,7 +41,7 @@ log = logging.getLogger(__name__)
 def export_iknet(checkpoint_path: Path, out: Path, evaluation: dict | None = None) -> float:
     """Export a trained IKNet checkpoint; returns the parity error.
 
-    ``evaluation`` (the JSON ``training.evaluate_iknet --json`` writes for these weights) puts the
+    ``evaluation`` (the JSON ``training.evaluation.evaluate_iknet --json`` writes for these weights) puts the
     held-out headline metrics beside the final training losses in the file's ``metrics``.
     """
     checkpoint = _task_checkpoint(checkpoint_path, "iknet")

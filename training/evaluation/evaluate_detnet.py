@@ -1,6 +1,6 @@
 """Evaluate a DetNet ONNX model on held-out hand crops: 2D PCK, 3D PCK curve, AUC, mean errors, confidence.
 
-    .venv/bin/python -m training.evaluate_detnet --onnx assets/models/detnet.onnx \\
+    .venv/bin/python -m training.evaluation.evaluate_detnet --onnx assets/models/detnet.onnx \\
         --data-dir renders/test --backgrounds backgrounds [--samples 2000] [--seed 0] [--crop-views 5] \\
         [--out evaluation/detnet]
 
@@ -61,9 +61,9 @@ from addon.core.skeleton import JOINT_NAMES, ROOT_JOINT
 from addon.inference.crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, detect_views
 from addon.inference.runners import Detections, DetNetRunner
 
-from .data.backgrounds import TEST_BACKGROUNDS, BackgroundPool
-from .data.hand_datasets import FreiHandDataset, RhdDataset
-from .data.render_dataset import BOX_MARGIN, RenderedHandDataset, render_split
+from ..data.backgrounds import TEST_BACKGROUNDS, BackgroundPool
+from ..data.hand_datasets import FreiHandDataset, RhdDataset
+from ..data.render_dataset import BOX_MARGIN, RenderedHandDataset, render_split
 
 log = logging.getLogger(__name__)
 

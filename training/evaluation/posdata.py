@@ -1,6 +1,6 @@
 """The paper's "3DPosData": DetNet's own predictions on the training renders, to fine-tune IKNet on DetNet's errors.
 
-    .venv/bin/python -m training.posdata --onnx DETNET.onnx --data-dir RENDERS [--data-dir ...] \\
+    .venv/bin/python -m training.evaluation.posdata --onnx DETNET.onnx --data-dir RENDERS [--data-dir ...] \\
         --backgrounds BGDIR --out posdata.npz [--limit N] [--seed S] [--augment mild|none] [--crop-views 1|3|5] \\
         [--provider cpu|cuda]
 
@@ -52,9 +52,9 @@ from addon.core.skeleton import NUM_JOINTS
 from addon.inference.crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, detect_views
 from addon.inference.runners import Detections, DetNetRunner
 
-from .data.backgrounds import training_backgrounds
-from .data.ik_data import IKSamples
-from .data.render_dataset import AugmentConfig, RenderedHandDataset
+from ..data.backgrounds import training_backgrounds
+from ..data.ik_data import IKSamples
+from ..data.render_dataset import AugmentConfig, RenderedHandDataset
 from .evaluate_detnet import errors_3d_mm, sample_indices, sha256
 
 log = logging.getLogger(__name__)
@@ -228,7 +228,7 @@ def read_posdata(path: Path, hand_model: HandModel) -> tuple[dict[str, np.ndarra
         raise ValueError(f"{path}: not a readable .npz posdata file ({problem})") from None
     missing = [name for name in (*FLOAT_ARRAYS, "metadata") if name not in arrays]
     if missing:
-        raise ValueError(f"{path}: not a posdata file (no {', '.join(missing)}; see training.posdata)")
+        raise ValueError(f"{path}: not a posdata file (no {', '.join(missing)}; see training.evaluation.posdata)")
     count = len(arrays["xyz_pred"])
     for name, shape in _sample_shapes(hand_model).items():
         if arrays[name].shape != (count, *shape):

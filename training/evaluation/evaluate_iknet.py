@@ -1,13 +1,13 @@
 """Evaluate IKNet on held-out sampled poses, against the analytic swing-only baseline.
 
-    python -m training.evaluate_iknet --onnx assets/models/iknet.onnx [--samples 10000] [--json out.json] \\
+    python -m training.evaluation.evaluate_iknet --onnx assets/models/iknet.onnx [--samples 10000] [--json out.json] \\
         [--posdata posdata.npz ...]
 
 Held-out poses come from the pose sampler under its own seed (training draws from ``(seed, step)``
 pairs, evaluation from ``EVALUATION_SEED``), each with a random β and global rotation. Two inputs:
 clean joints, and joints with 5 mm Gaussian noise per coordinate. With ``--posdata FILE`` (repeatable;
-``training.posdata``, e.g. DetNet's predictions on the held-out test renders) a third, ``detnet``: DetNet's xyz
-fed to IKNet as the product feeds it (``PosData.samples``), the swing baseline reading the same xyz at the rest
+``training.evaluation.posdata``, e.g. DetNet's predictions on the held-out test renders) a third, ``detnet``: DetNet's
+xyz fed to IKNet as the product feeds it (``PosData.samples``), the swing baseline reading the same xyz at the rest
 joints of the label's β, both against the label's rotations. Metrics per method:
 
 - ``rotation_deg``: mean angle between predicted and true global rotations over all 21 (wrist + 20 bones);
@@ -34,8 +34,8 @@ from addon.core.model_contract import IKNET_CONTRACT
 from addon.core.skeleton import ARTICULATED_TAIL, JOINT_NAMES
 from addon.inference.runners import open_session
 
+from ..render.pose_sampler import PoseSampler
 from .posdata import PosData, load_posdata
-from .render.pose_sampler import PoseSampler
 
 log = logging.getLogger(__name__)
 
@@ -181,7 +181,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--samples", type=int, default=10_000)
     parser.add_argument("--json", type=Path, help="also write the full results here")
     parser.add_argument(
-        "--posdata", type=Path, action="append", help=f"a training.posdata file: the {POSDATA_INPUT} input (repeatable)"
+        "--posdata",
+        type=Path,
+        action="append",
+        help=f"a training.evaluation.posdata file: the {POSDATA_INPUT} input (repeatable)",
     )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")

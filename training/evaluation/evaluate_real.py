@@ -1,7 +1,7 @@
 """Evaluate on real photographs: hand crops for the DetNets and MediaPipe's landmark network, whole photos for the
 palm detector beside MediaPipe's own pipeline.
 
-    python -m training.evaluate_real --crops SET [SET ...] --whole SET [SET ...] \\
+    python -m training.evaluation.evaluate_real --crops SET [SET ...] --whole SET [SET ...] \\
         --detnet assets/models/detnet.onnx --detnet renders-only=OLD.onnx [--mediapipe-python VENV/bin/python] \\
         [--out evaluation/real]
 
@@ -48,9 +48,9 @@ from addon.inference.palm_detector import PalmDetection, PalmDetector
 from addon.inference.runners import Detections, DetNetRunner
 from addon.inference.tracker import CropBox
 
-from .convert.torch_graph import TfliteModule
-from .models.landmark_detnet import FRAMING as LANDMARK_FRAMING
-from .models.landmark_detnet import landmark_graph
+from ..convert.torch_graph import TfliteModule
+from ..models.landmark_detnet import FRAMING as LANDMARK_FRAMING
+from ..models.landmark_detnet import landmark_graph
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +58,7 @@ PCK_FRACTIONS = (0.05, 0.1, 0.2)
 BOX_MARGIN = 1.3
 """The PCK box: this × the longer side of the labelled joints' box."""
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
-PEER = Path(__file__).resolve().parents[1] / "benchmarks" / "mediapipe_peer.py"
+PEER = Path(__file__).resolve().parents[2] / "benchmarks" / "mediapipe_peer.py"
 
 
 @dataclass(frozen=True)
