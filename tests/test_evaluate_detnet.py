@@ -11,16 +11,8 @@ from addon.inference.runners import Detections
 from tests.test_hand_datasets import hand_in_camera, paint, write_freihand
 from training.data.backgrounds import TEST_BACKGROUNDS
 from training.evaluation import evaluate_detnet
-from training.evaluation.evaluate_detnet import (
-    auc,
-    compute_metrics,
-    confidence_metrics,
-    errors_3d_mm,
-    pck,
-    predict,
-    sample_indices,
-    summary_2d,
-)
+from training.evaluation.detnet_metrics import auc, compute_metrics, confidence_metrics, errors_3d_mm, pck, summary_2d
+from training.evaluation.evaluate_detnet import predict, sample_indices
 from training.export.export_model import export_detnet
 
 RENDER_SIZE = 256

@@ -55,7 +55,8 @@ from addon.inference.runners import Detections, DetNetRunner
 from ..data.backgrounds import training_backgrounds
 from ..data.ik_data import IKSamples
 from ..data.render_dataset import AugmentConfig, RenderedHandDataset
-from .evaluate_detnet import errors_3d_mm, sample_indices, sha256
+from .detnet_metrics import errors_3d_mm
+from .evaluate_detnet import sample_indices, sha256
 
 log = logging.getLogger(__name__)
 
