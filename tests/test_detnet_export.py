@@ -12,7 +12,7 @@ from addon.inference.frame_source import FrameRange, open_frame_source
 from addon.inference.runners import DetNetRunner
 from addon.inference.tracker import framed_box
 from training.export.export_model import export_detnet, readout_parity, sample_hand_crops
-from training.export.onnx_export import read_metadata
+from training.export.metadata import read_metadata
 from training.models.landmark_detnet import FRAMING
 
 

@@ -15,7 +15,7 @@ from addon.core.assets import DETNET_MODEL, asset_path
 from addon.core.model_contract import IKNET_CONTRACT, ModelContractError, check_contract
 from training.export.export_model import export_iknet
 from training.export.export_model import main as export_main
-from training.export.onnx_export import read_metadata
+from training.export.metadata import read_metadata
 from training.models.iknet import IKNet, IKNetConfig
 from training.runs import loop
 from training.runs.loop import LoopConfig, load_checkpoint, train

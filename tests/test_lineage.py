@@ -1,7 +1,7 @@
 import json
 
 from training.export.export_model import export_iknet
-from training.export.onnx_export import read_metadata
+from training.export.metadata import read_metadata
 from training.losses.iknet_losses import IKLossWeights
 from training.models.iknet import IKNetConfig
 from training.runs.lineage import flat_lineage
@@ -102,8 +102,8 @@ def test_an_exported_fine_tune_of_a_fine_tune_names_both_ancestors_once(tmp_path
 
     assert data["loss_weights"]["position"] == 2.0
     assert [(a["checkpoint"], a["step"]) for a in data["initialised_from"]] == [
-        (str(tmp_path / "tuned" / "checkpoint.pt"), 5),
-        (str(tmp_path / "source" / "checkpoint.pt"), 10),
+        ("tuned/checkpoint.pt", 5),
+        ("source/checkpoint.pt", 10),
     ]
     assert data["initialised_from"][0]["data_differences"] == {}
     assert data["initialised_from"][1]["data_differences"] == {

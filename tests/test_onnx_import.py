@@ -13,7 +13,7 @@ from addon.core.crop_framing import CropFraming
 from training import train_iknet
 from training.data.detnet_data import ToyHandConfig, ToyHandDataset
 from training.export.export_model import export_detnet, readout_parity, sample_hand_crops
-from training.export.onnx_export import read_metadata
+from training.export.metadata import read_metadata
 from training.export.onnx_import import detnet_checkpoint_from_onnx
 from training.models.detnet import DetNet, DetNetConfig, DetNetInference
 from training.models.landmark_detnet import LandmarkDetNet, LandmarkDetNetInference
@@ -109,7 +109,7 @@ def test_a_fine_tune_from_the_shipped_onnx_continues_its_batches_and_lineage(tmp
         (a["checkpoint"], a["step"]) for a in shipped_ancestors
     ]
     digest = hashlib.sha256(shipped.read_bytes()).hexdigest()[:12]
-    assert ancestors[0]["checkpoint"].startswith(f"{shipped} (sha256 {digest}…, training commit ")
+    assert ancestors[0]["checkpoint"].startswith(f"{shipped.name} (sha256 {digest}…, training commit ")
     assert ancestors[0]["step"] == shipped_step
     assert ancestors[0]["data_differences"]["dataset"] == "rendered"
 

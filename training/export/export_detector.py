@@ -31,7 +31,8 @@ from ..convert.mediapipe_wheel import MODELS, read_model
 from ..convert.mediapipe_wheel import provenance as source_provenance
 from ..convert.tflite_graph import read_tflite
 from ..convert.torch_graph import TfliteModule
-from .onnx_export import export_onnx, provenance
+from .metadata import provenance
+from .onnx_export import export_onnx
 
 log = logging.getLogger(__name__)
 

@@ -33,7 +33,8 @@ from ..models.iknet import INPUT_ROWS, IKNet, IKNetConfig
 from ..models.landmark_detnet import SOURCE_MODEL, UV_SOURCES, LandmarkDetNet, LandmarkDetNetInference
 from ..models.variants import build_detnet, variant_framing
 from ..runs.loop import check_task, load_checkpoint
-from .onnx_export import export_onnx, provenance
+from .metadata import provenance
+from .onnx_export import export_onnx
 
 log = logging.getLogger(__name__)
 

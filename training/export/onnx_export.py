@@ -1,26 +1,21 @@
 """Export a trained model to ONNX with its contract, checked against torch in the same call.
 
-``export_onnx`` traces with ``torch.export`` (a dynamic batch axis ``N``), writes the contract and
-provenance into ``metadata_props``, validates the file with ``onnx.checker`` and then runs it in
-onnxruntime on the example batch and on a batch of another size: the largest absolute difference
-from torch must stay within ``tolerance`` or nothing is written.
+``export_onnx`` traces with ``torch.export`` (a dynamic batch axis ``N``), writes the contract and provenance
+(``training.export.metadata``) into ``metadata_props``, validates the file with ``onnx.checker`` and then runs it in
+onnxruntime on the example batch and on a batch of another size: the largest absolute difference from torch must
+stay within ``tolerance`` or nothing is written.
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import subprocess
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import onnx
 import onnxruntime
 import torch
-
-from ..runs.lineage import flat_lineage
 
 log = logging.getLogger(__name__)
 
@@ -85,24 +80,6 @@ def export_onnx(
     return error
 
 
-def read_metadata(path: Path) -> dict[str, str]:
-    """``metadata_props`` of an ONNX file as a dict."""
-    return {prop.key: prop.value for prop in onnx.load(path, load_external_data=False).metadata_props}
-
-
-def provenance(data: Mapping[str, Any], config: Mapping[str, Any], metrics: Mapping[str, Any]) -> dict[str, str]:
-    """The provenance fields (``model_contract.PROVENANCE_FIELDS``) for a model trained from this checkout.
-
-    ``training_data`` is ``data`` with its ``init_from`` chain flattened (``training.runs.lineage.flat_lineage``).
-    """
-    return {
-        "training_commit": _git_commit(),
-        "training_data": json.dumps(flat_lineage(data), sort_keys=True),
-        "training_config": json.dumps(config, sort_keys=True),
-        "metrics": json.dumps(metrics, sort_keys=True),
-    }
-
-
 def _parity(
     module: torch.nn.Module, path: Path, input_name: str, example: torch.Tensor, parity: ParityMeasure
 ) -> float:
@@ -116,20 +93,3 @@ def _parity(
         actual = session.run(None, {input_name: batch.numpy()})
         worst = max(worst, parity([tensor.numpy() for tensor in expected], actual))
     return worst
-
-
-def _git_commit() -> str:
-    repository = Path(__file__).resolve().parents[2]  # this file is training/export/onnx_export.py
-    try:
-        commit = subprocess.run(
-            ["git", "-C", str(repository), "rev-parse", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(repository), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return f"{commit}{'+dirty' if dirty else ''}"
