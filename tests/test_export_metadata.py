@@ -6,6 +6,7 @@ import onnxruntime
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
+from addon.core.assets import DETNET_MODEL, IKNET_MODEL, PALM_DETECTOR_MODEL, asset_path
 from training.export.metadata import (
     local_name,
     main,
@@ -17,6 +18,7 @@ from training.export.metadata import (
     without_local_paths,
 )
 
+SHIPPED = (DETNET_MODEL, IKNET_MODEL, PALM_DETECTOR_MODEL)
 LOCAL_ROOTS = ("/work", "/tmp", "/home", "/root")
 
 
@@ -126,3 +128,12 @@ def test_the_command_restamps_only_files_that_name_a_local_path(tmp_path):
     assert clean.read_bytes() == clean_bytes
     with pytest.raises(SystemExit):
         main([str(tmp_path / "missing.onnx")])
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_no_shipped_model_names_a_local_path_in_its_metadata(name):
+    metadata = read_metadata(asset_path(name))
+    assert metadata
+    for key, value in metadata.items():
+        assert not names_local_path(value), f"{name}: {key} names a local path"
+        assert not any(root in value for root in LOCAL_ROOTS), f"{name}: {key} names a local folder"
