@@ -12,8 +12,9 @@ Commands arrive with the issues that build them; today:
 - ``handmocap bench [INPUT]`` times one capture per stage (on the bundled sample clip by default);
 - ``handmocap hand-model [PATH]`` loads the bundled open hand model (or a ``.npz``/MANO ``.pkl`` the
   user names) and prints what it holds;
-- ``handmocap info MODEL.onnx`` prints the contract and provenance an exported model carries; ``handmocap info
-  TAKE.npz`` what a capture holds (its hands, frames, the frames each hand is in view).
+- ``handmocap info MODEL.onnx`` prints the contract and provenance an exported model carries, long values
+  summarised to fit a screen (``--full``: every value whole); ``handmocap info TAKE.npz`` what a capture holds (its
+  hands, frames, the frames each hand is in view).
 
 Errors are one line naming the file, with exit status 1 (130 after Ctrl-C, 143 after SIGTERM, which is handled as
 Ctrl-C); nothing partial is written, and no earlier file is replaced until every new one is whole.
@@ -41,6 +42,7 @@ from .core.hand_model import HandModel, default_hand_model
 from .core.interrupts import interrupt_status, terminate_as_interrupt
 from .core.key_plan import add_key_arguments, key_settings
 from .core.kinematics import bone_vectors, reference_length
+from .core.metadata_summary import metadata_lines
 from .core.skeleton import BONES, JOINT_NAMES, PARENTS
 from .inference.crop_views import CROP_VIEW_COUNTS, DEFAULT_CROP_VIEWS
 from .inference.model_file import read_model_file
@@ -67,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     hand.set_defaults(handler=_describe_hand_model)
     info = commands.add_parser("info", help="describe an ONNX model (its contract, provenance) or a capture .npz")
     info.add_argument("model", type=Path, help="a detnet.onnx or iknet.onnx, or a capture's .npz")
+    info.add_argument("--full", action="store_true", help="an ONNX model: every metadata value whole, not summarised")
     info.set_defaults(handler=_describe)
     capture = commands.add_parser("capture", help="capture the hand in a video or image folder into a file")
     capture.add_argument("input", type=Path, help="a video file, an image file, or a folder of numbered images")
@@ -210,8 +213,10 @@ def _describe_onnx_model(args: argparse.Namespace) -> int:
     lines = [f"{args.model}:"]
     lines += [f"  input {item.name}: {item.type} {item.shape}" for item in model.inputs]
     lines += [f"  output {item.name}: {item.type} {item.shape}" for item in model.outputs]
-    width = max((len(key) for key in model.metadata), default=0)
-    lines += [f"  {key:<{width}}  {value}" for key, value in sorted(model.metadata.items())]
+    metadata, cut = metadata_lines(model.metadata, full=args.full)
+    lines += metadata
+    if cut:
+        lines.append(f"({cut} long values cut short; --full prints every value whole)")
     sys.stdout.write("\n".join(lines) + "\n")
     return 0
 
