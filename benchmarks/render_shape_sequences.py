@@ -6,7 +6,7 @@ Each sequence ``seq_NN`` is one hand of random β (``N(0, I)`` clipped to ±2) g
 gestures in a random order and turning about both image axes by random amounts, seen by a still camera of the
 pipeline's 60° view: ``seq_NN.mp4`` and its ground truth ``seq_NN.npz`` (a ``CaptureResult`` whose ``beta`` is the
 hand's shape). It is held out from DetNet's training as its test split is: a skin tone of the test split only
-(``render_data.HELD_OUT_TONES``) over a test background (``backgrounds.TEST_BACKGROUNDS`` but the sample's
+(``render_params.HELD_OUT_TONES``) over a test background (``backgrounds.TEST_BACKGROUNDS`` but the sample's
 ``coffee.png``). The scene is ``render_sample.stage_scene`` (Cycles on the CPU); a sequence already written is
 skipped, so a stopped run resumes. ``benchmarks/shape_fit_eval.py`` captures them and scores the fit.
 """
@@ -27,7 +27,7 @@ from addon.core.hand_model import default_hand_model
 from addon.inference.placement import camera_matrix, focal_from_fov
 from training.data.backgrounds import TEST_BACKGROUNDS
 from training.render.pose_sampler import GESTURES, PoseSampler, gesture_angles
-from training.render.render_data import sample_tone, skin_colour
+from training.render.render_params import sample_tone, skin_colour
 from training.render.render_sample import (
     GESTURE_ORDER,
     SAMPLE_LIGHTS,

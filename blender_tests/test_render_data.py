@@ -12,12 +12,12 @@ from addon.core import rotations
 from addon.core.hand_model import default_hand_model
 from addon.inference.placement import project
 from training.render.pose_sampler import PoseSampler
-from training.render.render_data import (
+from training.render.render_data import main
+from training.render.render_params import (
     FOREARM_NEAREST_M,
     HELD_OUT_TONES,
     forearm_length,
     forearm_mesh,
-    main,
     sample_image,
     sample_shard,
     sample_tone,
