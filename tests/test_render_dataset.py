@@ -15,6 +15,7 @@ from addon.core import kinematics, rotations
 from addon.core.crop_framing import CropFraming
 from addon.core.hand_model import default_hand_model
 from addon.core.skeleton import NUM_JOINTS, PARENTS, REFERENCE_BONE, ROOT_JOINT
+from training.data.augment import UPRIGHT_AUGMENT, AugmentConfig, colour_transform
 from training.data.backgrounds import (
     BACKGROUND_LICENCES,
     TEST_BACKGROUNDS,
@@ -22,7 +23,7 @@ from training.data.backgrounds import (
     BackgroundPool,
     procedural_background,
 )
-from training.data.render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, colour_transform
+from training.data.render_dataset import RenderedHandDataset
 from training.losses.detnet_losses import detnet_losses, heatmap_loss, heatmap_targets
 from training.models.detnet import DetNet, DetNetConfig
 from training.runs.loop import load_checkpoint

@@ -27,9 +27,10 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from .data.augment import UPRIGHT_AUGMENT, AugmentConfig
 from .data.backgrounds import training_backgrounds
 from .data.detnet_data import ToyHandConfig, ToyHandDataset
-from .data.render_dataset import UPRIGHT_AUGMENT, AugmentConfig, RenderedHandDataset, render_split
+from .data.render_dataset import RenderedHandDataset, render_split
 from .export.onnx_import import detnet_checkpoint_from_onnx
 from .losses.detnet_losses import DetNetLossWeights, detnet_losses
 from .losses.lwf import DistillationWeights, FrozenOriginal, distillation_losses

@@ -19,7 +19,7 @@ hand is mirrored into a right one (image flipped, ``u → W − 1 − u``, ``x �
 rule does before DetNet. ``occluded`` is RHD's ``visible`` flag negated. The pickle is read by an unpickler that
 resolves only numpy's array reconstruction names: anything else in the file is refused, never run.
 
-Every sample is the evaluation crop of the rendered set (``render_dataset.crop_transform`` without augmentation):
+Every sample is the evaluation crop of the rendered set (``augment.crop_transform`` without augmentation):
 the square 1.3 × the box of the 21 ground-truth 2D joints, its edges on the crop's outer pixel edges, resampled
 to the model's crop (``crop_to_joints``; 128 × 128 for the renders-only variants).
 """
@@ -42,7 +42,7 @@ from addon.core.mano_pickle import numpy_globals
 from addon.core.skeleton import JOINTS, NUM_JOINTS
 from addon.inference.placement import project
 
-from .render_dataset import crop_transform
+from .augment import crop_transform
 
 SPLITS = ("training", "evaluation")
 

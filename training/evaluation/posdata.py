@@ -52,9 +52,10 @@ from addon.core.skeleton import NUM_JOINTS
 from addon.inference.crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, detect_views
 from addon.inference.runners import Detections, DetNetRunner
 
+from ..data.augment import AugmentConfig
 from ..data.backgrounds import training_backgrounds
 from ..data.ik_data import IKSamples
-from ..data.render_dataset import AugmentConfig, RenderedHandDataset
+from ..data.render_dataset import RenderedHandDataset
 from .detnet_metrics import errors_3d_mm
 from .evaluate_detnet import sample_indices, sha256
 
