@@ -6,7 +6,7 @@ import onnxruntime
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from addon.core.assets import DETNET_MODEL, IKNET_MODEL, PALM_DETECTOR_MODEL, asset_path
+from addon.core.assets import DETNET_MODEL, asset_path
 from training.export.metadata import (
     local_name,
     main,
@@ -18,7 +18,8 @@ from training.export.metadata import (
     without_local_paths,
 )
 
-SHIPPED = (DETNET_MODEL, IKNET_MODEL, PALM_DETECTOR_MODEL)
+SHIPPED = sorted(path.name for path in asset_path(DETNET_MODEL).parent.glob("*.onnx"))
+"""Every model file shipped in ``assets/models``."""
 LOCAL_ROOTS = ("/work", "/tmp", "/home", "/root")
 
 
@@ -132,7 +133,7 @@ def test_the_command_restamps_only_files_that_name_a_local_path(tmp_path):
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_no_shipped_model_names_a_local_path_in_its_metadata(name):
-    metadata = read_metadata(asset_path(name))
+    metadata = read_metadata(asset_path(f"models/{name}"))
     assert metadata
     for key, value in metadata.items():
         assert not names_local_path(value), f"{name}: {key} names a local path"

@@ -4,12 +4,11 @@ from pathlib import Path
 import pytest
 
 from addon import cli
-from addon.core.assets import DETNET_MODEL, IKNET_MODEL, PALM_DETECTOR_MODEL
 from addon.core.metadata_summary import LINE_WIDTH, TEXT_LINES, metadata_lines
 from training.export.metadata import names_local_path, read_metadata
 
 REPOSITORY = Path(__file__).resolve().parents[1]
-SHIPPED = (DETNET_MODEL, IKNET_MODEL, PALM_DETECTOR_MODEL)
+SHIPPED = sorted(path.name for path in (REPOSITORY / "assets" / "models").glob("*.onnx"))
 LOCAL_ROOTS = ("/work", "/tmp", "/home", "/root")
 SCREEN_LINES = 60
 
@@ -31,7 +30,7 @@ def info(capsys, *arguments):
 @pytest.mark.parametrize("name", SHIPPED)
 def test_info_on_a_shipped_model_fits_a_screen_and_names_no_local_path(name, capsys, monkeypatch):
     monkeypatch.chdir(REPOSITORY)
-    model = f"assets/{name}"
+    model = f"assets/models/{name}"
     lines = info(capsys, model)
 
     assert lines[0] == f"{model}:" and len(lines) <= SCREEN_LINES
@@ -45,7 +44,7 @@ def test_info_on_a_shipped_model_fits_a_screen_and_names_no_local_path(name, cap
 @pytest.mark.parametrize("name", SHIPPED)
 def test_info_full_prints_every_value_whole(name, capsys, monkeypatch):
     monkeypatch.chdir(REPOSITORY)
-    model = f"assets/{name}"
+    model = f"assets/models/{name}"
     summary, lines = info(capsys, model), info(capsys, "--full", model)
     text = "\n".join(lines)
 
