@@ -1,5 +1,7 @@
 """Every frame of a sequence through DetNet: crops, the tracker, left-hand mirroring and the ``auto`` hand choice.
 
+Frames are decoded one ahead on a thread of their own (``read_ahead``) while DetNet reads the one before.
+
 Per frame the crop is the tracked square box (``crop="track"``) or the whole frame (``crop="full"``, several
 frames per DetNet call), framed as the DetNet file says (``CropFraming``: its size, and for the MediaPipe-trunk
 DetNet turned upright: tracked boxes from the previous frame's joints, whole frames from a first pass of DetNet
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from contextlib import closing
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -29,6 +32,7 @@ from ..core.skeleton import NUM_JOINTS
 from .crop_views import CROP_VIEWS, CropView, detect_views
 from .frame_source import Frame, FrameSource
 from .palm_detector import PalmDetector
+from .read_ahead import read_ahead
 from .report import CaptureCancelledError, Progress, Report, ShouldCancel
 from .runners import Detections, DetNetRunner
 from .timing import StageTimes
@@ -267,23 +271,23 @@ def detect_sequence(
         if len(views) > 1 and len(views[0].index) >= auto_hand_frames:
             views = [_decide_hand(views, report)]
 
-    frames = source.frames(should_cancel)
-    while True:
-        if should_cancel():
-            raise CaptureCancelledError(f"{source.path}: capture cancelled")
-        with times.stage("decode"):
-            frame = next(frames, None)
-        if frame is None:
-            break
-        if frame.image is None:
-            report("WARNING", f"{frame.problem}; skipped (zero confidence)")
-            missing.append(frame.index)
-        else:
-            pending.append(frame)
-            if len(pending) >= batch:
-                flush()
-        done += 1
-        progress(done, total)
+    with closing(read_ahead(source.frames(should_cancel))) as frames:
+        while True:
+            if should_cancel():
+                raise CaptureCancelledError(f"{source.path}: capture cancelled")
+            with times.stage("decode"):
+                frame = next(frames, None)
+            if frame is None:
+                break
+            if frame.image is None:
+                report("WARNING", f"{frame.problem}; skipped (zero confidence)")
+                missing.append(frame.index)
+            else:
+                pending.append(frame)
+                if len(pending) >= batch:
+                    flush()
+            done += 1
+            progress(done, total)
     flush()
     if not done:
         first, count = source.frame_range.start, source.frame_count

@@ -37,6 +37,7 @@ hidden behind the other is thus absent until it shows again, and keeps its side.
 from __future__ import annotations
 
 import logging
+from contextlib import closing
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -49,6 +50,7 @@ from .crop_views import CROP_VIEWS, CropView, detect_views
 from .detection import Detect, SequenceDetections, _crops, _run_detnet
 from .frame_source import Frame, FrameSource
 from .palm_detector import MIDDLE_MCP_KEYPOINT, WRIST_KEYPOINT, PalmDetection, PalmDetector
+from .read_ahead import read_ahead
 from .report import CaptureCancelledError, Progress, Report, ShouldCancel
 from .runners import DetNetRunner
 from .timing import StageTimes
@@ -405,21 +407,21 @@ def detect_hands(
     read: list[int] = []
     missing: list[int] = []
     total = source.selected_count or None
-    frames = source.frames(should_cancel)
-    while True:
-        if should_cancel():
-            raise CaptureCancelledError(f"{source.path}: capture cancelled")
-        with times.stage("decode"):
-            frame: Frame | None = next(frames, None)
-        if frame is None:
-            break
-        if frame.image is None:
-            report("WARNING", f"{frame.problem}; skipped (no hand there)")
-            missing.append(frame.index)
-        else:
-            hands.step(frame.image, frame.index)
-            read.append(frame.index)
-        progress(len(read) + len(missing), total)
+    with closing(read_ahead(source.frames(should_cancel))) as frames:
+        while True:
+            if should_cancel():
+                raise CaptureCancelledError(f"{source.path}: capture cancelled")
+            with times.stage("decode"):
+                frame: Frame | None = next(frames, None)
+            if frame is None:
+                break
+            if frame.image is None:
+                report("WARNING", f"{frame.problem}; skipped (no hand there)")
+                missing.append(frame.index)
+            else:
+                hands.step(frame.image, frame.index)
+                read.append(frame.index)
+            progress(len(read) + len(missing), total)
     if not read and not missing:
         first, count = source.frame_range.start, source.frame_count
         raise HandMocapError(f"{source.path}: no frame from frame {first} on (the file states {count} frames)")
