@@ -47,6 +47,7 @@ models converted from MediaPipe, and the sample clip to try."""
 REQUIRED_ASSETS = (
     "hand_model.npz",
     "models/detnet.onnx",
+    "models/detnet_int8.onnx",
     "models/iknet.onnx",
     "models/palm_detector.onnx",
     "NOTICE",

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .core.assets import SAMPLE_CLIP, asset_path
+from .core.assets import DEFAULT_PRECISION, DETNET_PRECISIONS, SAMPLE_CLIP, asset_path
 from .core.atomic import staged_files
 from .core.errors import HandMocapError
 from .core.filters import DEFAULT_SMOOTH
@@ -143,6 +143,12 @@ def _add_capture_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--threads", type=int, default=0, help="onnxruntime threads (default: one per core)")
     parser.add_argument("--provider", choices=("cpu", "cuda"), default="cpu", help="onnxruntime provider")
+    parser.add_argument(
+        "--precision",
+        choices=tuple(DETNET_PRECISIONS),
+        default=DEFAULT_PRECISION,
+        help="the bundled DetNet: int8 (default; about twice as fast on a CPU) or the float model it is quantised from",
+    )
     parser.add_argument("--detnet", type=Path, help="a DetNet .onnx instead of the bundled one")
     parser.add_argument("--iknet", type=Path, help="an IKNet .onnx instead of the bundled one")
     parser.add_argument("--hand-model", type=Path, help="a hand model .npz or MANO .pkl instead of the bundled one")
@@ -241,6 +247,7 @@ def _capture_settings(
         crop_views=args.crop_views,
         threads=args.threads,
         provider=args.provider,
+        precision=args.precision,
         detnet=args.detnet,
         iknet=args.iknet,
         hand_model=args.hand_model,

@@ -82,10 +82,10 @@ def test_reduced_keys_of_the_sample_evaluate_within_the_tolerances_on_every_fram
 
 def test_frames_without_a_hand_are_bridged_and_marked(sample_capture):
     scene = bpy.context.scene
-    # The shipped DetNet is sure of the sample's hand on every frame (with the fixture's one view): two stretches
-    # (frames 40-43 and 60) are made unsure here, as a capture leaves frames where DetNet finds no hand (confidence
-    # below the tracker's 0.3).
-    confidence = sample_capture.confidence.copy()
+    # Two stretches (frames 40-43 and 60) are made unsure here, as a capture leaves frames where DetNet finds no hand
+    # (confidence below the tracker's 0.3), and every other frame sure (the shipped int8 DetNet is unsure of 3 of the
+    # sample's frames on its own, the float one of none).
+    confidence = np.maximum(sample_capture.confidence, 0.5)
     confidence[[40, 41, 42, 43, 60]] = 0.05
     sample_capture = dataclasses.replace(sample_capture, confidence=confidence)
     lost = lost_frames(sample_capture.confidence)

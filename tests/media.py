@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from addon.core.assets import asset_path
+from addon.core.assets import DEFAULT_PRECISION, DETNET_PRECISIONS, asset_path
 from addon.inference.pipeline import CaptureModels, CaptureSettings
 
 
@@ -102,7 +102,7 @@ def count_video_frames(path: Path) -> int:
 
 
 @functools.cache
-def shipped_models() -> CaptureModels:
-    """The bundled DetNet, IKNet and hand model, loaded once per test session (2 CPU threads)."""
-    assert asset_path("models/detnet.onnx").is_file() and asset_path("models/iknet.onnx").is_file()
-    return CaptureModels.load(CaptureSettings(input=Path("."), threads=2))
+def shipped_models(precision: str = DEFAULT_PRECISION) -> CaptureModels:
+    """The bundled DetNet of ``precision``, IKNet and hand model, loaded once per test session (2 CPU threads)."""
+    assert asset_path(DETNET_PRECISIONS[precision]).is_file() and asset_path("models/iknet.onnx").is_file()
+    return CaptureModels.load(CaptureSettings(input=Path("."), threads=2, precision=precision))

@@ -37,7 +37,8 @@ DESIGN_SHAPES = {
 def capture(source, **options):
     settings = CaptureSettings(input=source, threads=2, **options)
     messages = []
-    result = run_capture(settings, report=lambda level, text: messages.append((level, text)), models=shipped_models())
+    models = shipped_models(settings.precision)
+    result = run_capture(settings, report=lambda level, text: messages.append((level, text)), models=models)
     return result, messages
 
 
@@ -67,11 +68,13 @@ def test_left_hand_capture_of_a_mirrored_clip_is_the_mirrored_right_hand_capture
     # crop is resampled (224 px, turned upright), and OpenCV's warp rounds coordinates to 1/32 px, which mirroring
     # does not commute with: measured 0.17 px mean and 4.1 px at most between the two (xyz 0.007, quaternions 0.03,
     # root 6e-4, β 0.003, confidence 0.003), where a mirror done wrong would move the joints by the hand's width.
+    # The float DetNet: the int8 one turns that rounding into 5.6 px mean (its joints are less smooth in the input;
+    # on the tracked sample, 6.15 against 5.76 px mean error), which would hide what this test looks for.
     frames = [frame.image for frame in open_frame_source(asset_path(SAMPLE_CLIP), FrameRange(step=15)).frames()]
     original = write_image_folder(tmp_path / "original", frames)
     mirrored = write_image_folder(tmp_path / "mirrored", [np.ascontiguousarray(f[:, ::-1]) for f in frames])
-    right, _ = capture(original, hand="right", crop="full")
-    left, _ = capture(mirrored, hand="left", crop="full")
+    right, _ = capture(original, hand="right", crop="full", precision="fp32")
+    left, _ = capture(mirrored, hand="left", crop="full", precision="fp32")
     assert left.hand == "left" and right.hand == "right"
     flip = np.array([-1.0, 1.0, 1.0])
     unmirrored_uv = np.stack([frames[0].shape[1] - 1 - left.joints_uv[..., 0], left.joints_uv[..., 1]], axis=-1)
@@ -86,7 +89,9 @@ def test_left_hand_capture_of_a_mirrored_clip_is_the_mirrored_right_hand_capture
 def test_auto_hand_picks_a_view_and_equals_that_explicit_capture(tmp_path):
     folder = write_image_folder(tmp_path / "clip", synthetic_frames(5, size=(128, 96), seed=2))
     auto, messages = capture(folder, hand="auto", crop="full")
-    assert [level for level, _ in messages] == ["INFO"] and f"hand auto: {auto.hand}" in messages[0][1]
+    assert messages[0][0] == "INFO" and f"hand auto: {auto.hand}" in messages[0][1]
+    # Synthetic frames hold no real hand: DetNet may say so of some of them, and nothing else.
+    assert all(level == "WARNING" and "no hand found" in text for level, text in messages[1:]), messages
     explicit, _ = capture(folder, hand=auto.hand, crop="full")
     assert np.array_equal(auto.quat_global, explicit.quat_global)
     assert np.array_equal(auto.joints_uv, explicit.joints_uv)

@@ -19,7 +19,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..core.assets import DETNET_MODEL, HAND_MODEL, IKNET_MODEL, asset_path
+from ..core.assets import HAND_MODEL, IKNET_MODEL, asset_path
 from ..core.atomic import replacing
 from ..core.errors import HandMocapError
 from ..inference.frame_source import VIDEO_SUFFIXES, folder_images, is_hidden
@@ -215,7 +215,7 @@ def settings_fingerprint(settings: CaptureSettings, fmt: str, root_motion: bool)
     for name in _NOT_IN_RESULT:
         values.pop(name)
     values["models"] = {
-        "detnet": file_hash(settings.detnet or asset_path(DETNET_MODEL)),
+        "detnet": file_hash(settings.detnet_file()),
         "iknet": file_hash(settings.iknet or asset_path(IKNET_MODEL)),
         "hand_model": file_hash(settings.hand_model or asset_path(HAND_MODEL)),
     }

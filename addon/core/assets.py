@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 DETNET_MODEL = "models/detnet.onnx"
+DETNET_INT8_MODEL = "models/detnet_int8.onnx"
 IKNET_MODEL = "models/iknet.onnx"
 PALM_DETECTOR_MODEL = "models/palm_detector.onnx"
 HAND_MODEL = "hand_model.npz"
@@ -13,6 +14,12 @@ SAMPLE_TRUTH = "samples/hand_truth.npz"
 TWO_HAND_CLIP = "samples/hands.mp4"
 TWO_HAND_TRUTH = "samples/hands_truth.npz"
 """The bundled assets, relative to ``assets/``."""
+
+DETNET_PRECISIONS: dict[str, str] = {"int8": DETNET_INT8_MODEL, "fp32": DETNET_MODEL}
+"""The bundled DetNet of each capture precision: the trained float model, or its int8 quantisation
+(``training.export.quantize_detnet``; about twice as fast on a CPU, 0.4 points of PCK@0.1 lower on real crops: model
+card, "Speed")."""
+DEFAULT_PRECISION = "int8"
 
 _PACKAGE_DIR = Path(__file__).resolve().parents[1]
 # The extension zip stages assets/ inside the add-on folder; a checkout keeps it beside addon/.

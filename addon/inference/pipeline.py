@@ -28,7 +28,14 @@ from pathlib import Path
 import numpy as np
 
 from ..core import filters, key_plan, kinematics, rotations
-from ..core.assets import DETNET_MODEL, HAND_MODEL, IKNET_MODEL, PALM_DETECTOR_MODEL, asset_path
+from ..core.assets import (
+    DEFAULT_PRECISION,
+    DETNET_PRECISIONS,
+    HAND_MODEL,
+    IKNET_MODEL,
+    PALM_DETECTOR_MODEL,
+    asset_path,
+)
 from ..core.atomic import StagedFiles, check_can_write, joining
 from ..core.capture_result import MAX_FRAMES, CaptureResult
 from ..core.errors import HandMocapError
@@ -81,6 +88,8 @@ class CaptureSettings:
         focal: focal length, pixels (``None``: ``placement.DEFAULT_FOV_DEGREES``).
         threads: onnxruntime intra-op threads (0: its default, one per core).
         provider: ``"cpu"`` or ``"cuda"``.
+        precision: which bundled DetNet reads the crops, ``"int8"`` or ``"fp32"`` (``DETNET_PRECISIONS``); a
+            ``detnet`` file replaces either.
         detnet, iknet, hand_model, detector: model files instead of the bundled ones (``detector``: the palm
             detector).
         palm_detection: whether the tracker's searches try the palm detector's hands first (else only boxes near
@@ -104,6 +113,7 @@ class CaptureSettings:
     focal: float | None = None
     threads: int = 0
     provider: str = "cpu"
+    precision: str = DEFAULT_PRECISION
     detnet: Path | None = None
     iknet: Path | None = None
     hand_model: Path | None = None
@@ -133,6 +143,10 @@ class CaptureSettings:
             raise CaptureSettingsError(f"focal is {self.focal}; expected a length in pixels > 0")
         if self.threads < 0 or self.batch_size < 1 or self.auto_hand_frames < 1:
             raise CaptureSettingsError("threads must be ≥ 0, batch_size and auto_hand_frames ≥ 1")
+        if self.precision not in DETNET_PRECISIONS:
+            raise CaptureSettingsError(
+                f"precision is {self.precision!r}; expected one of {', '.join(DETNET_PRECISIONS)}"
+            )
         if self.crop_views not in CROP_VIEW_COUNTS:
             counts = ", ".join(map(str, CROP_VIEW_COUNTS))
             raise CaptureSettingsError(f"crop_views is {self.crop_views}; expected one of {counts}")
@@ -141,6 +155,10 @@ class CaptureSettings:
         if self.overlay is not None and Path(self.overlay).suffix.lower() not in CODECS:
             raise CaptureSettingsError(f"{self.overlay}: preview videos are {', '.join(CODECS)}")
         self._check_outputs()
+
+    def detnet_file(self) -> Path:
+        """The DetNet file the capture reads: ``detnet``, else the bundled one of ``precision``."""
+        return Path(self.detnet) if self.detnet else asset_path(DETNET_PRECISIONS[self.precision])
 
     def _check_outputs(self) -> None:
         """Each output goes into an existing folder that takes new files, is not a folder, and is none of the capture's
@@ -162,7 +180,7 @@ class CaptureSettings:
                     f"{output}: folder {output.parent} is not writable ({error.strerror or error})"
                 ) from None
         models = (
-            (self.detnet, DETNET_MODEL),
+            (self.detnet, DETNET_PRECISIONS[self.precision]),
             (self.iknet, IKNET_MODEL),
             (self.hand_model, HAND_MODEL),
             (self.detector, PALM_DETECTOR_MODEL),
@@ -175,7 +193,7 @@ class CaptureSettings:
 
 
 def _bundled(asset: str) -> Path | None:
-    """A bundled asset's path (``assets.DETNET_MODEL`` …), ``None`` where it is missing."""
+    """A bundled asset's path (``assets.IKNET_MODEL`` …), ``None`` where it is missing."""
     try:
         return asset_path(asset)
     except FileNotFoundError:
@@ -198,7 +216,7 @@ class CaptureModels:
         if settings.palm_detection:
             detector = PalmDetector(settings.detector, settings.provider, settings.threads)
         return cls(
-            DetNetRunner(settings.detnet, settings.provider, settings.threads),
+            DetNetRunner(settings.detnet_file(), settings.provider, settings.threads),
             IKNetRunner(settings.iknet, settings.provider, settings.threads),
             HandModel.load(settings.hand_model) if settings.hand_model else default_hand_model(),
             detector,

@@ -1,0 +1,73 @@
+"""The int8 DetNet: quantised from the shipped float file, it keeps its contract and reads the sample as it does."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import onnx
+import pytest
+
+from addon.core.assets import DETNET_INT8_MODEL, DETNET_MODEL, SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
+from addon.core.capture_result import CaptureResult
+from addon.inference.frame_source import FrameRange, open_frame_source
+from addon.inference.runners import DetNetRunner
+from addon.inference.tracker import framed_box
+from training.export.quantize_detnet import QuantizationParityError, quantize_detnet
+
+
+@pytest.fixture(scope="module")
+def sample_crops() -> np.ndarray:
+    """``(18, 224, 224, 3)``: every fifth frame of the sample, framed around its true joints as the tracker frames."""
+    framing = DetNetRunner(asset_path(DETNET_MODEL)).framing
+    frames = [frame.image for frame in open_frame_source(asset_path(SAMPLE_CLIP), FrameRange(step=5)).frames()]
+    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH)).joints_uv[::5]
+    return np.stack([framed_box(uv, framing, 32.0).extract(image) for image, uv in zip(frames, truth, strict=True)])
+
+
+def _node_types(path) -> set[str]:
+    return {node.op_type for node in onnx.load(path).graph.node}
+
+
+def _quantised_sigmoid_outputs(path) -> list[str]:
+    """The outputs of ``Sigmoid`` nodes that a ``QuantizeLinear`` reads (none, where the probabilities stay float)."""
+    nodes = onnx.load(path).graph.node
+    sigmoids = {output for node in nodes if node.op_type == "Sigmoid" for output in node.output}
+    return [name for node in nodes if node.op_type == "QuantizeLinear" for name in node.input if name in sigmoids]
+
+
+def test_the_quantised_detnet_keeps_the_contract_and_the_float_models_joints(tmp_path, sample_crops):
+    source, out = asset_path(DETNET_MODEL), tmp_path / "detnet_int8.onnx"
+    distance = quantize_detnet(source, out, sample_crops, {"crops": "sample"})
+    float_model, int8_model = DetNetRunner(source), DetNetRunner(out)  # the runner checks the contract
+    metadata = int8_model.session.get_modelmeta().custom_metadata_map
+    source_metadata = float_model.session.get_modelmeta().custom_metadata_map
+    assert {key: metadata[key] for key in source_metadata} == source_metadata
+    quantization = json.loads(metadata["quantization"])
+    assert quantization["calibration"] == {"crops": "sample"} and len(quantization["source_sha256"]) == 64
+    assert {"QuantizeLinear", "DequantizeLinear"} <= _node_types(out) and out.stat().st_size < source.stat().st_size / 2
+    assert _quantised_sigmoid_outputs(out) == []
+    found, expected = int8_model(sample_crops), float_model(sample_crops)
+    uv_distance = np.linalg.norm(found.uv - expected.uv, axis=-1)
+    assert uv_distance.mean() == pytest.approx(distance, abs=1e-4) and distance < 4.0
+    # The sigmoids stay float: confidences are not in steps of 1/255, and none is 0.
+    assert np.all(found.confidence > 0.0) and not np.allclose(found.confidence * 255, np.round(found.confidence * 255))
+    # The heads' answers move a little per crop (shipped file: handedness 0.07 on average) and stay put on average.
+    for head in ("handedness", "presence"):
+        assert abs(getattr(found, head).mean() - getattr(expected, head).mean()) < 0.1
+
+
+def test_a_quantisation_beyond_its_tolerance_writes_nothing(tmp_path, sample_crops):
+    out = tmp_path / "detnet_int8.onnx"
+    with pytest.raises(QuantizationParityError, match="px from"):
+        quantize_detnet(asset_path(DETNET_MODEL), out, sample_crops[:4], {"crops": "sample"}, tolerance_px=0.0)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_the_shipped_int8_detnet_is_the_shipped_float_one_quantised():
+    metadata = DetNetRunner(asset_path(DETNET_INT8_MODEL)).session.get_modelmeta().custom_metadata_map
+    quantization = json.loads(metadata["quantization"])
+    assert quantization["source_sha256"] == hashlib.sha256(asset_path(DETNET_MODEL).read_bytes()).hexdigest()
+    assert quantization["calibration"]["samples"] == 128
+    assert _quantised_sigmoid_outputs(asset_path(DETNET_INT8_MODEL)) == []

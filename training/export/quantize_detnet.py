@@ -1,0 +1,220 @@
+"""Static int8 quantisation of a DetNet ONNX file, calibrated on crops framed as it reads them.
+
+    python -m training.export.quantize_detnet --onnx assets/models/detnet.onnx --data-dir RENDERS \
+        --backgrounds BACKGROUNDS --out assets/models/detnet_int8.onnx [--samples 128] [--seed 0]
+
+onnxruntime's static quantisation (``quantize_static``) in the QDQ format: weights int8 per output channel,
+activations uint8 with ranges from the ``CALIBRATION_PERCENTILE`` th percentile of their values on the calibration
+crops (of the ways measured, the one that lost least PCK on held-out renders: model card, "Speed"). Every operator
+onnxruntime can quantise is, except (``float_nodes``):
+
+- the sigmoids and the read-out computed from them: quantised, their probabilities (heatmaps, presence,
+  handedness) come in steps of 1/255, heatmap cells tie at the peak, a crop's joints jump by pixels for a sub-pixel
+  change of the crop (5.1 px mean between a clip's right-hand capture and its mirror's left-hand one, against
+  0.17 px) and a crop's confidence can be 0;
+- the network's tail, the dense layers and the last ``FLOAT_TAIL_CONVS`` convolutions on the smallest map, which
+  the presence and handedness heads read: quantised, it turned the one-hand sample's right hand into a left one
+  after 20 frames in a two-hand capture (19 right, 51 left frames).
+
+The command line calibrates on ``--samples`` renders of the training split composited over the training backgrounds
+(``TRAIN_BACKGROUNDS``), cropped as the model's framing says; the held-out renders and backgrounds stay for the
+evaluation.
+
+The quantised file keeps the source's metadata (its contract, so a capture takes it as it takes the source) and
+adds ``quantization``: the method, the nodes kept float, the source file's sha256 and a summary of the calibration
+crops. Before the file
+is written, both models read the calibration crops and their mean uv distance (crop pixels, over the crops and the
+21 joints) is logged and bounded by ``tolerance_px``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import tempfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnx
+
+from addon.inference.runners import DetNetRunner
+
+log = logging.getLogger(__name__)
+
+CALIBRATION_PERCENTILE = 99.999
+CALIBRATION_BATCH = 8
+FLOAT_TAIL_CONVS = 4
+DEFAULT_TOLERANCE_PX = 4.0
+"""Largest mean uv distance between the int8 and the float model on the calibration crops, crop pixels, before the
+quantised file is refused (the shipped model's: 2.5 px on 128 renders of 224 px, where PCK@0.1 allows 18 px)."""
+
+
+class QuantizationParityError(RuntimeError):
+    """The quantised model's uv differs from the float model's by more than the tolerance."""
+
+
+def float_nodes(model: onnx.ModelProto) -> list[str]:
+    """Names of the nodes of ``model`` that stay float (module docstring): every ``Sigmoid`` and every node computed
+    from one (the read-out), every ``Gemm``, and the last ``FLOAT_TAIL_CONVS`` ``Conv`` nodes (graph order) whose
+    output map has the smallest side of any conv's."""
+    inferred = onnx.shape_inference.infer_shapes(model)
+    nodes = list(inferred.graph.node)
+    sides = {}
+    for value in list(inferred.graph.value_info) + list(inferred.graph.output):
+        dims = value.type.tensor_type.shape.dim
+        if len(dims) == 4 and dims[2].HasField("dim_value"):
+            sides[value.name] = dims[2].dim_value
+    convs = [node for node in nodes if node.op_type == "Conv" and node.output[0] in sides]
+    smallest = min(sides[node.output[0]] for node in convs)
+    tail = [node.name for node in convs if sides[node.output[0]] == smallest][-FLOAT_TAIL_CONVS:]
+    derived: set[str] = set()
+    kept: list[str] = []
+    for node in nodes:  # graph order is topological: a node's inputs are made before it
+        if node.op_type == "Sigmoid" or derived.intersection(node.input):
+            derived.update(node.output)
+            kept.append(node.name)
+        elif node.op_type == "Gemm" or node.name in tail:
+            kept.append(node.name)
+    return kept
+
+
+def _batches(crops: np.ndarray) -> Iterator[dict[str, np.ndarray]]:
+    """The crops in batches of ``CALIBRATION_BATCH``, the last one filled up from the first crops (the calibration
+    stacks every batch's activations, so all must have one size)."""
+    count = -(-len(crops) // CALIBRATION_BATCH) * CALIBRATION_BATCH
+    filled = np.resize(crops, (count, *crops.shape[1:]))
+    for start in range(0, count, CALIBRATION_BATCH):
+        yield {"images": filled[start : start + CALIBRATION_BATCH].astype(np.float32)}
+
+
+def quantize_detnet(
+    source: Path,
+    out: Path,
+    crops: np.ndarray,
+    calibration: dict[str, Any],
+    tolerance_px: float = DEFAULT_TOLERANCE_PX,
+) -> float:
+    """Write ``source`` quantised to int8 at ``out`` (module docstring) and return the uv distance it was checked by.
+
+    Args:
+        source: a float DetNet ``.onnx``.
+        crops: ``(N, S, S, 3)`` uint8 RGB calibration crops, framed as ``source`` reads them.
+        calibration: a JSON-able summary of where ``crops`` came from, for the metadata.
+        tolerance_px: the largest mean uv distance between the two models on ``crops``, crop pixels.
+
+    Raises:
+        QuantizationParityError: the distance exceeds ``tolerance_px`` (nothing is written).
+    """
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        CalibrationMethod,
+        QuantFormat,
+        QuantType,
+        quantize_static,
+    )
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    class Crops(CalibrationDataReader):
+        def __init__(self) -> None:
+            self.batches = _batches(crops)
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            return next(self.batches, None)
+
+    metadata = {prop.key: prop.value for prop in onnx.load(source, load_external_data=False).metadata_props}
+    method = {
+        "format": "QDQ",
+        "weights": "int8 per output channel",
+        "activations": f"uint8, percentile {CALIBRATION_PERCENTILE} ranges",
+        "tool": "onnxruntime.quantization.quantize_static",
+    }
+    with tempfile.TemporaryDirectory() as folder:
+        prepared, quantized = Path(folder) / "prepared.onnx", Path(folder) / "quantized.onnx"
+        quant_pre_process(str(source), str(prepared), skip_symbolic_shape=True)
+        kept_float = float_nodes(onnx.load(prepared))
+        quantize_static(
+            str(prepared),
+            str(quantized),
+            Crops(),
+            quant_format=QuantFormat.QDQ,
+            per_channel=True,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            calibrate_method=CalibrationMethod.Percentile,
+            nodes_to_exclude=kept_float,
+            extra_options={"CalibPercentile": CALIBRATION_PERCENTILE},
+        )
+        model = onnx.load(quantized)
+        metadata["quantization"] = json.dumps(
+            {**method, "float_nodes": kept_float, "source_sha256": _sha256(source), "calibration": calibration},
+            sort_keys=True,
+        )
+        del model.metadata_props[:]
+        onnx.helper.set_model_props(model, metadata)
+        onnx.save_model(model, quantized)
+        distance = _uv_distance(source, quantized, crops)
+        if distance > tolerance_px:
+            raise QuantizationParityError(
+                f"{out}: the int8 model's uv is {distance:.2f} px from {source}'s on the calibration crops "
+                f"(mean; > {tolerance_px:g})"
+            )
+        out.parent.mkdir(parents=True, exist_ok=True)
+        quantized.replace(out)
+    log.info("wrote %s (mean uv distance from the float model %.2f px)", out, distance)
+    return distance
+
+
+def _uv_distance(source: Path, quantized: Path, crops: np.ndarray) -> float:
+    """The mean over ``crops`` and joints of the uv distance between the two models, crop pixels."""
+    float_uv, int8_uv = (DetNetRunner(path, threads=0)(crops).uv for path in (source, quantized))
+    return float(np.linalg.norm(float_uv - int8_uv, axis=-1).mean())
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def rendered_crops(
+    data_dirs: Sequence[Path], backgrounds: Path, source: Path, samples: int, seed: int
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """``samples`` renders of ``data_dirs`` over the training backgrounds, cropped as ``source`` reads, as
+    ``(samples, S, S, 3)`` uint8, and their summary (folder names, counts, seed; no machine paths)."""
+    from training.data.backgrounds import TRAIN_BACKGROUNDS, BackgroundPool
+    from training.data.render_dataset import RenderedHandDataset
+
+    framing = DetNetRunner(source).framing
+    pool = BackgroundPool.from_folder(backgrounds, TRAIN_BACKGROUNDS)
+    dataset = RenderedHandDataset(data_dirs, pool, augment=None, framing=framing)
+    generator = np.random.default_rng(seed)
+    indices = generator.choice(len(dataset), size=min(samples, len(dataset)), replace=False)
+    crops = np.stack([dataset.sample(int(index), generator)["images"] for index in indices])
+    summary = {
+        "renders": [folder.name for folder in data_dirs],
+        "backgrounds": list(TRAIN_BACKGROUNDS),
+        "samples": len(crops),
+        "seed": seed,
+    }
+    return crops, summary
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--onnx", type=Path, required=True, help="the float DetNet to quantise")
+    parser.add_argument("--data-dir", type=Path, action="append", required=True, help="rendered shards (repeatable)")
+    parser.add_argument("--backgrounds", type=Path, required=True, help="the background folder")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--samples", type=int, default=128, help="calibration crops")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--tolerance-px", type=float, default=DEFAULT_TOLERANCE_PX)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    crops, summary = rendered_crops(args.data_dir, args.backgrounds, args.onnx, args.samples, args.seed)
+    quantize_detnet(args.onnx, args.out, crops, summary, args.tolerance_px)
+
+
+if __name__ == "__main__":
+    main()
