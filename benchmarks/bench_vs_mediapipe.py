@@ -1,14 +1,16 @@
 """handmocap's capture at its default settings beside MediaPipe Hands, on the same frames in the same run.
 
-    .venv/bin/python benchmarks/bench_vs_mediapipe.py [--mediapipe-python VENV/bin/python] [--repeats 3]
+    .venv/bin/python benchmarks/bench_vs_mediapipe.py [--mediapipe-python VENV/bin/python] [--repeats 3] \
+        [--crop-views N] [--precision int8|fp32] [--memory]
 
-Two clips: the bundled sample (400 × 300, 90 frames, with its ground truth) and the same frames placed on a
-1280 × 720 canvas (the hand at its size, the rest of the frame a blurred copy: a 720p clip whose hand is as hard to
-see), written with OpenCV into a temporary folder. Each clip is read by
+Two clips: the bundled sample (400 × 300, 90 frames, with its ground truth) and the same frames at 720p (scaled
+3.2× to 1280 × 960 and the middle 1280 × 720 kept: the scene as a 720p camera would film it, the hand 3.2× as many
+pixels across), written with OpenCV into a temporary folder. Each clip is read by
 
 - ``handmocap capture`` at its default settings (``run_capture`` with a fresh ``CaptureSettings``: its default
-  crop views, tracker and palm detector; models loaded and warmed up before the clock starts; decoding,
-  detection, DetNet, shape, IKNet, filters and placement timed), and
+  crop views, DetNet precision, tracker and palm detector, unless ``--crop-views`` or ``--precision`` say others;
+  models loaded and warmed up before the clock starts; decoding, detection, DetNet, shape, IKNet, filters and
+  placement timed), and
 - MediaPipe Hands 0.10.21 in tracking mode with the full models (``benchmarks/mediapipe_peer.py video``, in the
   venv ``scripts/mediapipe_venv.sh`` makes; decoding included, model loading not),
 
@@ -32,13 +34,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from addon.core.assets import SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
+from addon.core.assets import DETNET_PRECISIONS, SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
 from addon.core.capture_result import CaptureResult
+from addon.inference.crop_views import CROP_VIEW_COUNTS
 from addon.inference.frame_source import open_frame_source
 from addon.inference.pipeline import CaptureModels, CaptureSettings, run_capture
 
 PEER = Path(__file__).resolve().parent / "mediapipe_peer.py"
-CANVAS = (1280, 720)
+SCALE_720P = 3.2
+ROWS_CUT_720P = 120
+"""The 720p clip: the sample's 400 × 300 frames scaled by this to 1280 × 960, this many rows cut at the top and at
+the bottom."""
 
 
 def write_clip(path: Path, frames: list[np.ndarray], fps: float) -> Path:
@@ -51,12 +57,16 @@ def write_clip(path: Path, frames: list[np.ndarray], fps: float) -> Path:
     return path
 
 
-def on_canvas(frame: np.ndarray, offset: tuple[int, int]) -> np.ndarray:
-    """``frame`` at ``offset`` (x, y) on a 1280 × 720 canvas filled with a blurred, stretched copy of it."""
-    canvas = cv2.GaussianBlur(cv2.resize(frame, CANVAS), (0, 0), 8)
-    x, y = offset
-    canvas[y : y + frame.shape[0], x : x + frame.shape[1]] = frame
-    return canvas
+def at_720p(frame: np.ndarray) -> np.ndarray:
+    """A 400 × 300 frame as the 1280 × 720 frame of the same scene (``SCALE_720P``, ``ROWS_CUT_720P``)."""
+    height, width = frame.shape[:2]
+    scaled = cv2.resize(frame, (round(width * SCALE_720P), round(height * SCALE_720P)), interpolation=cv2.INTER_CUBIC)
+    return scaled[ROWS_CUT_720P : scaled.shape[0] - ROWS_CUT_720P]
+
+
+def uv_at_720p(uv: np.ndarray) -> np.ndarray:
+    """``(..., 2)`` pixels of the sample (centres at integers) → the same points' pixels in ``at_720p``'s frames."""
+    return (np.asarray(uv) + 0.5) * SCALE_720P - 0.5 - np.array([0.0, ROWS_CUT_720P])
 
 
 def clips(folder: Path) -> list[tuple[str, Path, np.ndarray]]:
@@ -64,9 +74,8 @@ def clips(folder: Path) -> list[tuple[str, Path, np.ndarray]]:
     source = open_frame_source(asset_path(SAMPLE_CLIP))
     frames = [frame.image for frame in source.frames()]
     truth = CaptureResult.load(asset_path(SAMPLE_TRUTH)).joints_uv
-    offset = (640, 240)
-    wide = write_clip(folder / "sample_720p.mp4", [on_canvas(frame, offset) for frame in frames], source.fps)
-    return [("sample 400x300", asset_path(SAMPLE_CLIP), truth), ("720p", wide, truth + np.array(offset))]
+    wide = write_clip(folder / "sample_720p.mp4", [at_720p(frame) for frame in frames], source.fps)
+    return [("sample 400x300", asset_path(SAMPLE_CLIP), truth), ("720p", wide, uv_at_720p(truth))]
 
 
 def errors(found: np.ndarray, present: np.ndarray, truth: np.ndarray) -> dict[str, float]:
@@ -80,9 +89,10 @@ def errors(found: np.ndarray, present: np.ndarray, truth: np.ndarray) -> dict[st
     }
 
 
-def time_handmocap(video: Path) -> tuple[float, np.ndarray, np.ndarray]:
-    """Seconds of one default capture of ``video``, its ``(T, 21, 2)`` joints and which frames had a hand."""
-    settings = CaptureSettings(input=video)
+def time_handmocap(video: Path, **options: object) -> tuple[float, np.ndarray, np.ndarray]:
+    """Seconds of one capture of ``video`` (default settings, but for ``options``), its ``(T, 21, 2)`` joints and
+    which frames had a hand."""
+    settings = CaptureSettings(input=video, **options)
     models = CaptureModels.load(settings)
     size = models.detnet.crop_size
     models.detnet(np.zeros((1, size, size, 3), np.uint8))
@@ -129,17 +139,20 @@ def main() -> None:
     parser.add_argument("--mediapipe-python", type=Path, help="python of a venv with mediapipe==0.10.21")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--memory", action="store_true", help="also the peak memory of 1 and 15 minutes")
+    parser.add_argument("--crop-views", type=int, choices=CROP_VIEW_COUNTS, help="instead of the default views")
+    parser.add_argument("--precision", choices=tuple(DETNET_PRECISIONS), help="instead of the default DetNet")
     args = parser.parse_args()
+    options = {name: getattr(args, name) for name in ("crop_views", "precision") if getattr(args, name) is not None}
     with tempfile.TemporaryDirectory() as folder:
         for name, video, truth in clips(Path(folder)):
             ours, theirs = [], []
             for _ in range(args.repeats):
-                ours.append(time_handmocap(video))
+                ours.append(time_handmocap(video, **options))
                 if args.mediapipe_python:
                     theirs.append(time_mediapipe(video, args.mediapipe_python))
             frames = len(truth)
             best = min(ours, key=lambda run: run[0])
-            line = f"{name}: handmocap {frames / best[0]:.1f} fps {errors(best[1], best[2], truth)}"
+            line = f"{name}: handmocap{options or ''} {frames / best[0]:.1f} fps {errors(best[1], best[2], truth)}"
             if theirs:
                 peer = min(theirs, key=lambda run: run[0])
                 line += f"; MediaPipe {frames / peer[0]:.1f} fps {errors(peer[1], peer[2], truth)}"
