@@ -10,7 +10,7 @@ import numpy as np
 from addon.inference.detection import _search
 from addon.inference.runners import Detections
 from addon.inference.timing import StageTimes
-from addon.inference.tracker import CROP_SIZE, CropBox, HandTracker, TrackerSettings
+from addon.inference.tracker import CROP_SIZE, CropBox, HandTracker, TrackerSettings, search_boxes
 
 IMAGE_SIZE = (320, 240)
 DISC_CENTRE, DISC_RADIUS = (230.0, 80.0), 24.0
@@ -48,32 +48,35 @@ def best_box(boxes: list[CropBox], confidence: np.ndarray) -> CropBox:
     return boxes[int(np.argmax(confidence.mean(axis=1)))]
 
 
-def test_a_first_search_tries_the_grid_and_frames_the_disc_by_its_joints():
+def test_a_first_search_tries_the_grid_a_scale_at_a_time_and_frames_the_disc_by_its_joints():
     tracker, detector, times = HandTracker(IMAGE_SIZE), DiscDetector(), StageTimes()
-    (grid,) = tracker.search_stages()
+    stages = tracker.search_stages()
+    assert [len(stage) for stage in stages] == [len(search_boxes(IMAGE_SIZE, (s,))) for s in (1.0, 0.75, 0.5)]
     boxes, found = _search(tracker, disc_image(), False, detector, None, times)
-    assert boxes[: len(grid)] == grid and detector.crops == times.detnet_crops == len(boxes) <= len(grid) + 3
+    # The whole frame holds the disc small; its re-crop around the joints frames it: the smaller grids are not run.
+    assert boxes[0] == stages[0][0] and len(boxes) == 2 and detector.crops == times.detnet_crops == 2
     best = best_box(boxes, found.confidence)
-    assert best not in grid and found.confidence.mean(axis=1).max() == 1.0  # a re-crop around the joints won
-    assert np.allclose(best.centre, DISC_CENTRE, atol=1.5) and abs(best.side - 1.3 * 2 * DISC_RADIUS) < 2
+    assert best == boxes[1] and found.confidence.mean(axis=1).max() == 1.0  # a re-crop around the joints won
+    # Read off the whole frame, where the disc is 19 crop pixels across (2.5 px each), its box is 4 px off.
+    assert np.allclose(best.centre, DISC_CENTRE, atol=1.5) and abs(best.side - 1.3 * 2 * DISC_RADIUS) < 5
     assert found.uv.shape == (len(boxes), 21, 2) and times.searches == 1
 
 
 def test_a_search_near_the_last_good_box_stops_before_the_grid():
     last_good = CropBox.around(*DISC_CENTRE, 70)
     tracker, detector = HandTracker(IMAGE_SIZE, start=last_good), DiscDetector()
-    local, grid = tracker.search_stages()
+    local, *grids = tracker.search_stages()
     boxes, found = _search(tracker, disc_image(), False, detector, None, StageTimes())
-    assert boxes[: len(local)] == local and not set(grid) & set(boxes)
+    assert boxes[: len(local)] == local and not {box for grid in grids for box in grid} & set(boxes)
     assert detector.crops == len(boxes) <= len(local) + 2
     assert tracker.is_confident(found.confidence[int(np.argmax(found.confidence.mean(axis=1)))])
 
 
 def test_a_search_whose_last_good_box_lost_the_disc_goes_on_to_the_grid():
     tracker, detector = HandTracker(IMAGE_SIZE, start=CropBox.around(60, 180, 60)), DiscDetector()
-    local, grid = tracker.search_stages()
+    local, *grids = tracker.search_stages()
     boxes, found = _search(tracker, disc_image(), False, detector, None, StageTimes())
-    assert boxes[: len(local)] == local and set(grid) <= set(boxes)
+    assert boxes[: len(local)] == local and set(grids[0]) <= set(boxes)
     assert np.allclose(best_box(boxes, found.confidence).centre, DISC_CENTRE, atol=1.5)
 
 
@@ -86,9 +89,10 @@ def test_a_mirrored_search_chooses_the_same_boxes():
 
 def test_no_refinements_tries_only_the_stage_boxes():
     tracker = HandTracker(IMAGE_SIZE, TrackerSettings(search_refinements=0))
-    (grid,) = tracker.search_stages()
+    stages = tracker.search_stages()
     boxes, _ = _search(tracker, disc_image(), False, DiscDetector(), None, StageTimes())
-    assert boxes == grid
+    # No stage frames the disc well enough to be sure of it, so every one is tried, each box once.
+    assert boxes == [box for stage in stages for box in stage]
 
 
 def test_the_palm_detectors_hands_are_tried_first_and_end_the_search_when_confident():

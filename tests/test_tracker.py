@@ -45,6 +45,13 @@ def test_crop_mapping_round_trips_and_matches_the_pixels():
     expected = image[50:306, 40:296].astype(float)
     expected = expected[: 2 * 125].reshape(125, 2, 128, 2, 3).mean(axis=(1, 3))  # rows 300+ are padding
     assert np.abs(halved[:124].astype(float) - expected[:124]).max() <= 1.0
+    # Between whole factors (2.6 frame pixels a crop pixel: averaged by 3, then warped), each crop pixel still reads
+    # the frame where ``to_frame`` puts it.
+    uneven = box_at(5, 2, 2.6 * CROP_SIZE)
+    crop = uneven.extract(coordinate_image(400, 400)).astype(float)
+    for u, v in ((3, 4), (40, 50), (90, 80)):  # frame pixels below 256, where the channels are the coordinates
+        x, y = uneven.to_frame([[u, v]])[0]
+        assert abs(crop[v, u, 0] - x) <= 0.6 and abs(crop[v, u, 1] - y) <= 0.6  # uint8 rounding
 
 
 def test_a_turned_box_reads_the_frame_turned():
@@ -155,17 +162,17 @@ def test_lost_hand_triggers_searches_that_back_off():
         searched = tracker.needs_search
         if searched:
             searches.append(frame)
-            local, grid = tracker.search_stages()
+            local, whole, *_ = tracker.search_stages()
             assert local == [CropBox.around(*good.centre, good.side * k) for k in settings.local_scales]
-            assert grid[0] == CropBox.full_frame(image_size)
-            tracker.update(grid[0], uv, low, searched=True)
+            assert whole == [CropBox.full_frame(image_size)]
+            tracker.update(whole[0], uv, low, searched=True)
         else:
             assert tracker.box == (good if not searches else CropBox.full_frame(image_size))
             tracker.update(tracker.box, uv, low)
     # First search after 3 low frames, then waits of 6, 12, 12, ... frames.
     assert searches[:5] == [3, 10, 23, 36, 49]
     # A confident search resumes tracking around the joints it found.
-    tracker.update(tracker.search_stages()[1][1], uv, high, searched=True)
+    tracker.update(tracker.search_stages()[2][0], uv, high, searched=True)
     tracker.update(tracker.box, uv, high)
     assert not tracker.needs_search and tracker.box.side < 0.5 * CropBox.full_frame(image_size).side
 
@@ -174,18 +181,21 @@ def test_a_search_tries_the_last_good_box_first_and_then_the_rest_of_the_grid():
     image_size = (320, 240)
     settings = TrackerSettings()
     tracker = HandTracker(image_size, settings)
-    (first,) = tracker.search_stages()
-    assert first == search_boxes(image_size, settings.search_scales)
+    stages = tracker.search_stages()
+    assert stages == [search_boxes(image_size, (scale,)) for scale in settings.search_scales]  # largest first
+    assert tracker.search_stages(grid_by_scale=False) == [search_boxes(image_size, settings.search_scales)]
+    first = [box for stage in stages for box in stage]
     uv = hand_track(1, image_size)[0]
     tracker.update(first[3], uv, np.full(21, 0.9), searched=True)
     good = tracker.box
-    local, grid = tracker.search_stages()
+    local, *grids = tracker.search_stages()
+    grid = [box for stage in grids for box in stage]
     assert local[0] == good and local[1] == CropBox.around(*good.centre, good.side * settings.local_scales[1])
     assert set(grid) == set(first) - set(local) and len(grid) == len(set(grid))
     # The user's box counts as seen; a stage keeps no box an earlier one has, and no stage is empty.
     whole = CropBox.full_frame(image_size)
-    local, grid = HandTracker(image_size, settings, start=whole).search_stages()
-    assert local[0] == whole and whole not in grid
+    local, *grids = HandTracker(image_size, settings, start=whole).search_stages()
+    assert local[0] == whole and all(whole not in grid for grid in grids) and all(grids)
     (only,) = HandTracker(image_size, TrackerSettings(search_scales=(1.0,), local_scales=(1.0,)), whole).search_stages()
     assert only == [whole]
     with pytest.raises(ValueError, match="search_scales"):

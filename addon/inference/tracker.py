@@ -16,8 +16,9 @@ The tracker (``HandTracker``) crops each frame around the previous frame's joint
 smoothed over time. It starts from the user's box or a search of the first frame, and searches again after a few
 low-confidence frames, backing off while the hand stays lost (out of view) so that a lost hand does not multiply
 the work. A search tries, in turn: the hands the palm detector proposes in the frame (``detection``), the boxes
-around where the hand was last seen (tracked, or boxed by the user), and a grid of boxes over the whole frame; the
-most confident few of each stage are cropped again around the joints found in them.
+around where the hand was last seen (tracked, or boxed by the user), and a grid of boxes over the whole frame, one
+box size at a time, the largest first; the most confident few of each stage are cropped again around the joints
+found in them, and the search ends at the first stage that finds the hand.
 """
 
 from __future__ import annotations
@@ -188,7 +189,8 @@ class TrackerSettings:
         min_confidence: a frame whose mean joint confidence is below this counts as low.
         lost_after: consecutive low frames after which the tracker searches again.
         max_backoff: while searches keep failing, the wait between them doubles up to this many frames.
-        search_scales: crop sides of a search as fractions of the shorter image side (≥ 1: the full frame).
+        search_scales: crop sides of a search as fractions of the shorter image side (≥ 1: the full frame), each a
+            stage of its own, in this order.
         local_scales: the first candidates of a search once the hand has been seen: boxes around the last good box
             (or the user's start box), as multiples of its side.
         search_refinements: how many of each search stage's most confident boxes are cropped again around the
@@ -248,18 +250,21 @@ class HandTracker:
         self._low_run = 0
         self._backoff = self.settings.lost_after
 
-    def search_stages(self, proposals: Sequence[CropBox] = ()) -> list[list[CropBox]]:
+    def search_stages(self, proposals: Sequence[CropBox] = (), grid_by_scale: bool = True) -> list[list[CropBox]]:
         """The boxes of a search, in the order they are tried, each stage non-empty and no box twice: the palm
         detector's ``proposals``, those around the last good box (``local_scales``; only once the hand has been
-        seen), then the whole-frame grid (``search_scales``)."""
+        seen), then the whole-frame grid, one scale at a time (``search_scales`` in order: the largest, with the
+        fewest boxes, first; a hand it holds small is framed by the search's re-crop around its joints), or as one
+        stage unless ``grid_by_scale``."""
         size = self.framing.size
         local: list[CropBox] = []
         if self._last_good is not None:
             good = self._last_good
             local = [CropBox.around(*good.centre, good.side * k, good.angle, size) for k in self.settings.local_scales]
-        grid = search_boxes(self.image_size, self.settings.search_scales, size)
+        scales = [(scale,) for scale in self.settings.search_scales] if grid_by_scale else [self.settings.search_scales]
+        grids = [search_boxes(self.image_size, group, size) for group in scales]
         stages, seen = [], set()
-        for stage in (list(proposals), local, grid):
+        for stage in (list(proposals), local, *grids):
             fresh = [box for box in dict.fromkeys(stage) if box not in seen]
             seen.update(fresh)
             if fresh:

@@ -313,8 +313,10 @@ class _TwoHands:
 
     def _fallback(self, track: _Track, image: np.ndarray, followed: list[_Reading]) -> list[_Reading]:
         """Without palms to try: ``track``'s tracker's search stages (boxes around where its hand was, then the
-        grid), stage by stage until one finds a hand the others do not follow."""
-        for stage in track.tracker.search_stages():
+        grid), stage by stage until one finds a hand the others do not follow. The grid is one stage: stopped at
+        the first of its scales to find a hand, the left side took a mirrored view of the one-hand sample's right
+        hand from the whole frame (30 frames right, 24 left, against 85 right with the grid whole)."""
+        for stage in track.tracker.search_stages(grid_by_scale=False):
             readings = self._stage(track, stage, image, followed)
             if readings:
                 return readings
