@@ -45,13 +45,15 @@ def test_crop_mapping_round_trips_and_matches_the_pixels():
     expected = image[50:306, 40:296].astype(float)
     expected = expected[: 2 * 125].reshape(125, 2, 128, 2, 3).mean(axis=(1, 3))  # rows 300+ are padding
     assert np.abs(halved[:124].astype(float) - expected[:124]).max() <= 1.0
-    # Between whole factors (2.6 frame pixels a crop pixel: averaged by 3, then warped), each crop pixel still reads
-    # the frame where ``to_frame`` puts it.
+    # 2.6 frame pixels a crop pixel: halved once, then warped; each crop pixel still reads the frame where
+    # ``to_frame`` puts it (channels twice the column and the row, so that a halving averages to whole numbers).
+    v, u = np.mgrid[0:128, 0:128]
+    doubled = np.stack((2 * u, 2 * v, np.zeros_like(u)), axis=-1).astype(np.uint8)
     uneven = box_at(5, 2, 2.6 * CROP_SIZE)
-    crop = uneven.extract(coordinate_image(400, 400)).astype(float)
-    for u, v in ((3, 4), (40, 50), (90, 80)):  # frame pixels below 256, where the channels are the coordinates
+    crop = uneven.extract(doubled).astype(float) / 2
+    for u, v in ((3, 4), (20, 30), (44, 40)):  # frame pixels below 128
         x, y = uneven.to_frame([[u, v]])[0]
-        assert abs(crop[v, u, 0] - x) <= 0.6 and abs(crop[v, u, 1] - y) <= 0.6  # uint8 rounding
+        assert abs(crop[v, u, 0] - x) <= 0.5 and abs(crop[v, u, 1] - y) <= 0.5  # uint8 rounding
 
 
 def test_a_turned_box_reads_the_frame_turned():

@@ -36,10 +36,10 @@ CROP_SIZE = CropFraming().size
 """Side of the 128 px DetNet variants' input crop, pixels (a box's ``crop_size`` unless told otherwise)."""
 
 AREA_BEFORE_WARP = 1.5
-"""A box more than this many frame pixels per crop pixel is first averaged down (``cv2.INTER_AREA``) by the whole
-factor nearest its scale and then turned: bilinear sampling alone would skip pixels (aliasing). A whole factor is
-OpenCV's fast path (0.07 against 1.0 ms for a 512 px region read into 224 px), and leaves the warp between 2/3 and
-1.5 frame pixels per crop pixel."""
+"""A box more than this many frame pixels per crop pixel is first averaged down (``cv2.INTER_AREA``), halved as
+often as it takes to leave at most this many, and then turned: bilinear sampling alone would skip pixels
+(aliasing). Halving is OpenCV's fast path (0.1 ms for a 720 px region, against 1.0–1.4 ms to average it by 3 or to
+an uneven size), and leaves the warp between 0.75 and 1.5 frame pixels per crop pixel."""
 
 
 @dataclass(frozen=True)
@@ -130,20 +130,21 @@ class CropBox:
         return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
 
     def _averaged(self, image: np.ndarray, region: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
-        """``region`` of ``image`` averaged down by the whole factor ``k`` nearest the box's scale (at least 2; the
-        region widened to a multiple of ``k``, black beyond the frame as outside every crop), and the ``(2, 3)`` map of
-        its pixels to the original frame's."""
+        """``region`` of ``image`` averaged down by ``k = 2ⁿ``, halved ``n`` times (``AREA_BEFORE_WARP``; the region
+        widened to a multiple of ``k``, black beyond the frame as outside every crop), and the ``(2, 3)`` map of its
+        pixels to the original frame's."""
         x0, y0, x1, y1 = region
-        factor = max(2, round(self.scale))
+        factor = 2 ** max(1, math.ceil(math.log2(self.scale / AREA_BEFORE_WARP)))
         columns, rows = -(-(x1 - x0) // factor), -(-(y1 - y0) // factor)
         x1, y1 = x0 + columns * factor, y0 + rows * factor
         height, width = image.shape[:2]
-        part = image[y0:y1, x0:x1]
+        small = image[y0:y1, x0:x1]
         if x1 > width or y1 > height:
-            part = cv2.copyMakeBorder(
-                part, 0, y1 - y0 - part.shape[0], 0, x1 - x0 - part.shape[1], cv2.BORDER_CONSTANT, 0
+            small = cv2.copyMakeBorder(
+                small, 0, y1 - y0 - small.shape[0], 0, x1 - x0 - small.shape[1], cv2.BORDER_CONSTANT, 0
             )
-        small = cv2.resize(part, (columns, rows), interpolation=cv2.INTER_AREA)
+        while small.shape[1] > columns:
+            small = cv2.resize(small, (small.shape[1] // 2, small.shape[0] // 2), interpolation=cv2.INTER_AREA)
         if small.ndim < image.ndim:
             small = small[..., None]  # OpenCV drops a single channel's axis
         offset = 0.5 * (factor - 1)
