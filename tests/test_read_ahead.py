@@ -1,10 +1,13 @@
-"""Frames decoded ahead on a thread: in order, errors where they happened, and nothing left running after a stop."""
+"""Frames decoded ahead on a thread (in order, errors where they happened, nothing left running after a stop) and
+OpenCV on one thread while a capture runs."""
 
 import threading
 from contextlib import closing
 
+import cv2
 import pytest
 
+from addon.inference.opencv_threads import opencv_single_threaded
 from addon.inference.read_ahead import read_ahead
 
 
@@ -53,3 +56,13 @@ def test_leaving_early_stops_the_producer_within_its_depth_and_closes_the_source
     # Closed: the producer has stopped (joined) after at most the items waiting and the one being made.
     assert source.closed and source.made <= 3 + 2 + 1
     assert not any(thread.name == "handmocap-read-ahead" for thread in threading.enumerate())
+
+
+def test_opencv_runs_on_one_thread_inside_a_capture_and_as_before_after_it():
+    before = cv2.getNumThreads()
+    with opencv_single_threaded():
+        assert cv2.getNumThreads() == 1
+    assert cv2.getNumThreads() == before
+    with pytest.raises(KeyboardInterrupt), opencv_single_threaded():
+        raise KeyboardInterrupt
+    assert cv2.getNumThreads() == before

@@ -31,6 +31,7 @@ from ..core.errors import HandMocapError
 from ..core.skeleton import NUM_JOINTS
 from .crop_views import CROP_VIEWS, CropView, detect_views
 from .frame_source import Frame, FrameSource
+from .opencv_threads import opencv_single_threaded
 from .palm_detector import PalmDetector
 from .read_ahead import read_ahead
 from .report import CaptureCancelledError, Progress, Report, ShouldCancel
@@ -271,7 +272,7 @@ def detect_sequence(
         if len(views) > 1 and len(views[0].index) >= auto_hand_frames:
             views = [_decide_hand(views, report)]
 
-    with closing(read_ahead(source.frames(should_cancel))) as frames:
+    with opencv_single_threaded(), closing(read_ahead(source.frames(should_cancel))) as frames:
         while True:
             if should_cancel():
                 raise CaptureCancelledError(f"{source.path}: capture cancelled")

@@ -49,6 +49,7 @@ from ..core.skeleton import NUM_JOINTS
 from .crop_views import CROP_VIEWS, CropView, detect_views
 from .detection import Detect, SequenceDetections, _crops, _run_detnet
 from .frame_source import Frame, FrameSource
+from .opencv_threads import opencv_single_threaded
 from .palm_detector import MIDDLE_MCP_KEYPOINT, WRIST_KEYPOINT, PalmDetection, PalmDetector
 from .read_ahead import read_ahead
 from .report import CaptureCancelledError, Progress, Report, ShouldCancel
@@ -409,7 +410,7 @@ def detect_hands(
     read: list[int] = []
     missing: list[int] = []
     total = source.selected_count or None
-    with closing(read_ahead(source.frames(should_cancel))) as frames:
+    with opencv_single_threaded(), closing(read_ahead(source.frames(should_cancel))) as frames:
         while True:
             if should_cancel():
                 raise CaptureCancelledError(f"{source.path}: capture cancelled")
