@@ -77,12 +77,11 @@ CROP_VIEWS: tuple[CropView, ...] = (
 CROP_VIEW_COUNTS: tuple[int, ...] = (1, 3, 5)
 """The numbers of views a capture may use (symmetric turns)."""
 
-DEFAULT_CROP_VIEWS = 5
-"""A capture's views unless it asks for others: all of ``CROP_VIEWS``. With the shipped DetNet (the MediaPipe trunk)
-five views read 768 held-out renders better than the crop alone (PCK@0.1 83.9 against 82.7 %, 3D AUC 0.857 against
-0.848) and find the two-hand sample's hands on more frames (162 hand-frames against 150; mean 2D error of the right
-and left hands 7.0 and 6.5 px against 7.0 and 6.6, on every frame where the hand is found and in the truth), the
-one-hand sample a little worse (6.13 against 5.76 px), for five times DetNet's time (model card, "Test-time views")."""
+DEFAULT_CROP_VIEWS = 1
+"""A capture's views unless it asks for others: the crop alone. Five views read 768 held-out renders a little better
+(shipped float DetNet, PCK@0.1 83.9 against 82.7 %, 3D AUC 0.857 against 0.848) and the one-hand sample worse
+(6.13 against 5.76 px mean 2D error), for five times DetNet's time: the default is the one that lets a capture keep
+ahead of MediaPipe Hands (model card, "Speed"); ``--crop-views 5`` where time does not matter."""
 
 
 def detect_views(
