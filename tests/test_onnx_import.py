@@ -127,3 +127,19 @@ def test_a_trainer_without_an_onnx_loader_refuses_an_exported_model(tmp_path, ca
     with pytest.raises(SystemExit):
         train_iknet.main(["--run-dir", str(tmp_path / "run"), "--init-from", str(asset_path(IKNET_MODEL))])
     assert "iknet.onnx: this trainer starts only from a run's checkpoint.pt" in capsys.readouterr().err
+
+
+def test_a_file_without_one_of_the_trunks_own_layers_is_refused_by_name(tmp_path):
+    # Only MediaPipe's landmark heads (onnx_import.READOUT_ONLY_TRUNK_LAYERS) may be left out; a trunk convolution
+    # missing is another model, not a read-out the file left out.
+    model = onnx.load(str(asset_path(DETNET_MODEL)))
+    missing = "detnet.trunk.layers.3.weight"
+    kept = [tensor for tensor in model.graph.initializer if tensor.name != missing]
+    assert len(kept) == len(model.graph.initializer) - 1
+    del model.graph.initializer[:]
+    model.graph.initializer.extend(kept)
+    broken = tmp_path / "detnet.onnx"
+    onnx.save(model, str(broken))
+    crops = sample_hand_crops(CropFraming.from_metadata(read_metadata(asset_path(DETNET_MODEL))))
+    with pytest.raises(ValueError, match=re.escape(f"no initializer {missing!r}")):
+        detnet_checkpoint_from_onnx(broken, crops)

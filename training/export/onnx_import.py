@@ -54,6 +54,9 @@ INFERENCE_PREFIX = "detnet."
 
 PARITY_TOLERANCE = 1e-4
 """The largest ``readout_parity`` between the rebuilt net and the file, as the export itself allows."""
+READOUT_ONLY_TRUNK_LAYERS = frozenset({"trunk.layers.61", "trunk.layers.62"})
+"""A mediapipe DetNet's layers an exported file may leave out: MediaPipe's landmark and world-landmark heads, which
+only a landmark read-out (``export_model --uv-source``) puts in the file."""
 
 
 def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) -> dict[str, Any]:
@@ -107,8 +110,9 @@ def _load_folded_weights(
     layers; returns the (conv, BatchNorm) pairs.
 
     Each BatchNorm is left computing ``x + b'`` (γ 1, β the folded bias, mean 0, variance 1 − ε), so the
-    net already matches the file in evaluation; ``_calibrate`` then gives it real statistics. A trunk layer the
-    file does not hold keeps the wheel's weights (module docstring); any other missing one raises.
+    net already matches the file in evaluation; ``_calibrate`` then gives it real statistics. A layer of
+    ``READOUT_ONLY_TRUNK_LAYERS`` the file does not hold keeps the wheel's weights (module docstring); any other
+    missing one raises, naming it.
     """
     arrays = {tensor.name: numpy_helper.to_array(tensor) for tensor in model_file.graph.initializer}
     conv_bias = {
@@ -123,7 +127,7 @@ def _load_folded_weights(
         if not isinstance(conv, nn.Conv2d | nn.Linear):
             continue
         weight_name = f"{INFERENCE_PREFIX}{name}.weight"
-        if isinstance(detnet, LandmarkDetNet) and name.startswith("trunk.") and weight_name not in arrays:
+        if isinstance(detnet, LandmarkDetNet) and name in READOUT_ONLY_TRUNK_LAYERS and weight_name not in arrays:
             continue
         weight = _array(arrays, weight_name, conv.weight.shape, path)
         batchnorm = followers.get(conv)
