@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from addon.core.assets import DETNET_MODEL, SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
+from addon.core.assets import SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
 from addon.core.capture_result import CaptureResult
 from addon.core.hand_model import HandModel, default_hand_model
 from addon.core.kinematics import bone_vectors
@@ -104,11 +104,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data", type=Path, required=True, help="render_shape_sequences' folder")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
-    detnet = hashlib.sha256(asset_path(DETNET_MODEL).read_bytes()).hexdigest()[:12]
+    settings = CaptureSettings(input=Path())
+    detnet_file = settings.detnet_file()
+    detnet = hashlib.sha256(detnet_file.read_bytes()).hexdigest()[:12]
     cache = args.data / "captures" / detnet
     cache.mkdir(parents=True, exist_ok=True)
     model = default_hand_model()
-    models = CaptureModels.load(CaptureSettings(input=Path()))
+    models = CaptureModels.load(settings)
     videos = sorted(args.data.glob("seq_*.mp4"))
     held_out = [
         capture(video, CaptureResult.load(video.with_suffix(".npz")), views, cache, models)
@@ -127,7 +129,7 @@ def main(argv: list[str] | None = None) -> None:
     best = min((_label(settings) for settings in priors), key=lambda label: np.mean([s.bone_mm for s in rows[label]]))
 
     print(f"Held out: {len(videos)} rendered sequences × {len(VIEWS)} view counts ({', '.join(map(str, VIEWS))})")
-    print(f"DetNet {asset_path(DETNET_MODEL).name} sha256 {detnet}…\n")
+    print(f"DetNet {detnet_file.name} sha256 {detnet}…\n")
     print("| prior | mean abs β error | bone length error (mm) | bone length error (%) | hand length error (%) |")
     print("|---|---|---|---|---|")
     for label, scores in rows.items():

@@ -214,6 +214,8 @@ def settings_fingerprint(settings: CaptureSettings, fmt: str, root_motion: bool)
     values = dataclasses.asdict(settings)
     for name in _NOT_IN_RESULT:
         values.pop(name)
+    if settings.detnet:
+        values.pop("precision")  # the file's hash below says which DetNet read the footage
     values["models"] = {
         "detnet": file_hash(settings.detnet_file()),
         "iknet": file_hash(settings.iknet or asset_path(IKNET_MODEL)),

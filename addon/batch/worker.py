@@ -47,7 +47,7 @@ class _ProcessCache:
         self._blender_writer: Callable[..., Path] | None = None
 
     def models(self, settings: CaptureSettings) -> CaptureModels:
-        key = (settings.detnet, settings.iknet, settings.hand_model, settings.detector, settings.palm_detection)
+        key = (settings.detnet_file(), settings.iknet, settings.hand_model, settings.detector, settings.palm_detection)
         key += (settings.provider, settings.threads)
         with self._lock:
             if key not in self._models:
