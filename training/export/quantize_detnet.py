@@ -5,8 +5,8 @@
 
 onnxruntime's static quantisation (``quantize_static``) in the QDQ format: weights int8 per output channel,
 activations uint8 with ranges from the ``CALIBRATION_PERCENTILE`` th percentile of their values on the calibration
-crops (of the ways measured, the one that lost least PCK on held-out renders: model card, "Speed"). Every operator
-onnxruntime can quantise is, except (``float_nodes``):
+crops (of the ways measured, the one that lost least PCK on held-out renders: model card, "``detnet_int8.onnx``").
+Every operator onnxruntime can quantise is, except (``float_nodes``):
 
 - the sigmoids and the read-out computed from them: quantised, their probabilities (heatmaps, presence,
   handedness) come in steps of 1/255, heatmap cells tie at the peak, a crop's joints jump by pixels for a sub-pixel
@@ -20,11 +20,11 @@ The command line calibrates on ``--samples`` renders of the training split compo
 (``TRAIN_BACKGROUNDS``), cropped as the model's framing says; the held-out renders and backgrounds stay for the
 evaluation.
 
-The quantised file keeps the source's metadata (its contract, so a capture takes it as it takes the source) and
-adds ``quantization``: the method, the nodes kept float, the source file's sha256 and a summary of the calibration
-crops. Before the file
-is written, both models read the calibration crops and their mean uv distance (crop pixels, over the crops and the
-21 joints) is logged and bounded by ``tolerance_px``.
+The quantised file keeps the source's metadata (its contract, so a capture takes it as it takes the source; its
+``metrics`` are the float model's) and adds ``quantization``: the method, the nodes kept float, the source file's
+sha256 and a summary of the calibration crops. Before the file is written, both models read the calibration crops
+and their mean uv distance (crop pixels, over the crops and the 21 joints) is logged and bounded by
+``tolerance_px``.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ import argparse
 import hashlib
 import json
 import logging
+import shutil
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -41,13 +42,17 @@ from typing import Any
 import numpy as np
 import onnx
 
+from addon.core.atomic import replacing
 from addon.inference.runners import DetNetRunner
 
 log = logging.getLogger(__name__)
 
 CALIBRATION_PERCENTILE = 99.999
+"""Activation ranges: this percentile of each tensor's values on the calibration crops (and 100 minus it)."""
 CALIBRATION_BATCH = 8
+"""Calibration crops per onnxruntime call."""
 FLOAT_TAIL_CONVS = 4
+"""How many of the last convolutions on the smallest map stay float (module docstring)."""
 DEFAULT_TOLERANCE_PX = 4.0
 """Largest mean uv distance between the int8 and the float model on the calibration crops, crop pixels, before the
 quantised file is refused (the shipped model's: 2.5 px on 128 renders of 224 px, where PCK@0.1 allows 18 px)."""
@@ -163,7 +168,8 @@ def quantize_detnet(
                 f"(mean; > {tolerance_px:g})"
             )
         out.parent.mkdir(parents=True, exist_ok=True)
-        quantized.replace(out)
+        with replacing(out) as staged:  # beside ``out``: the temporary folder may be on another file system
+            shutil.copyfile(quantized, staged)
     log.info("wrote %s (mean uv distance from the float model %.2f px)", out, distance)
     return distance
 
