@@ -58,11 +58,18 @@ def test_leaving_early_stops_the_producer_within_its_depth_and_closes_the_source
     assert not any(thread.name == "handmocap-read-ahead" for thread in threading.enumerate())
 
 
-def test_opencv_runs_on_one_thread_inside_a_capture_and_as_before_after_it():
+def test_opencv_runs_on_one_thread_inside_captures_and_as_before_after_the_last():
     before = cv2.getNumThreads()
-    with opencv_single_threaded():
-        assert cv2.getNumThreads() == 1
-    assert cv2.getNumThreads() == before
-    with pytest.raises(KeyboardInterrupt), opencv_single_threaded():
-        raise KeyboardInterrupt
-    assert cv2.getNumThreads() == before
+    cv2.setNumThreads(3)  # not 1, so that putting it back shows
+    try:
+        with opencv_single_threaded():
+            assert cv2.getNumThreads() == 1
+            with opencv_single_threaded():  # a second capture at once, on another thread in a Dask worker
+                assert cv2.getNumThreads() == 1
+            assert cv2.getNumThreads() == 1  # the first one is still inside
+        assert cv2.getNumThreads() == 3
+        with pytest.raises(KeyboardInterrupt), opencv_single_threaded():
+            raise KeyboardInterrupt
+        assert cv2.getNumThreads() == 3
+    finally:
+        cv2.setNumThreads(before)

@@ -289,7 +289,7 @@ def detect_sequence(
                     flush()
             done += 1
             progress(done, total)
-    flush()
+        flush()
     if not done:
         first, count = source.frame_range.start, source.frame_count
         raise HandMocapError(f"{source.path}: no frame from frame {first} on (the file states {count} frames)")
