@@ -393,7 +393,8 @@ def test_built_zip_carries_only_its_platforms_wheels(extension_zip):
         line.blender_max,
     )
     assert extension_zip.name == f"handmocap-{manifest['version']}-blender-{line.label}-linux_x64.zip"
-    assert {"assets/hand_model.npz", "assets/models/detnet.onnx", "assets/models/iknet.onnx"} <= set(names)
+    models = ("detnet.onnx", "detnet_int8.onnx", "iknet.onnx", "palm_detector.onnx")
+    assert {"assets/hand_model.npz", *(f"assets/models/{name}" for name in models)} <= set(names)
 
 
 def test_built_zip_installs_enables_and_captures_headless(extension_zip, clean_user_extensions, clip, tmp_path):
@@ -428,6 +429,13 @@ def test_built_zip_installs_enables_and_captures_headless(extension_zip, clean_u
     result, error = reports_of(bpy.ops.handmocap.capture)
     assert result == {"CANCELLED"} and "the model folder holds none of detnet.onnx" in error
     assert scene_state() == before
+
+    # DetNet's precision: int8 unless the preferences say fp32.
+    preferences.model_folder = ""
+    assert preferences.precision == "INT8" and preferences.model_options().precision == "int8"
+    preferences.precision = "FP32"
+    assert preferences.model_options().precision == "fp32"
+    preferences.precision = "INT8"
 
     # The installed extension captures the sample clip it ships (90 frames) onto a rig it builds.
     preferences.model_folder, preferences.threads = "", 2

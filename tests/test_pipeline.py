@@ -80,8 +80,11 @@ def test_left_hand_capture_of_a_mirrored_clip_is_the_mirrored_right_hand_capture
     unmirrored_uv = np.stack([frames[0].shape[1] - 1 - left.joints_uv[..., 0], left.joints_uv[..., 1]], axis=-1)
     difference_px = np.linalg.norm(unmirrored_uv - right.joints_uv, axis=-1)
     assert np.median(difference_px) < 0.5 and np.percentile(difference_px, 95) < 6.0
-    assert np.median(np.abs(left.joints_xyz - right.joints_xyz * flip)) < 0.02
-    assert np.median(np.abs(left.quat_global - rotations.mirror_x(right.quat_global))) < 0.06
+    # Per joint, at the 95th percentile: measured 0.010 (xyz) and 0.044 (quaternions); a mirror that forgot to flip
+    # x reads 0.69 and 1.86.
+    xyz_distance = np.linalg.norm(left.joints_xyz - right.joints_xyz * flip, axis=-1)
+    quat_distance = np.linalg.norm(left.quat_global - rotations.mirror_x(right.quat_global), axis=-1)
+    assert np.percentile(xyz_distance, 95) < 0.02 and np.percentile(quat_distance, 95) < 0.1
     assert np.abs(left.root_cam - right.root_cam * flip).max() < 2e-3
     assert np.abs(left.beta - right.beta).max() < 0.01 and np.abs(left.confidence - right.confidence).max() < 0.01
 

@@ -50,7 +50,8 @@ def test_the_quantised_detnet_keeps_the_contract_and_the_float_models_joints(tmp
     assert _quantised_sigmoid_outputs(out) == []
     found, expected = int8_model(sample_crops), float_model(sample_crops)
     uv_distance = np.linalg.norm(found.uv - expected.uv, axis=-1)
-    assert uv_distance.mean() == pytest.approx(distance, abs=1e-4) and distance < 4.0
+    # Measured 2.3 px on these 224 px crops (PCK@0.1 allows 18 px).
+    assert uv_distance.mean() == pytest.approx(distance, abs=1e-4) and distance < 3.0
     # The sigmoids stay float: confidences are not in steps of 1/255, and none is 0.
     assert np.all(found.confidence > 0.0) and not np.allclose(found.confidence * 255, np.round(found.confidence * 255))
     # The heads' answers move a little per crop (shipped file: handedness 0.07 on average) and stay put on average.

@@ -49,11 +49,12 @@ def test_crop_mapping_round_trips_and_matches_the_pixels():
     # ``to_frame`` puts it (channels twice the column and the row, so that a halving averages to whole numbers).
     v, u = np.mgrid[0:128, 0:128]
     doubled = np.stack((2 * u, 2 * v, np.zeros_like(u)), axis=-1).astype(np.uint8)
-    uneven = box_at(5, 2, 2.6 * CROP_SIZE)
-    crop = uneven.extract(doubled).astype(float) / 2
-    for u, v in ((3, 4), (20, 30), (44, 40)):  # frame pixels below 128
-        x, y = uneven.to_frame([[u, v]])[0]
-        assert abs(crop[v, u, 0] - x) <= 0.5 and abs(crop[v, u, 1] - y) <= 0.5  # uint8 rounding
+    for scale, points in ((2.6, ((3, 4), (20, 30), (44, 40))), (4.5, ((3, 4), (10, 12), (25, 20)))):  # halved 1, 2×
+        uneven = box_at(5, 2, scale * CROP_SIZE)
+        crop = uneven.extract(doubled).astype(float) / 2
+        for u, v in points:  # frame pixels below 128
+            x, y = uneven.to_frame([[u, v]])[0]
+            assert abs(crop[v, u, 0] - x) <= 0.3 and abs(crop[v, u, 1] - y) <= 0.3, (scale, u, v)  # uint8, 1/32 px
 
 
 def test_a_turned_box_reads_the_frame_turned():

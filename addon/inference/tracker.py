@@ -130,11 +130,13 @@ class CropBox:
         return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
 
     def _averaged(self, image: np.ndarray, region: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
-        """``region`` of ``image`` averaged down by ``k = 2ⁿ``, halved ``n`` times (``AREA_BEFORE_WARP``; the region
-        widened to a multiple of ``k``, black beyond the frame as outside every crop), and the ``(2, 3)`` map of its
-        pixels to the original frame's."""
+        """``region`` ``(x0, y0, x1, y1)`` of ``(H, W, C)`` uint8 ``image`` averaged down by ``k = 2ⁿ``, halved ``n``
+        times (``AREA_BEFORE_WARP``; the region widened to a multiple of ``k``, black beyond the frame as outside every
+        crop), as ``(⌈(y1 − y0) / k⌉, ⌈(x1 − x0) / k⌉, C)`` uint8, and the ``(2, 3)`` map of its pixels to the original
+        frame's (pixel ``j`` is the mean of frame pixels ``x0 + jk … x0 + jk + k − 1``, centred at
+        ``x0 + jk + (k − 1) / 2``)."""
         x0, y0, x1, y1 = region
-        factor = 2 ** max(1, math.ceil(math.log2(self.scale / AREA_BEFORE_WARP)))
+        factor = 2 ** math.ceil(math.log2(self.scale / AREA_BEFORE_WARP))  # the scale is over 1.5 here
         columns, rows = -(-(x1 - x0) // factor), -(-(y1 - y0) // factor)
         x1, y1 = x0 + columns * factor, y0 + rows * factor
         height, width = image.shape[:2]
