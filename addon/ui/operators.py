@@ -201,6 +201,7 @@ class HANDMOCAP_OT_capture(bpy.types.Operator):  # noqa: N801  (Blender's class 
                 crop_views=int(settings.crop_views),
                 threads=options.threads,
                 provider=options.provider,
+                precision=options.precision,
                 detnet=options.detnet,
                 iknet=options.iknet,
                 hand_model=options.hand_model,

@@ -1,4 +1,5 @@
-"""The extension's preferences: a model folder that overrides the bundled models, threads, execution provider."""
+"""The extension's preferences: a model folder that overrides the bundled models, DetNet's precision, threads,
+execution provider."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from pathlib import Path
 
 import bpy
 
+from ..core.assets import DEFAULT_PRECISION
 from ..core.errors import HandMocapError
 from .properties import PATH_OPTIONS
 
@@ -21,6 +23,10 @@ MODEL_FILES: dict[str, tuple[str, ...]] = {
 }
 """The files a model folder may hold, per model (the first one present is used)."""
 
+PRECISION_ITEMS = (
+    ("INT8", "int8", "DetNet quantised to int8: about 1.5 times as fast on a CPU, a little less accurate"),
+    ("FP32", "fp32", "The float DetNet the int8 one is made from"),
+)
 PROVIDER_ITEMS = (
     ("CPU", "CPU", "Run the models on the CPU"),
     ("CUDA", "CUDA", "Run the models on an NVIDIA GPU (needs onnxruntime-gpu in place of the bundled onnxruntime)"),
@@ -39,6 +45,7 @@ class ModelOptions:
     iknet: Path | None = None
     hand_model: Path | None = None
     detector: Path | None = None
+    precision: str = DEFAULT_PRECISION
     threads: int = 0
     provider: str = "cpu"
 
@@ -57,6 +64,7 @@ class HandMocapPreferences(bpy.types.AddonPreferences):
         subtype="DIR_PATH",
         options=PATH_OPTIONS,
     )
+    precision: bpy.props.EnumProperty(name="DetNet Precision", items=PRECISION_ITEMS, default=DEFAULT_PRECISION.upper())
     threads: bpy.props.IntProperty(
         name="Threads", description="Threads per model (0: one per CPU core)", default=0, min=0, max=256
     )
@@ -66,6 +74,7 @@ class HandMocapPreferences(bpy.types.AddonPreferences):
         layout = self.layout
         layout.use_property_split = True
         layout.prop(self, "model_folder")
+        layout.prop(self, "precision")
         layout.prop(self, "threads")
         layout.prop(self, "provider")
 
@@ -75,7 +84,7 @@ class HandMocapPreferences(bpy.types.AddonPreferences):
         Raises:
             PreferencesError: the model folder is missing or holds none of ``MODEL_FILES``.
         """
-        run_options = {"threads": self.threads, "provider": self.provider.lower()}
+        run_options = {"precision": self.precision.lower(), "threads": self.threads, "provider": self.provider.lower()}
         if not self.model_folder:
             return ModelOptions(**run_options)
         folder = Path(bpy.path.abspath(self.model_folder))

@@ -31,9 +31,9 @@ HAND_ITEMS = (
 PATH_OPTIONS = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0) else set()
 """Paths may be ``//``-relative to the .blend (``source_path`` resolves them); Blender 4.5 added the flag saying so."""
 CROP_VIEW_ITEMS = (
-    ("5", "5", "DetNet reads the crop and four turned, zoomed copies of it, combined by the median: most accurate"),
+    ("5", "5", "DetNet reads the crop and four turned, zoomed copies of it, combined by the median: 5 times the time"),
     ("3", "3", "The crop and two turned, zoomed copies: about two thirds of the time of 5"),
-    ("1", "1", "The crop alone: fastest, least accurate"),
+    ("1", "1", "The crop alone: fastest (the default; on the bundled sample also the closest)"),
 )
 TARGET_ITEMS = (
     ("NEW", "New Rig", "Build a new hand rig at the captured shape and animate it"),
