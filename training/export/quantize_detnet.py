@@ -9,12 +9,15 @@ crops (of the ways measured, the one that lost least PCK on held-out renders: mo
 Every operator onnxruntime can quantise is, except (``float_nodes``):
 
 - the sigmoids and the read-out computed from them: quantised, their probabilities (heatmaps, presence,
-  handedness) come in steps of 1/255, heatmap cells tie at the peak, a crop's joints jump by pixels for a sub-pixel
-  change of the crop (5.1 px mean between a clip's right-hand capture and its mirror's left-hand one, against
-  0.17 px) and a crop's confidence can be 0;
+  handedness) come in steps of 1/255, heatmap cells tie at the peak and a crop's confidence can be 0, which the
+  capture reads as a frame it could not read;
 - the network's tail, the dense layers and the last ``FLOAT_TAIL_CONVS`` convolutions on the smallest map, which
   the presence and handedness heads read: quantised, it turned the one-hand sample's right hand into a left one
   after 20 frames in a two-hand capture (19 right, 51 left frames).
+
+The int8 model's joints are less smooth in its input than the float one's: a clip's right-hand capture and its
+mirror's left-hand one, whose crops differ by OpenCV's 1/32 px rounding, differ by 2.3 px median and 15 px at the
+95th percentile (the float model: 0.05 and 3.2 px).
 
 The command line calibrates on ``--samples`` renders of the training split composited over the training backgrounds
 (``TRAIN_BACKGROUNDS``), cropped as the model's framing says; the held-out renders and backgrounds stay for the
