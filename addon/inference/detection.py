@@ -19,7 +19,7 @@ time with zero confidence, holding the pose of the previous readable frame (the 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from contextlib import closing
 from dataclasses import dataclass, field
 from functools import partial
@@ -210,6 +210,24 @@ def _concatenate(answers: list[Detections]) -> Detections:
     return Detections(*(None if parts[0] is None else np.concatenate(parts) for parts in fields))
 
 
+def decoded_frames(source: FrameSource, should_cancel: ShouldCancel, times: StageTimes) -> Generator[Frame, None, None]:
+    """``source``'s frames, decoded one ahead on a thread of their own (``read_ahead``) with OpenCV on one thread
+    meanwhile (``opencv_threads``); the wait for each is timed as ``decode``.
+
+    Raises:
+        CaptureCancelledError: ``should_cancel()`` returned ``True`` (checked before each frame).
+    """
+    with opencv_single_threaded(), closing(read_ahead(source.frames(should_cancel))) as frames:
+        while True:
+            if should_cancel():
+                raise CaptureCancelledError(f"{source.path}: capture cancelled")
+            with times.stage("decode"):
+                frame = next(frames, None)
+            if frame is None:
+                return
+            yield frame
+
+
 def detect_sequence(
     source: FrameSource,
     detnet: DetNetRunner,
@@ -272,14 +290,8 @@ def detect_sequence(
         if len(views) > 1 and len(views[0].index) >= auto_hand_frames:
             views = [_decide_hand(views, report)]
 
-    with opencv_single_threaded(), closing(read_ahead(source.frames(should_cancel))) as frames:
-        while True:
-            if should_cancel():
-                raise CaptureCancelledError(f"{source.path}: capture cancelled")
-            with times.stage("decode"):
-                frame = next(frames, None)
-            if frame is None:
-                break
+    with closing(decoded_frames(source, should_cancel, times)) as frames:
+        for frame in frames:
             if frame.image is None:
                 report("WARNING", f"{frame.problem}; skipped (zero confidence)")
                 missing.append(frame.index)
@@ -289,7 +301,7 @@ def detect_sequence(
                     flush()
             done += 1
             progress(done, total)
-        flush()
+    flush()
     if not done:
         first, count = source.frame_range.start, source.frame_count
         raise HandMocapError(f"{source.path}: no frame from frame {first} on (the file states {count} frames)")

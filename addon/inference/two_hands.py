@@ -47,12 +47,10 @@ from ..core.crop_framing import CropFraming
 from ..core.errors import HandMocapError
 from ..core.skeleton import NUM_JOINTS
 from .crop_views import CROP_VIEWS, CropView, detect_views
-from .detection import Detect, SequenceDetections, _crops, _run_detnet
-from .frame_source import Frame, FrameSource
-from .opencv_threads import opencv_single_threaded
+from .detection import Detect, SequenceDetections, _crops, _run_detnet, decoded_frames
+from .frame_source import FrameSource
 from .palm_detector import MIDDLE_MCP_KEYPOINT, WRIST_KEYPOINT, PalmDetection, PalmDetector
-from .read_ahead import read_ahead
-from .report import CaptureCancelledError, Progress, Report, ShouldCancel
+from .report import Progress, Report, ShouldCancel
 from .runners import DetNetRunner
 from .timing import StageTimes
 from .tracker import CropBox, HandTracker, TrackerSettings
@@ -410,14 +408,8 @@ def detect_hands(
     read: list[int] = []
     missing: list[int] = []
     total = source.selected_count or None
-    with opencv_single_threaded(), closing(read_ahead(source.frames(should_cancel))) as frames:
-        while True:
-            if should_cancel():
-                raise CaptureCancelledError(f"{source.path}: capture cancelled")
-            with times.stage("decode"):
-                frame: Frame | None = next(frames, None)
-            if frame is None:
-                break
+    with closing(decoded_frames(source, should_cancel, times)) as frames:
+        for frame in frames:
             if frame.image is None:
                 report("WARNING", f"{frame.problem}; skipped (no hand there)")
                 missing.append(frame.index)
