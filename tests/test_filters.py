@@ -74,6 +74,27 @@ def test_zero_phase_does_not_lag_and_filters_jitter_twice():
     assert errors[1].max() < 0.6 * errors[0].max()
 
 
+def test_in_place_filtering_gives_the_new_arrays_values():
+    # A long capture filters its joints in the arrays that hold them: the result must not depend on that.
+    rng = np.random.default_rng(4)
+    times = np.cumsum(rng.uniform(1 / 40, 1 / 20, 150))
+    values = np.cumsum(rng.normal(0, 0.1, (150, 21, 3)), axis=0)
+    settings = OneEuroSettings(min_cutoff=1.2, beta=0.7)
+    for run in (one_euro, one_euro_zero_phase):
+        expected = run(values, times, settings)
+        in_place = values.copy()
+        assert run(in_place, times, settings, out=in_place) is in_place
+        assert np.array_equal(in_place, expected)
+    quats = rotations.normalize(values[..., :1] * np.array([0.0, 1.0, 0.5, -0.2]) + np.array([1.0, 0.0, 0.0, 0.0]))
+    expected = one_euro_quaternions(quats, times, settings, zero_phase=True)
+    overwritten = quats.copy()
+    assert one_euro_quaternions(overwritten, times, settings, zero_phase=True, in_place=True) is overwritten
+    assert np.array_equal(overwritten, expected)
+    zero_phase = one_euro_zero_phase(values, times, settings)
+    backward = one_euro(one_euro(values, times, settings)[::-1], times[-1] - times[::-1], settings)[::-1]
+    assert np.array_equal(zero_phase, backward)
+
+
 def test_rejects_non_increasing_times():
     with pytest.raises(ValueError, match="increase strictly"):
         one_euro(np.zeros(3), np.array([0.0, 1.0, 1.0]), OneEuroSettings())

@@ -97,3 +97,19 @@ def test_two_vectors_and_mirror(rng):
     mirror = np.diag([-1.0, 1.0, 1.0])
     q = random_quats(rng, 20)
     assert np.allclose(rotations.to_matrix(rotations.mirror_x(q)), mirror @ rotations.to_matrix(q) @ mirror)
+
+
+def test_in_place_continuity_and_normalising_give_the_copies_values():
+    rng = np.random.default_rng(5)
+    quats = rng.normal(size=(40, 21, 4))
+    quats[7, 3] = 0.0
+    for function in (rotations.make_continuous, rotations.normalize):
+        expected = function(quats)
+        overwritten = quats.copy()
+        assert function(overwritten, in_place=True) is overwritten
+        assert np.array_equal(overwritten, expected)
+    assert np.array_equal(rotations.normalize(quats)[7, 3], [1.0, 0.0, 0.0, 0.0])
+    continuous = rotations.make_continuous(quats)
+    assert np.all(np.sum(continuous[1:] * continuous[:-1], axis=-1) >= 0.0)
+    along_second = rotations.make_continuous(quats.transpose(1, 0, 2).copy(), axis=1, in_place=True)
+    assert np.array_equal(along_second, continuous.transpose(1, 0, 2))

@@ -81,16 +81,20 @@ def _alpha(cutoff: np.ndarray | float, period: float) -> np.ndarray | float:
     return 1.0 / (1.0 + tau / period)
 
 
-def one_euro(values: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -> np.ndarray:
+def one_euro(
+    values: np.ndarray, times: np.ndarray, settings: OneEuroSettings, out: np.ndarray | None = None
+) -> np.ndarray:
     """The One Euro filter (module docstring) along axis 0.
 
     Args:
         values: ``(T, ...)`` samples; every trailing element is a channel.
         times: ``(T,)`` strictly increasing sample times, seconds (e.g. ``frame_index / fps``).
         settings: the filter's parameters.
+        out: a float64 array of ``values``' shape for the result (``values`` itself filters in place: each sample
+            is read before its result is written); ``None``: a new one.
 
     Returns:
-        ``(T, ...)`` float64 filtered samples; the first equals the input.
+        ``(T, ...)`` float64 filtered samples (``out`` when given); the first equals the input.
     """
     values = np.asarray(values, dtype=np.float64)
     times = np.asarray(times, dtype=np.float64)
@@ -99,7 +103,7 @@ def one_euro(values: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -
     periods = np.diff(times)
     if np.any(periods <= 0.0):
         raise ValueError("sample times must increase strictly")
-    filtered = np.empty_like(values)
+    filtered = np.empty_like(values) if out is None else out
     if len(values) == 0:
         return filtered
     filtered[0] = values[0]
@@ -112,22 +116,29 @@ def one_euro(values: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -
     return filtered
 
 
-def one_euro_zero_phase(values: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -> np.ndarray:
-    """``one_euro`` forward in time, then backward over its output (module docstring): ``(T, ...)`` float64."""
-    forward = one_euro(values, times, settings)
+def one_euro_zero_phase(
+    values: np.ndarray, times: np.ndarray, settings: OneEuroSettings, out: np.ndarray | None = None
+) -> np.ndarray:
+    """``one_euro`` forward in time, then backward over its output (module docstring): ``(T, ...)`` float64, in
+    ``out`` when given (``values`` itself filters in place), the backward pass over the forward one in place."""
+    forward = one_euro(values, times, settings, out)
     times = np.asarray(times, dtype=np.float64)
-    return one_euro(forward[::-1], times[-1] - times[::-1], settings)[::-1] if len(times) else forward
+    if len(times):
+        one_euro(forward[::-1], times[-1] - times[::-1], settings, out=forward[::-1])
+    return forward
 
 
 def one_euro_quaternions(
-    quats: np.ndarray, times: np.ndarray, settings: OneEuroSettings, zero_phase: bool = False
+    quats: np.ndarray, times: np.ndarray, settings: OneEuroSettings, zero_phase: bool = False, in_place: bool = False
 ) -> np.ndarray:
     """One Euro on unit quaternions ``(T, ..., 4)`` along time (axis 0).
 
     Consecutive quaternions are first put in the same hemisphere (``rotations.make_continuous``), so the
     filter never averages ``q`` with ``−q``; the components are filtered as channels (``one_euro_zero_phase`` with
     ``zero_phase``) and renormalised. The result stays continuous (consecutive dot products ≥ 0) and unit.
+    ``in_place``: every step overwrites ``quats`` (a float64 array), which is returned.
     """
-    continuous = rotations.make_continuous(quats, axis=0)
-    filtered = (one_euro_zero_phase if zero_phase else one_euro)(continuous, times, settings)
-    return rotations.make_continuous(rotations.normalize(filtered), axis=0)
+    continuous = rotations.make_continuous(quats, axis=0, in_place=in_place)
+    (one_euro_zero_phase if zero_phase else one_euro)(continuous, times, settings, out=continuous)
+    rotations.normalize(continuous, in_place=True)
+    return rotations.make_continuous(continuous, axis=0, in_place=True)

@@ -21,18 +21,22 @@ def identity_quat(shape: tuple[int, ...] = ()) -> np.ndarray:
     return q
 
 
-def normalize(q: np.ndarray) -> np.ndarray:
-    """``(..., 4)`` → unit quaternions; a zero quaternion becomes the identity."""
+def normalize(q: np.ndarray, in_place: bool = False) -> np.ndarray:
+    """``(..., 4)`` → unit quaternions; a zero quaternion becomes the identity.
+
+    ``in_place``: ``q`` (a float64 array) is overwritten and returned, for a long sequence's rotations.
+    """
     q = np.asarray(q, dtype=np.float64)
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
-    unit = q / np.maximum(norm, _EPS)
-    return np.where(norm > _EPS, unit, identity_quat(q.shape[:-1]))
+    unit = np.divide(q, np.maximum(norm, _EPS), out=q if in_place else None)
+    unit[~(norm[..., 0] > _EPS)] = identity_quat()
+    return unit
 
 
 def canonical(q: np.ndarray) -> np.ndarray:
     """``(..., 4)`` with the sign chosen so that ``w >= 0`` (same rotation)."""
-    q = np.asarray(q, dtype=np.float64)
-    return np.where(q[..., :1] < 0.0, -q, q)
+    flipped = np.array(q, dtype=np.float64)
+    return np.negative(flipped, out=flipped, where=flipped[..., :1] < 0.0)
 
 
 def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -178,20 +182,24 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     return normalize(wa * a + wb * b)
 
 
-def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
+def make_continuous(q: np.ndarray, axis: int = 0, in_place: bool = False) -> np.ndarray:
     """Hemisphere continuity along ``axis`` (time): flip signs so consecutive quaternions have a
     non-negative dot product. The first element keeps its sign; rotations are unchanged.
 
     Args:
         q: ``(..., 4)`` with time on ``axis`` (not the last axis).
+        in_place: flip the signs in ``q`` (a float64 array) and return it, for a long sequence's rotations.
     """
-    q = np.moveaxis(np.asarray(q, dtype=np.float64), axis, 0)
-    if q.shape[0] < 2:
-        return np.moveaxis(q.copy(), 0, axis)
-    step_flips = np.sum(q[1:] * q[:-1], axis=-1) < 0.0
+    q = np.asarray(q, dtype=np.float64)
+    result = q if in_place else q.copy()
+    flipped = np.moveaxis(result, axis, 0)  # a view: its sign flips land in ``result``
+    if flipped.shape[0] < 2:
+        return result
+    step_flips = np.einsum("...i,...i->...", flipped[1:], flipped[:-1]) < 0.0
     # Each element's sign is the parity of the flips up to it.
     parity = np.concatenate((np.zeros_like(step_flips[:1]), np.cumsum(step_flips, axis=0) % 2 == 1), axis=0)
-    return np.moveaxis(np.where(parity[..., None], -q, q), 0, axis)
+    np.negative(flipped, out=flipped, where=parity[..., None])
+    return result
 
 
 def mirror_x(q: np.ndarray) -> np.ndarray:

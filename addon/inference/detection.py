@@ -30,6 +30,7 @@ from ..core.crop_framing import CropFraming
 from ..core.errors import HandMocapError
 from ..core.skeleton import NUM_JOINTS
 from .crop_views import CROP_VIEWS, CropView, detect_views
+from .frame_rows import FrameRows
 from .frame_source import Frame, FrameSource
 from .opencv_threads import opencv_single_threaded
 from .palm_detector import PalmDetector
@@ -49,7 +50,8 @@ FindPalms = Callable[[np.ndarray], list[CropBox]]
 
 @dataclass(frozen=True)
 class SequenceDetections:
-    """DetNet's joints for every selected frame, in frame order.
+    """DetNet's joints for every selected frame, in frame order (float32, as DetNet gives them: a long capture keeps
+    these until its sequence stages have run).
 
     Attributes:
         hand: the view kept, ``"right"`` or ``"left"``.
@@ -75,9 +77,9 @@ class _View:
     hand: str
     tracker: HandTracker | None
     index: list[int] = field(default_factory=list)
-    uv: list[np.ndarray] = field(default_factory=list)
-    xyz: list[np.ndarray] = field(default_factory=list)
-    confidence: list[np.ndarray] = field(default_factory=list)
+    uv: FrameRows = field(default_factory=lambda: FrameRows((NUM_JOINTS, 2)))
+    xyz: FrameRows = field(default_factory=lambda: FrameRows((NUM_JOINTS, 3)))
+    confidence: FrameRows = field(default_factory=lambda: FrameRows((NUM_JOINTS,)))
     handedness: list[float] = field(default_factory=list)
 
     @property
@@ -85,7 +87,7 @@ class _View:
         return self.hand == "left"
 
     def mean_confidence(self) -> float:
-        return float(np.mean(self.confidence)) if self.confidence else 0.0
+        return self.confidence.mean()
 
     def right_handedness(self) -> float | None:
         """The mean probability DetNet gave this view's crops of holding a right hand (None: it has no such head)."""
@@ -132,7 +134,7 @@ def _detect(
         view.index.append(index)
         view.uv.append(box.to_frame(frame_found.uv[k]))
         view.xyz.append(frame_found.xyz[k])
-        view.confidence.append(frame_found.confidence[k].astype(np.float64))
+        view.confidence.append(frame_found.confidence[k])
         if frame_found.handedness is not None:
             view.handedness.append(float(frame_found.handedness[k]))
 
@@ -328,13 +330,12 @@ def _decide_hand(views: list[_View], report: Report) -> _View:
 def _assemble(view: _View, missing: list[int]) -> SequenceDetections:
     """Per-frame arrays in frame order, unreadable frames holding the nearest earlier (else later) readable pose."""
     index = np.array(view.index + missing, dtype=np.int64)
-    readable = np.arange(len(index)) < len(view.index)
-    uv = np.concatenate((np.array(view.uv), np.zeros((len(missing), NUM_JOINTS, 2))))
-    xyz = np.concatenate((np.array(view.xyz), np.zeros((len(missing), NUM_JOINTS, 3))))
-    confidence = np.concatenate((np.array(view.confidence), np.zeros((len(missing), NUM_JOINTS))))
     order = np.argsort(index, kind="stable")
-    index, readable, uv, xyz, confidence = index[order], readable[order], uv[order], xyz[order], confidence[order]
+    readable = order < len(view.index)
     positions = np.arange(len(index))
     held = np.maximum.accumulate(np.where(readable, positions, -1))
     held = np.where(held < 0, np.argmax(readable), held)
-    return SequenceDetections(view.hand, index, uv[held], xyz[held], confidence, readable)
+    rows = order[held]  # the readable row each frame reads
+    uv, xyz, confidence = view.uv.take()[rows], view.xyz.take()[rows], view.confidence.take()[rows]
+    confidence[~readable] = 0.0
+    return SequenceDetections(view.hand, index[order], uv, xyz, confidence, readable)

@@ -10,18 +10,22 @@ Per sequence:
 1. frames stream from the source, are cropped and read by DetNet (``detection``: the palm detector where the
    tracker searches, tracking, crop views, left-hand mirroring, the ``auto`` hand choice; unreadable frames kept
    with zero confidence);
-2. the whole sequence's joints are then in memory (≈ 0.6 kB per frame; frames are not);
+2. the whole sequence's joints are then in memory (float32, ≈ 0.5 kB per frame; frames are not);
 3. β is fitted once from the bone-length ratios of the sequence (``shape_fit.fit_shape_to_sequence``);
 4. IKNet maps each frame's joints (in the right-hand view), with the rest joints at β, to global rotations
    (a left hand's mirrored back, ``rotations.mirror_x``), made continuous in time;
 5. One Euro filters, run forward and backward (no lag), smooth pixels, joints and rotations (``settings.smooth``; 0
    turns them off);
 6. the wrist is placed in the camera by a PnP solve with the known rotation (``placement``), and smoothed.
+
+Steps 4 and 6 run ``SEQUENCE_CHUNK`` frames at a time and the filters work in place, so beyond the result itself
+(≈ 1.7 kB per frame, float64 as the ``.npz`` contract has it) a capture's memory hardly grows with its length.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,6 +45,7 @@ from ..core.capture_result import MAX_FRAMES, CaptureResult
 from ..core.errors import HandMocapError
 from ..core.hand_model import HandModel, default_hand_model
 from ..core.shape_fit import fit_shape_to_sequence
+from ..core.skeleton import NUM_JOINTS
 from ..core.take import Take
 from .crop_views import CROP_VIEW_COUNTS, CROP_VIEWS, DEFAULT_CROP_VIEWS
 from .detection import SequenceDetections, detect_sequence
@@ -62,6 +67,10 @@ BLENDER_FORMATS: tuple[str, ...] = (".blend", ".fbx", ".bvh")
 MAX_BOX_TO_FRAME = 2.0
 """Largest start box side, in frame sides (the longer one): twice the frame already crops all of it with a margin,
 and a larger box only costs memory (the first crop is cut at the box's size before it is scaled down)."""
+
+
+SEQUENCE_CHUNK = 2048
+"""Frames per chunk of IKNet's input and the wrist's placement (about a minute of 30 fps footage)."""
 
 
 class CaptureSettingsError(HandMocapError, ValueError):
@@ -396,18 +405,21 @@ def _hand_result(
             shape is fitted from those frames only, the filters run over each stretch of them on its own, and the
             others keep zero confidence and the values of the nearest frame with the hand.
     """
-    frame_index, uv, xyz, confidence = found.frame_index, found.uv.copy(), found.xyz.copy(), found.confidence
-    mirrored = found.hand == "left"
+    frame_index, mirrored = found.frame_index, found.hand == "left"
     seen = found.readable if present is None else found.readable & present
     with times.stage("shape"):
-        beta = fit_shape_to_sequence(model, xyz[seen], confidence[seen])
+        beta = fit_shape_to_sequence(model, found.xyz[seen], found.confidence[seen])
         rest_joints = model.rest_joints(beta)
+    # The result's arrays, float64 as its contract has it; the stages below fill and filter them in place.
+    uv, xyz = found.uv.astype(np.float64), found.xyz.astype(np.float64)
+    confidence = found.confidence.astype(np.float64)
     with times.stage("iknet"):
         mirror = np.array([-1.0, 1.0, 1.0]) if mirrored else np.ones(3)
-        quat = iknet(kinematics.iknet_input(xyz * mirror, rest_joints))
-        if mirrored:
-            quat = rotations.mirror_x(quat)
-        quat = rotations.make_continuous(rotations.canonical(quat), axis=0)
+        quat = np.empty((len(frame_index), NUM_JOINTS, 4))
+        for part in _chunks(len(quat)):
+            chunk = iknet(kinematics.iknet_input(xyz[part] * mirror, rest_joints))
+            quat[part] = rotations.canonical(rotations.mirror_x(chunk) if mirrored else chunk)
+        rotations.make_continuous(quat, axis=0, in_place=True)
     frame_time = source.frame_times(frame_index)  # a variable-rate video's timestamps, else None
     seconds = frame_index / source.fps if frame_time is None else frame_time
     stretches = [slice(None)] if present is None else [slice(a, b + 1) for a, b in key_plan.stretches(present)]
@@ -449,6 +461,13 @@ def _hand_result(
     )
 
 
+def _chunks(count: int) -> Iterator[slice]:
+    """Slices of ``SEQUENCE_CHUNK`` frames over ``count``: the per-frame stages run a chunk at a time, so their
+    working arrays do not grow with the capture's length."""
+    for start in range(0, count, SEQUENCE_CHUNK):
+        yield slice(start, min(start + SEQUENCE_CHUNK, count))
+
+
 def _nearest(present: np.ndarray) -> np.ndarray:
     """``(T,)`` for each frame the index of the nearest frame with ``present`` (itself where it is; the earlier of
     two as near); all frames where none is."""
@@ -483,10 +502,11 @@ def _smooth(
     joint = filters.for_strength(filters.JOINT_FILTER, strength)
     rotation = filters.for_strength(filters.ROTATION_FILTER, strength)
     # Zero-phase (forward, then backward): the whole sequence is at hand, so nothing need lag (filters docstring).
+    # In place: a long capture holds no second copy of its joints and rotations.
     return (
-        filters.one_euro_zero_phase(uv, seconds, pixel),
-        filters.one_euro_zero_phase(xyz, seconds, joint),
-        filters.one_euro_quaternions(quat, seconds, rotation, zero_phase=True),
+        filters.one_euro_zero_phase(uv, seconds, pixel, out=uv),
+        filters.one_euro_zero_phase(xyz, seconds, joint, out=xyz),
+        filters.one_euro_quaternions(quat, seconds, rotation, zero_phase=True, in_place=True),
     )
 
 
@@ -501,7 +521,10 @@ def _place(
     seconds: np.ndarray,
 ) -> np.ndarray:
     """``root_cam`` ``(T, 3)``: the PnP wrist position through a pinhole of ``focal`` pixels, smoothed like the rest."""
-    root = place_wrist(uv, xyz, float(kinematics.reference_length(rest_joints)), image_size, focal, confidence)
+    length = float(kinematics.reference_length(rest_joints))
+    root = np.empty((len(uv), 3))
+    for part in _chunks(len(uv)):
+        root[part] = place_wrist(uv[part], xyz[part], length, image_size, focal, confidence[part])
     position = filters.for_strength(filters.POSITION_FILTER, smooth)
     return root if position is None or len(seconds) < 2 else filters.one_euro_zero_phase(root, seconds, position)
 

@@ -1,0 +1,26 @@
+import numpy as np
+
+from addon.inference import frame_rows
+from addon.inference.frame_rows import FrameRows
+
+
+def test_rows_come_back_in_order_across_blocks_and_the_buffer_empties():
+    rows = FrameRows((21, 2))
+    count = 2 * frame_rows.BLOCK_ROWS + 5
+    expected = np.arange(count * 42, dtype=np.float64).reshape(count, 21, 2) / 7.0
+    for row in expected:
+        rows.append(row)
+    assert len(rows) == count
+    assert np.isclose(rows.mean(), expected.mean(), rtol=1e-6)
+    taken = rows.take()
+    assert taken.shape == (count, 21, 2) and taken.dtype == np.float32
+    assert np.array_equal(taken, expected.astype(np.float32))
+    assert len(rows) == 0 and rows.take().shape == (0, 21, 2) and rows.mean() == 0.0
+
+
+def test_one_block_holds_only_the_rows_appended():
+    rows = FrameRows((3,), dtype=np.int64)
+    for k in range(4):
+        rows.append(np.full(3, k))
+    taken = rows.take()
+    assert taken.shape == (4, 3) and np.array_equal(taken[:, 0], np.arange(4))
