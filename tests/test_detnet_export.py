@@ -74,3 +74,12 @@ def test_a_mediapipe_detnet_exports_its_heads_and_framing_and_the_runner_reads_t
     assert found.presence.mean() > 0.5 > 0.05 > blank.presence[0] and np.all(found.handedness > 0.5)
     with pytest.raises(ValueError, match="224, 224, 3"):
         runner(np.zeros((1, 128, 128, 3), np.uint8))
+
+
+def test_a_mediapipe_detnet_exports_with_its_joints_read_near_mediapipes_landmarks(tmp_path):
+    # The gated read-out runs both others (DetNet's peak, and its maps near MediaPipe's landmark) in the graph.
+    out = tmp_path / "gated.onnx"
+    assert export_detnet(None, "mediapipe", out, uv_source="gated") <= 1e-4
+    assert read_metadata(out)["readout.uv_source"] == "gated"
+    found = DetNetRunner(out)(sample_hand_crops(FRAMING).numpy().astype(np.uint8))
+    assert found.uv.shape == (2, 21, 2) and np.all((found.uv > 0.0) & (found.uv < 224.0))

@@ -208,7 +208,8 @@ def anchored_readout(
         return (near_rows & ((cols - centre[..., 0, None, None]).abs() <= radius + 0.5)).to(heatmaps.dtype)
 
     confidence, index = (heatmaps * window(anchor)).flatten(2).max(dim=2)
-    peak = torch.stack(((index % width).to(heatmaps.dtype), torch.div(index, width, rounding_mode="floor")), -1)
+    row = torch.div(index, width, rounding_mode="floor")
+    peak = torch.stack(((index % width).to(heatmaps.dtype), row.to(heatmaps.dtype)), -1)
     weights = heatmaps * window(peak)
     total = weights.sum(dim=(2, 3))
     found = confidence > 1e-6
