@@ -30,11 +30,26 @@ def _node_types(path) -> set[str]:
     return {node.op_type for node in onnx.load(path).graph.node}
 
 
-def _quantised_sigmoid_outputs(path) -> list[str]:
-    """The outputs of ``Sigmoid`` nodes that a ``QuantizeLinear`` reads (none, where the probabilities stay float)."""
+def _readers_of_quantised_sigmoids(path) -> tuple[list[str], list[str]]:
+    """The op types of the nodes that read a ``Sigmoid``'s output through a Quantize → Dequantize pair, and of those
+    that read it float."""
     nodes = onnx.load(path).graph.node
     sigmoids = {output for node in nodes if node.op_type == "Sigmoid" for output in node.output}
-    return [name for node in nodes if node.op_type == "QuantizeLinear" for name in node.input if name in sigmoids]
+    quantised = {node.output[0] for node in nodes if node.op_type == "QuantizeLinear" and node.input[0] in sigmoids}
+    dequantised = {
+        node.output[0] for node in nodes if node.op_type == "DequantizeLinear" and node.input[0] in quantised
+    }
+    through_pair = sorted(node.op_type for node in nodes if dequantised.intersection(node.input))
+    readers = [node for node in nodes if node.op_type != "QuantizeLinear" and sigmoids.intersection(node.input)]
+    return through_pair, sorted(node.op_type for node in readers)
+
+
+def _check_float_probabilities(path) -> None:
+    """The heatmaps reach the delta head's quantised convolution quantised, and the read-out float; so do presence and
+    handedness, which nothing quantised reads."""
+    through_pair, direct = _readers_of_quantised_sigmoids(path)
+    assert through_pair == ["Concat"]
+    assert "Concat" not in direct and len(direct) >= 3
 
 
 def test_the_quantised_detnet_keeps_the_contract_and_the_float_models_joints(tmp_path, sample_crops):
@@ -47,7 +62,7 @@ def test_the_quantised_detnet_keeps_the_contract_and_the_float_models_joints(tmp
     quantization = json.loads(metadata["quantization"])
     assert quantization["calibration"] == {"crops": "sample"} and len(quantization["source_sha256"]) == 64
     assert {"QuantizeLinear", "DequantizeLinear"} <= _node_types(out) and out.stat().st_size < source.stat().st_size / 2
-    assert _quantised_sigmoid_outputs(out) == []
+    _check_float_probabilities(out)
     found, expected = int8_model(sample_crops), float_model(sample_crops)
     uv_distance = np.linalg.norm(found.uv - expected.uv, axis=-1)
     # Measured 2.3 px on these 224 px crops (PCK@0.1 allows 18 px).
@@ -71,4 +86,4 @@ def test_the_shipped_int8_detnet_is_the_shipped_float_one_quantised():
     quantization = json.loads(metadata["quantization"])
     assert quantization["source_sha256"] == hashlib.sha256(asset_path(DETNET_MODEL).read_bytes()).hexdigest()
     assert quantization["calibration"]["samples"] == 128
-    assert _quantised_sigmoid_outputs(asset_path(DETNET_INT8_MODEL)) == []
+    _check_float_probabilities(asset_path(DETNET_INT8_MODEL))

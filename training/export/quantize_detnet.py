@@ -10,7 +10,9 @@ Every operator onnxruntime can quantise is, except (``float_nodes``):
 
 - the sigmoids and the read-out computed from them: quantised, their probabilities (heatmaps, presence,
   handedness) come in steps of 1/255, heatmap cells tie at the peak and a crop's confidence can be 0, which the
-  capture reads as a frame it could not read;
+  capture reads as a frame it could not read. The delta and location heads' 3 × 3 convolutions, which read the
+  heatmaps among their features, are quantised all the same (``_head_feature_nodes``); the read-out is rewired to
+  the float heatmaps past the pair the quantiser puts on them (``_read_float_between_float_nodes``);
 - the network's tail, the dense layers and the last ``FLOAT_TAIL_CONVS`` convolutions on the smallest map, which
   the presence and handedness heads read: quantised, it turned the one-hand sample's right hand into a left one
   after 20 frames in a two-hand capture (19 right, 51 left frames).
@@ -67,8 +69,8 @@ class QuantizationParityError(RuntimeError):
 
 def float_nodes(model: onnx.ModelProto) -> list[str]:
     """Names of the nodes of ``model`` that stay float (module docstring): every ``Sigmoid`` and every node computed
-    from one (the read-out), every ``Gemm``, and the last ``FLOAT_TAIL_CONVS`` ``Conv`` nodes (graph order) whose
-    output map has the smallest side of any conv's."""
+    from one (the read-out) but the heads' feature convolutions (``_head_feature_nodes``), every ``Gemm``, and the
+    last ``FLOAT_TAIL_CONVS`` ``Conv`` nodes (graph order) whose output map has the smallest side of any conv's."""
     inferred = onnx.shape_inference.infer_shapes(model)
     nodes = list(inferred.graph.node)
     sides = {}
@@ -87,7 +89,48 @@ def float_nodes(model: onnx.ModelProto) -> list[str]:
             kept.append(node.name)
         elif node.op_type == "Gemm" or node.name in tail:
             kept.append(node.name)
-    return kept
+    heads = _head_feature_nodes(nodes, derived)
+    return [name for name in kept if name not in heads]
+
+
+def _head_feature_nodes(nodes: list[onnx.NodeProto], derived: set[str]) -> set[str]:
+    """The nodes computed from a sigmoid that are quantised all the same: each convolution wider than 1 × 1 that
+    reads the heatmaps among its features (DetNet's delta and location heads begin with one), the ``Concat`` that
+    joins its input and the ``Relu`` after it. The maps these heads write come from 1 × 1 convolutions after them,
+    which stay float, as the heatmaps do; quantised, the two 3 × 3 convolutions cost 0.1 point of PCK@0.1 on the
+    held-out renders and no 3D AUC, and take a tenth off DetNet's time (model card)."""
+    producers = {output: node for node in nodes for output in node.output}
+    heads: set[str] = set()
+    for node in nodes:
+        kernel = next((list(a.ints) for a in node.attribute if a.name == "kernel_shape"), [1])
+        if node.op_type != "Conv" or max(kernel) <= 1 or not derived.intersection(node.input):
+            continue
+        heads.add(node.name)
+        joined = producers.get(node.input[0])
+        if joined is not None and joined.op_type == "Concat":
+            heads.add(joined.name)
+        heads.update(after.name for after in nodes if after.op_type == "Relu" and node.output[0] in after.input)
+    return heads
+
+
+def _read_float_between_float_nodes(model: onnx.ModelProto, kept_float: set[str]) -> None:
+    """Rewire each float node that reads a float node's output through a Quantize → Dequantize pair to that output.
+
+    onnxruntime's quantiser gives a tensor that any quantised node reads one Q/DQ pair and moves every reader onto
+    it, the float ones too: the heatmaps, which the heads' quantised convolutions read, would reach the read-out in
+    steps of 1/255 (module docstring). Readers that are quantised keep the pair."""
+    producers = {output: node for node in model.graph.node for output in node.output}
+    float_source: dict[str, str] = {}
+    for node in model.graph.node:
+        if node.op_type != "DequantizeLinear" or node.input[0] not in producers:
+            continue
+        quantize = producers[node.input[0]]
+        source = producers.get(quantize.input[0]) if quantize.op_type == "QuantizeLinear" else None
+        if source is not None and source.name in kept_float:
+            float_source[node.output[0]] = quantize.input[0]
+    for node in model.graph.node:
+        if node.name in kept_float:
+            node.input[:] = [float_source.get(name, name) for name in node.input]
 
 
 def _batches(crops: np.ndarray) -> Iterator[dict[str, np.ndarray]]:
@@ -157,6 +200,7 @@ def quantize_detnet(
             extra_options={"CalibPercentile": CALIBRATION_PERCENTILE},
         )
         model = onnx.load(quantized)
+        _read_float_between_float_nodes(model, set(kept_float))
         metadata["quantization"] = json.dumps(
             {**method, "float_nodes": kept_float, "source_sha256": _sha256(source), "calibration": calibration},
             sort_keys=True,
