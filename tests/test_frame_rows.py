@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from addon.inference import frame_rows
 from addon.inference.frame_rows import FrameRows
@@ -24,3 +25,10 @@ def test_one_block_holds_only_the_rows_appended():
         rows.append(np.full(3, k))
     taken = rows.take()
     assert taken.shape == (4, 3) and np.array_equal(taken[:, 0], np.arange(4))
+
+
+def test_a_row_of_another_shape_is_refused():
+    rows = FrameRows((21,))
+    with pytest.raises(ValueError, match=r"\(21, 2\)"):
+        rows.append(np.zeros((21, 2)))
+    assert len(rows) == 0

@@ -11,6 +11,7 @@ from addon.core import rotations
 from addon.core.assets import SAMPLE_CLIP, asset_path
 from addon.core.capture_result import CaptureResult
 from addon.core.skeleton import JOINT_NAMES
+from addon.inference import pipeline
 from addon.inference.frame_source import FrameRange, open_frame_source
 from addon.inference.pipeline import CaptureSettings, run_capture
 from addon.inference.report import CaptureCancelledError
@@ -134,3 +135,15 @@ def test_cancellation_leaves_no_output(tmp_path, cancel_after):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["clip"]
     run_capture(settings, models=shipped_models())  # the same settings, not cancelled
     assert CaptureResult.load(out).num_frames == 5 and count_video_frames(overlay) == 5
+
+
+def test_a_capture_run_a_few_frames_at_a_time_equals_one_run_whole(monkeypatch):
+    # The sequence stages work SEQUENCE_CHUNK frames at a time so that a long capture's memory does not grow with
+    # them; the sample's 90 frames in chunks of 7 must give what one chunk gives.
+    source = asset_path(SAMPLE_CLIP)
+    whole, _ = capture(source)
+    monkeypatch.setattr(pipeline, "SEQUENCE_CHUNK", 7)
+    chunked, _ = capture(source)
+    assert np.array_equal(chunked.joints_uv, whole.joints_uv) and np.array_equal(chunked.beta, whole.beta)
+    assert np.allclose(chunked.quat_global, whole.quat_global, rtol=0.0, atol=1e-6)
+    assert np.allclose(chunked.root_cam, whole.root_cam, rtol=0.0, atol=1e-9)

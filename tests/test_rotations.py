@@ -113,3 +113,10 @@ def test_in_place_continuity_and_normalising_give_the_copies_values():
     assert np.all(np.sum(continuous[1:] * continuous[:-1], axis=-1) >= 0.0)
     along_second = rotations.make_continuous(quats.transpose(1, 0, 2).copy(), axis=1, in_place=True)
     assert np.array_equal(along_second, continuous.transpose(1, 0, 2))
+
+
+def test_in_place_refuses_an_array_it_would_only_copy():
+    single = np.ones((3, 2, 4), dtype=np.float32)
+    for function in (rotations.make_continuous, rotations.normalize):
+        with pytest.raises(TypeError, match="float64"):
+            function(single, in_place=True)

@@ -98,6 +98,8 @@ def one_euro(
     """
     values = np.asarray(values, dtype=np.float64)
     times = np.asarray(times, dtype=np.float64)
+    if out is not None and (out.dtype != np.float64 or out.shape != values.shape):
+        raise TypeError(f"out must be float64 of shape {values.shape}, got {out.dtype} of shape {out.shape}")
     if times.shape != values.shape[:1]:
         raise ValueError(f"times has shape {times.shape}, expected ({len(values)},)")
     periods = np.diff(times)
@@ -136,7 +138,13 @@ def one_euro_quaternions(
     Consecutive quaternions are first put in the same hemisphere (``rotations.make_continuous``), so the
     filter never averages ``q`` with ``−q``; the components are filtered as channels (``one_euro_zero_phase`` with
     ``zero_phase``) and renormalised. The result stays continuous (consecutive dot products ≥ 0) and unit.
-    ``in_place``: every step overwrites ``quats`` (a float64 array), which is returned.
+
+    Args:
+        quats: ``(T, ..., 4)`` unit (w, x, y, z) quaternions, time on axis 0.
+        times: ``(T,)`` strictly increasing sample times, seconds.
+        settings: the filter's parameters (on the components, which are unitless).
+        zero_phase: forward, then backward (``one_euro_zero_phase``), else forward only.
+        in_place: every step overwrites ``quats`` (a float64 array, else ``TypeError``), which is returned.
     """
     continuous = rotations.make_continuous(quats, axis=0, in_place=in_place)
     (one_euro_zero_phase if zero_phase else one_euro)(continuous, times, settings, out=continuous)

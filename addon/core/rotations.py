@@ -26,11 +26,19 @@ def normalize(q: np.ndarray, in_place: bool = False) -> np.ndarray:
 
     ``in_place``: ``q`` (a float64 array) is overwritten and returned, for a long sequence's rotations.
     """
-    q = np.asarray(q, dtype=np.float64)
+    q = _writable(q) if in_place else np.asarray(q, dtype=np.float64)
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
     unit = np.divide(q, np.maximum(norm, _EPS), out=q if in_place else None)
     unit[~(norm[..., 0] > _EPS)] = identity_quat()
     return unit
+
+
+def _writable(q: np.ndarray) -> np.ndarray:
+    """``q`` itself, for a function to overwrite: a float64 array, else ``TypeError`` (a copy would leave it as
+    it was)."""
+    if not isinstance(q, np.ndarray) or q.dtype != np.float64:
+        raise TypeError(f"in place needs a float64 array, got {type(q).__name__} of {getattr(q, 'dtype', None)}")
+    return q
 
 
 def canonical(q: np.ndarray) -> np.ndarray:
@@ -190,8 +198,7 @@ def make_continuous(q: np.ndarray, axis: int = 0, in_place: bool = False) -> np.
         q: ``(..., 4)`` with time on ``axis`` (not the last axis).
         in_place: flip the signs in ``q`` (a float64 array) and return it, for a long sequence's rotations.
     """
-    q = np.asarray(q, dtype=np.float64)
-    result = q if in_place else q.copy()
+    result = _writable(q) if in_place else np.array(q, dtype=np.float64)
     flipped = np.moveaxis(result, axis, 0)  # a view: its sign flips land in ``result``
     if flipped.shape[0] < 2:
         return result

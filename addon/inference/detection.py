@@ -50,8 +50,8 @@ FindPalms = Callable[[np.ndarray], list[CropBox]]
 
 @dataclass(frozen=True)
 class SequenceDetections:
-    """DetNet's joints for every selected frame, in frame order (float32, as DetNet gives them: a long capture keeps
-    these until its sequence stages have run).
+    """DetNet's joints for every selected frame, in frame order (``detect_sequence`` keeps them in float32, as
+    DetNet gives them: a long capture holds these until its sequence stages have run).
 
     Attributes:
         hand: the view kept, ``"right"`` or ``"left"``.

@@ -31,6 +31,8 @@ class FrameRows:
 
     def append(self, row: np.ndarray) -> None:
         """Copy one ``shape`` row in (cast to the buffer's dtype)."""
+        if np.shape(row) != self.shape:
+            raise ValueError(f"a row of shape {np.shape(row)}; this buffer holds rows of {self.shape}")
         filled = self._count % BLOCK_ROWS
         if filled == 0:
             self._blocks.append(np.empty((BLOCK_ROWS, *self.shape), dtype=self.dtype))
@@ -55,4 +57,5 @@ class FrameRows:
         return rows
 
     def _last_rows(self) -> int:
+        """How many rows of the last block are filled."""
         return self._count - BLOCK_ROWS * (len(self._blocks) - 1)

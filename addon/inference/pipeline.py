@@ -70,7 +70,8 @@ and a larger box only costs memory (the first crop is cut at the box's size befo
 
 
 SEQUENCE_CHUNK = 2048
-"""Frames per chunk of IKNet's input and the wrist's placement (about a minute of 30 fps footage)."""
+"""Frames per chunk of IKNet's input and the wrist's placement (about a minute of 30 fps footage; a multiple of
+``runners.IKNET_BATCH``, so IKNet's calls are those of one pass over the sequence)."""
 
 
 class CaptureSettingsError(HandMocapError, ValueError):
@@ -419,7 +420,7 @@ def _hand_result(
         for part in _chunks(len(quat)):
             chunk = iknet(kinematics.iknet_input(xyz[part] * mirror, rest_joints))
             quat[part] = rotations.canonical(rotations.mirror_x(chunk) if mirrored else chunk)
-        rotations.make_continuous(quat, axis=0, in_place=True)
+        quat = rotations.make_continuous(quat, axis=0, in_place=True)
     frame_time = source.frame_times(frame_index)  # a variable-rate video's timestamps, else None
     seconds = frame_index / source.fps if frame_time is None else frame_time
     stretches = [slice(None)] if present is None else [slice(a, b + 1) for a, b in key_plan.stretches(present)]
@@ -526,7 +527,9 @@ def _place(
     for part in _chunks(len(uv)):
         root[part] = place_wrist(uv[part], xyz[part], length, image_size, focal, confidence[part])
     position = filters.for_strength(filters.POSITION_FILTER, smooth)
-    return root if position is None or len(seconds) < 2 else filters.one_euro_zero_phase(root, seconds, position)
+    if position is None or len(seconds) < 2:
+        return root
+    return filters.one_euro_zero_phase(root, seconds, position, out=root)
 
 
 def _quiet(level: str, message: str) -> None:

@@ -216,7 +216,7 @@ class TrackerSettings:
     def found_hand(self, confidence: np.ndarray) -> np.ndarray:
         """Whether DetNet's ``(..., 21)`` confidence (its mean over the joints ≥ ``min_confidence``) says a hand is
         there: ``(...)`` bool."""
-        return np.mean(confidence, axis=-1) >= self.min_confidence
+        return np.mean(confidence, axis=-1, dtype=np.float64) >= self.min_confidence
 
 
 class HandTracker:

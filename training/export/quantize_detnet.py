@@ -97,8 +97,9 @@ def _head_feature_nodes(nodes: list[onnx.NodeProto], derived: set[str]) -> set[s
     """The nodes computed from a sigmoid that are quantised all the same: each convolution wider than 1 × 1 that
     reads the heatmaps among its features (DetNet's delta and location heads begin with one), the ``Concat`` that
     joins its input and the ``Relu`` after it. The maps these heads write come from 1 × 1 convolutions after them,
-    which stay float, as the heatmaps do; quantised, the two 3 × 3 convolutions cost 0.1 point of PCK@0.1 on the
-    held-out renders and no 3D AUC, and take a tenth off DetNet's time (model card)."""
+    which stay float, as the heatmaps do. Quantised, the two 3 × 3 convolutions leave the joints' uv as they were
+    (the read-out's heatmaps do not change), move the 3D EPE on held-out renders by 0.01 mm and take about a fifth
+    off DetNet's time (model card)."""
     producers = {output: node for node in nodes for output in node.output}
     heads: set[str] = set()
     for node in nodes:
