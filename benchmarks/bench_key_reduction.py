@@ -1,6 +1,6 @@
 """Keys kept by key reduction on the bundled sample, and how close the reduced action comes, evaluated in Blender.
 
-    .venv/bin/python benchmarks/bench_key_reduction.py [--capture take.npz] [--crop-views 5]
+    .venv/bin/python benchmarks/bench_key_reduction.py [--capture take.npz] [--crop-views N]
 
 Captures the sample with the README's command (or reads ``--capture``), then, for each pair of tolerances, writes it
 onto a new rig with root motion (``apply.apply_capture`` with ``KeySettings(reduce=True, ...)``), evaluates the
@@ -34,6 +34,7 @@ from addon.core.capture_result import CaptureResult  # noqa: E402
 from addon.core.key_plan import KeySettings, lost_frames  # noqa: E402
 from addon.core.key_reduction import rotation_deviation  # noqa: E402
 from addon.core.skeleton import blender_bone_names  # noqa: E402
+from addon.inference.crop_views import CROP_VIEW_COUNTS, DEFAULT_CROP_VIEWS  # noqa: E402
 
 TOLERANCES = ((0.5, 1.0), (1.0, 2.0), (1.5, 3.0), (2.0, 5.0))
 """(degrees, millimetres) pairs; the first is issue 39's."""
@@ -79,7 +80,9 @@ def measure(result: CaptureResult, degrees: float, millimetres: float) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--capture", type=Path, help="a capture .npz of the sample (default: capture it now)")
-    parser.add_argument("--crop-views", type=int, default=5, choices=(1, 3, 5), help="views when capturing")
+    parser.add_argument(
+        "--crop-views", type=int, default=DEFAULT_CROP_VIEWS, choices=CROP_VIEW_COUNTS, help="views when capturing"
+    )
     args = parser.parse_args()
     if args.capture:
         capture = CaptureResult.load(args.capture)

@@ -3,8 +3,15 @@ import math
 import numpy as np
 import pytest
 
-from addon.core import filters, rotations
-from addon.core.filters import OneEuroSettings, for_strength, one_euro, one_euro_quaternions, one_euro_zero_phase
+from addon.core import filters, kinematics, rotations
+from addon.core.filters import (
+    OneEuroSettings,
+    for_strength,
+    one_euro,
+    one_euro_bone_rotations,
+    one_euro_quaternions,
+    one_euro_zero_phase,
+)
 
 
 def reference_one_euro(samples, times, min_cutoff, beta, d_cutoff):
@@ -131,3 +138,22 @@ def test_strength_scales_cutoffs_by_decades():
     assert weak.min_cutoff == pytest.approx(2.0 * 10**0.5) and weak.d_cutoff == 1.0
     with pytest.raises(ValueError, match="\\[0, 1\\]"):
         for_strength(base, 1.5)
+
+
+def test_bone_rotations_are_smoothed_relative_to_their_parents():
+    # A hand whose wrist jitters while every finger holds its pose relative to it: filtered parent-relative, the
+    # fingers' poses stay exactly as they were; filtered as independent global rotations they would not.
+    rng = np.random.default_rng(6)
+    times = np.arange(60) / 30.0
+    local = np.tile(rotations.from_axis_angle(rng.normal(0.0, 0.4, (1, 21, 3))), (60, 1, 1))
+    local[:, 0] = rotations.from_axis_angle(rng.normal(0.0, 0.05, (60, 3)) + np.array([0.0, 0.0, 1.0]))
+    quat_global = kinematics.local_to_global(local)
+    settings = OneEuroSettings(min_cutoff=1.5, beta=0.5)
+    independent = one_euro_quaternions(quat_global, times, settings, zero_phase=True)
+    filtered = one_euro_bone_rotations(quat_global.copy(), times, settings)
+    fingers = rotations.angle_between(kinematics.global_to_local(filtered)[:, 1:], local[:, 1:])
+    assert fingers.max() < 1e-6
+    assert rotations.angle_between(kinematics.global_to_local(independent)[:, 1:], local[:, 1:]).max() > 1e-3
+    wrist = rotations.angle_between(filtered[:, 0], quat_global[:, 0])
+    assert 0.0 < wrist.mean() < rotations.angle_between(quat_global[1:, 0], quat_global[:-1, 0]).mean()
+    assert np.allclose(np.linalg.norm(filtered, axis=-1), 1.0) and np.all(np.sum(filtered[1:] * filtered[:-1], -1) >= 0)

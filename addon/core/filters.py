@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import rotations
+from . import kinematics, rotations
 
 
 @dataclass(frozen=True)
@@ -150,3 +150,33 @@ def one_euro_quaternions(
     (one_euro_zero_phase if zero_phase else one_euro)(continuous, times, settings, out=continuous)
     rotations.normalize(continuous, in_place=True)
     return rotations.make_continuous(continuous, axis=0, in_place=True)
+
+
+BONE_BLOCK = 4096
+"""Frames per block when ``one_euro_bone_rotations`` turns rotations parent-relative and back (its temporaries are a
+block's, not the sequence's)."""
+
+
+def one_euro_bone_rotations(quat_global: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -> np.ndarray:
+    """Zero-phase One Euro on a hand's bone rotations, each filtered relative to its parent bone, in place.
+
+    A bone's pose in a rig is its rotation relative to its parent (``bone_space.parent_local``), and that is what
+    an animator's curves hold. Filtered as global rotations, each bone independently, a finger's relative rotation
+    keeps the difference of two filters' residual jitter; filtered parent-relative, it is smoothed itself. On the
+    held-out rendered sequences and the bundled sample both, at the same settings, the bones came closer to the
+    truth this way and the reduced keys fewer (README, "Smoothing").
+
+    Args:
+        quat_global: ``(T, 21, 4)`` float64 unit (w, x, y, z) global rotations in DESIGN.md's joint order,
+            continuous in time; overwritten with the result, which is returned (continuous, unit).
+        times: ``(T,)`` strictly increasing sample times, seconds.
+        settings: the filter's parameters (on the quaternion components).
+    """
+    for start in range(0, len(quat_global), BONE_BLOCK):
+        block = quat_global[start : start + BONE_BLOCK]
+        block[...] = kinematics.global_to_local(block)
+    one_euro_quaternions(quat_global, times, settings, zero_phase=True, in_place=True)
+    for start in range(0, len(quat_global), BONE_BLOCK):
+        block = quat_global[start : start + BONE_BLOCK]
+        block[...] = kinematics.local_to_global(block)
+    return rotations.make_continuous(quat_global, axis=0, in_place=True)

@@ -507,7 +507,7 @@ def _smooth(
     return (
         filters.one_euro_zero_phase(uv, seconds, pixel, out=uv),
         filters.one_euro_zero_phase(xyz, seconds, joint, out=xyz),
-        filters.one_euro_quaternions(quat, seconds, rotation, zero_phase=True, in_place=True),
+        filters.one_euro_bone_rotations(quat, seconds, rotation),
     )
 
 
