@@ -147,7 +147,7 @@ def _add_capture_options(parser: argparse.ArgumentParser) -> None:
         "--precision",
         choices=tuple(DETNET_PRECISIONS),
         default=DEFAULT_PRECISION,
-        help="the bundled DetNet: int8 (default; about 1.5x as fast on a CPU) or the float model it is quantised from",
+        help="the bundled DetNet: int8 (default; about 1.6x as fast on a CPU) or the float model it is quantised from",
     )
     parser.add_argument("--detnet", type=Path, help="a DetNet .onnx instead of the bundled one")
     parser.add_argument("--iknet", type=Path, help="an IKNet .onnx instead of the bundled one")

@@ -7,11 +7,10 @@ import numpy as np
 import pytest
 
 from addon import cli
-from addon.core import rotations
+from addon.core import frame_blocks, rotations
 from addon.core.assets import SAMPLE_CLIP, asset_path
 from addon.core.capture_result import CaptureResult
 from addon.core.skeleton import JOINT_NAMES
-from addon.inference import pipeline
 from addon.inference.frame_source import FrameRange, open_frame_source
 from addon.inference.pipeline import CaptureSettings, run_capture
 from addon.inference.report import CaptureCancelledError
@@ -138,11 +137,11 @@ def test_cancellation_leaves_no_output(tmp_path, cancel_after):
 
 
 def test_a_capture_run_a_few_frames_at_a_time_equals_one_run_whole(monkeypatch):
-    # The sequence stages work SEQUENCE_CHUNK frames at a time so that a long capture's memory does not grow with
-    # them; the sample's 90 frames in chunks of 7 must give what one chunk gives.
+    # The sequence stages work a block of frames at a time so that a long capture's memory does not grow with
+    # them; the sample's 90 frames in blocks of 7 must give what one block gives.
     source = asset_path(SAMPLE_CLIP)
     whole, _ = capture(source)
-    monkeypatch.setattr(pipeline, "SEQUENCE_CHUNK", 7)
+    monkeypatch.setattr(frame_blocks, "BLOCK_FRAMES", 7)
     chunked, _ = capture(source)
     assert np.array_equal(chunked.joints_uv, whole.joints_uv) and np.array_equal(chunked.beta, whole.beta)
     assert np.allclose(chunked.quat_global, whole.quat_global, rtol=0.0, atol=1e-6)

@@ -17,7 +17,7 @@ TWO_HAND_TRUTH = "samples/hands_truth.npz"
 
 DETNET_PRECISIONS: dict[str, str] = {"int8": DETNET_INT8_MODEL, "fp32": DETNET_MODEL}
 """The bundled DetNet of each capture precision: the trained float model, or its int8 quantisation
-(``training.export.quantize_detnet``; about 1.5 times as fast on a CPU, 0.2 points of PCK@0.1 lower on real crops:
+(``training.export.quantize_detnet``; about 1.6 times as fast on a CPU, 0.2 points of PCK@0.1 lower on real crops:
 model card, "``detnet_int8.onnx``"). ``DetNetRunner`` without a path opens the float one (the trained model, for
 evaluations); a capture opens its precision's."""
 DEFAULT_PRECISION = "int8"

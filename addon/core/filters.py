@@ -27,6 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import kinematics, rotations
+from .frame_blocks import frame_blocks
 
 
 @dataclass(frozen=True)
@@ -152,11 +153,6 @@ def one_euro_quaternions(
     return rotations.make_continuous(continuous, axis=0, in_place=True)
 
 
-BONE_BLOCK = 4096
-"""Frames per block when ``one_euro_bone_rotations`` turns rotations parent-relative and back (its temporaries are a
-block's, not the sequence's)."""
-
-
 def one_euro_bone_rotations(quat_global: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -> np.ndarray:
     """Zero-phase One Euro on a hand's bone rotations, each filtered relative to its parent bone, in place.
 
@@ -172,11 +168,9 @@ def one_euro_bone_rotations(quat_global: np.ndarray, times: np.ndarray, settings
         times: ``(T,)`` strictly increasing sample times, seconds.
         settings: the filter's parameters (on the quaternion components).
     """
-    for start in range(0, len(quat_global), BONE_BLOCK):
-        block = quat_global[start : start + BONE_BLOCK]
-        block[...] = kinematics.global_to_local(block)
+    for block in frame_blocks(len(quat_global)):  # temporaries a block's size, not the sequence's
+        quat_global[block] = kinematics.global_to_local(quat_global[block])
     one_euro_quaternions(quat_global, times, settings, zero_phase=True, in_place=True)
-    for start in range(0, len(quat_global), BONE_BLOCK):
-        block = quat_global[start : start + BONE_BLOCK]
-        block[...] = kinematics.local_to_global(block)
+    for block in frame_blocks(len(quat_global)):
+        quat_global[block] = kinematics.local_to_global(quat_global[block])
     return rotations.make_continuous(quat_global, axis=0, in_place=True)

@@ -18,14 +18,14 @@ Per sequence:
    turns them off);
 6. the wrist is placed in the camera by a PnP solve with the known rotation (``placement``), and smoothed.
 
-Steps 4 and 6 run ``SEQUENCE_CHUNK`` frames at a time and the filters work in place, so beyond the result itself
-(≈ 1.7 kB per frame, float64 as the ``.npz`` contract has it) a capture's memory hardly grows with its length.
+Steps 4 and 6 run a block of frames at a time (``core.frame_blocks``) and the filters work in place, so beyond the
+result itself (≈ 1.7 kB per frame, float64 as the ``.npz`` contract has it) a capture's memory hardly grows with its
+length.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +43,7 @@ from ..core.assets import (
 from ..core.atomic import StagedFiles, check_can_write, joining
 from ..core.capture_result import MAX_FRAMES, CaptureResult
 from ..core.errors import HandMocapError
+from ..core.frame_blocks import frame_blocks
 from ..core.hand_model import HandModel, default_hand_model
 from ..core.shape_fit import fit_shape_to_sequence
 from ..core.skeleton import NUM_JOINTS
@@ -67,11 +68,6 @@ BLENDER_FORMATS: tuple[str, ...] = (".blend", ".fbx", ".bvh")
 MAX_BOX_TO_FRAME = 2.0
 """Largest start box side, in frame sides (the longer one): twice the frame already crops all of it with a margin,
 and a larger box only costs memory (the first crop is cut at the box's size before it is scaled down)."""
-
-
-SEQUENCE_CHUNK = 2048
-"""Frames per chunk of IKNet's input and the wrist's placement (about a minute of 30 fps footage; a multiple of
-``runners.IKNET_BATCH``, so IKNet's calls are those of one pass over the sequence)."""
 
 
 class CaptureSettingsError(HandMocapError, ValueError):
@@ -417,7 +413,7 @@ def _hand_result(
     with times.stage("iknet"):
         mirror = np.array([-1.0, 1.0, 1.0]) if mirrored else np.ones(3)
         quat = np.empty((len(frame_index), NUM_JOINTS, 4))
-        for part in _chunks(len(quat)):
+        for part in frame_blocks(len(quat)):
             chunk = iknet(kinematics.iknet_input(xyz[part] * mirror, rest_joints))
             quat[part] = rotations.canonical(rotations.mirror_x(chunk) if mirrored else chunk)
         quat = rotations.make_continuous(quat, axis=0, in_place=True)
@@ -460,13 +456,6 @@ def _hand_result(
         frame_time=frame_time,
         present=present,
     )
-
-
-def _chunks(count: int) -> Iterator[slice]:
-    """Slices of ``SEQUENCE_CHUNK`` frames over ``count``: the per-frame stages run a chunk at a time, so their
-    working arrays do not grow with the capture's length."""
-    for start in range(0, count, SEQUENCE_CHUNK):
-        yield slice(start, min(start + SEQUENCE_CHUNK, count))
 
 
 def _nearest(present: np.ndarray) -> np.ndarray:
@@ -524,7 +513,7 @@ def _place(
     """``root_cam`` ``(T, 3)``: the PnP wrist position through a pinhole of ``focal`` pixels, smoothed like the rest."""
     length = float(kinematics.reference_length(rest_joints))
     root = np.empty((len(uv), 3))
-    for part in _chunks(len(uv)):
+    for part in frame_blocks(len(uv)):
         root[part] = place_wrist(uv[part], xyz[part], length, image_size, focal, confidence[part])
     position = filters.for_strength(filters.POSITION_FILTER, smooth)
     if position is None or len(seconds) < 2:

@@ -24,7 +24,7 @@ MODEL_FILES: dict[str, tuple[str, ...]] = {
 """The files a model folder may hold, per model (the first one present is used)."""
 
 PRECISION_ITEMS = (
-    ("INT8", "int8", "DetNet quantised to int8: about 1.5 times as fast on a CPU, a little less accurate"),
+    ("INT8", "int8", "DetNet quantised to int8: about 1.6 times as fast on a CPU, a little less accurate"),
     ("FP32", "fp32", "The float DetNet the int8 one is made from"),
 )
 PROVIDER_ITEMS = (
