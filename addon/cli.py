@@ -130,7 +130,7 @@ def _add_capture_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fps", type=float, help="frame rate instead of the file's (image folders: 30)")
     smooth = parser.add_mutually_exclusive_group()
     smooth.add_argument(
-        "--smooth", type=float, default=DEFAULT_SMOOTH, help=f"One Euro strength in [0, 1] (default {DEFAULT_SMOOTH})"
+        "--smooth", type=float, default=DEFAULT_SMOOTH, help=f"smoothing strength in [0, 1] (default {DEFAULT_SMOOTH})"
     )
     smooth.add_argument("--no-smooth", action="store_true", help="no temporal filtering")
     parser.add_argument("--focal", type=float, help="focal length in pixels (default: a 60° field of view)")

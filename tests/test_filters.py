@@ -3,14 +3,14 @@ import math
 import numpy as np
 import pytest
 
-from addon.core import filters, kinematics, rotations
+from addon.core import filters, kinematics, rotations, smoothing_spline
 from addon.core.filters import (
     OneEuroSettings,
+    cutoff_for_strength,
     for_strength,
     one_euro,
-    one_euro_bone_rotations,
-    one_euro_quaternions,
     one_euro_zero_phase,
+    smooth_bone_rotations,
 )
 
 
@@ -73,12 +73,6 @@ def test_zero_phase_does_not_lag_and_filters_jitter_twice():
     assert np.abs(both - motion)[20:100].max() < 0.6 * np.abs(causal - motion)[20:100].max()
     jitter = np.random.default_rng(3).normal(0, 0.1, 120)
     assert np.std(one_euro_zero_phase(jitter, times, settings)[20:100]) < np.std(one_euro(jitter, times, settings)[20:])
-    quats = rotations.from_axis_angle(motion[:, None] * np.array([0.0, 0.0, 1.0]))
-    errors = [
-        rotations.angle_between(one_euro_quaternions(quats, times, settings, zero_phase=zero_phase), quats)[20:100]
-        for zero_phase in (False, True)
-    ]
-    assert errors[1].max() < 0.6 * errors[0].max()
 
 
 def test_in_place_filtering_gives_the_new_arrays_values():
@@ -92,11 +86,6 @@ def test_in_place_filtering_gives_the_new_arrays_values():
         in_place = values.copy()
         assert run(in_place, times, settings, out=in_place) is in_place
         assert np.array_equal(in_place, expected)
-    quats = rotations.normalize(values[..., :1] * np.array([0.0, 1.0, 0.5, -0.2]) + np.array([1.0, 0.0, 0.0, 0.0]))
-    expected = one_euro_quaternions(quats, times, settings, zero_phase=True)
-    overwritten = quats.copy()
-    assert one_euro_quaternions(overwritten, times, settings, zero_phase=True, in_place=True) is overwritten
-    assert np.array_equal(overwritten, expected)
     zero_phase = one_euro_zero_phase(values, times, settings)
     backward = one_euro(one_euro(values, times, settings)[::-1], times[-1] - times[::-1], settings)[::-1]
     assert np.array_equal(zero_phase, backward)
@@ -107,7 +96,7 @@ def test_rejects_non_increasing_times():
         one_euro(np.zeros(3), np.array([0.0, 1.0, 1.0]), OneEuroSettings())
 
 
-def test_quaternion_filter_keeps_unit_norm_and_continuity():
+def test_bone_rotations_stay_unit_continuous_and_blind_to_signs():
     rng = np.random.default_rng(2)
     steps = rotations.from_axis_angle(rng.normal(0, 0.05, (90, 21, 3)))
     quats = np.empty((90, 21, 4))
@@ -115,18 +104,35 @@ def test_quaternion_filter_keeps_unit_norm_and_continuity():
     for t in range(1, 90):
         quats[t] = rotations.multiply(steps[t], quats[t - 1])
     flipped = quats * np.where(rng.uniform(size=(90, 21, 1)) < 0.3, -1.0, 1.0)  # random signs: same rotations
-    times = np.arange(90) / 30.0
-    filtered = one_euro_quaternions(flipped, times, filters.ROTATION_FILTER)
+    times, found = np.arange(90) / 30.0, np.ones(90, dtype=bool)
+    filtered = smooth_bone_rotations(flipped.copy(), times, found, filters.ROTATION_CUTOFF)
     assert np.allclose(np.linalg.norm(filtered, axis=-1), 1.0, atol=1e-12)
     assert np.all(np.sum(filtered[1:] * filtered[:-1], axis=-1) >= 0.0)
     # Close to the unfiltered rotations (it smooths, it does not drift) and identical whatever the signs.
     assert np.degrees(rotations.angle_between(filtered, quats)).max() < 15.0
-    unflipped = one_euro_quaternions(quats, times, filters.ROTATION_FILTER)
+    unflipped = smooth_bone_rotations(quats.copy(), times, found, filters.ROTATION_CUTOFF)
     assert rotations.angle_between(filtered, unflipped).max() < 1e-6
 
     constant = np.broadcast_to(quats[0], (30, 21, 4)) * np.where(np.arange(30) % 2, -1.0, 1.0)[:, None, None]
-    held = one_euro_quaternions(constant, times[:30], filters.ROTATION_FILTER)
-    assert np.degrees(rotations.angle_between(held, quats[0])).max() < 1e-6
+    held = smooth_bone_rotations(constant.copy(), times[:30], found[:30], filters.ROTATION_CUTOFF)
+    assert np.degrees(rotations.angle_between(held, quats[0])).max() < 1e-4
+
+
+def test_frames_without_a_hand_are_bridged_by_their_neighbours():
+    # The wrist turns steadily; on frames 0-4 and 40-49 the hand is lost and the rotations are wild. Inside, the
+    # spline runs through the gap from the frames around it; before the first frame with a hand it holds that one.
+    times = np.arange(90) / 30.0
+    rng = np.random.default_rng(7)
+    local = np.tile(rotations.from_axis_angle(rng.normal(0.0, 0.3, (1, 21, 3))), (90, 1, 1))
+    local[:, 0] = rotations.from_axis_angle(0.8 * times[:, None] * np.array([0.0, 0.0, 1.0]))
+    truth = kinematics.local_to_global(local)
+    found = np.ones(90, dtype=bool)
+    found[:5] = found[40:50] = False
+    captured = truth.copy()
+    captured[~found] = rotations.normalize(rng.normal(size=(15, 21, 4)))
+    smoothed = smooth_bone_rotations(captured, times, found, filters.ROTATION_CUTOFF)
+    assert np.degrees(rotations.angle_between(smoothed[5:], truth[5:])).max() < 0.1
+    assert np.degrees(rotations.angle_between(smoothed[:5], smoothed[5])).max() < 1e-4
 
 
 def test_strength_scales_cutoffs_by_decades():
@@ -138,22 +144,29 @@ def test_strength_scales_cutoffs_by_decades():
     assert weak.min_cutoff == pytest.approx(2.0 * 10**0.5) and weak.d_cutoff == 1.0
     with pytest.raises(ValueError, match="\\[0, 1\\]"):
         for_strength(base, 1.5)
+    assert cutoff_for_strength(2.0, 0.0) is None
+    assert cutoff_for_strength(2.0, filters.DEFAULT_SMOOTH) == 2.0
+    assert cutoff_for_strength(2.0, 1.0) == pytest.approx(0.2) and cutoff_for_strength(2.0, 0.25) == pytest.approx(
+        2.0 * 10**0.5
+    )
 
 
 def test_bone_rotations_are_smoothed_relative_to_their_parents():
-    # A hand whose wrist jitters while every finger holds its pose relative to it: filtered parent-relative, the
-    # fingers' poses stay exactly as they were; filtered as independent global rotations they would not.
+    # The fingers bend slowly relative to a wrist that jitters. Smoothed parent-relative, the bends come through
+    # almost untouched; smoothed as independent global rotations, each finger would keep some of the wrist's jitter.
     rng = np.random.default_rng(6)
-    times = np.arange(60) / 30.0
-    local = np.tile(rotations.from_axis_angle(rng.normal(0.0, 0.4, (1, 21, 3))), (60, 1, 1))
-    local[:, 0] = rotations.from_axis_angle(rng.normal(0.0, 0.05, (60, 3)) + np.array([0.0, 0.0, 1.0]))
+    times, found = np.arange(90) / 30.0, np.ones(90, dtype=bool)
+    bend = 0.6 * np.sin(2.0 * np.pi * 0.3 * times)[:, None, None] * np.array([1.0, 0.0, 0.0])
+    local = rotations.from_axis_angle(rng.normal(0.0, 0.4, (1, 21, 3)) + bend)
+    local[:, 0] = rotations.from_axis_angle(rng.normal(0.0, 0.05, (90, 3)) + np.array([0.0, 0.0, 1.0]))
     quat_global = kinematics.local_to_global(local)
-    settings = OneEuroSettings(min_cutoff=1.5, beta=0.5)
-    independent = one_euro_quaternions(quat_global, times, settings, zero_phase=True)
-    filtered = one_euro_bone_rotations(quat_global.copy(), times, settings)
-    fingers = rotations.angle_between(kinematics.global_to_local(filtered)[:, 1:], local[:, 1:])
-    assert fingers.max() < 1e-6
-    assert rotations.angle_between(kinematics.global_to_local(independent)[:, 1:], local[:, 1:]).max() > 1e-3
+    each_global = rotations.make_continuous(quat_global, axis=0)
+    independent = rotations.normalize(smoothing_spline.smooth(each_global, times, found, filters.ROTATION_CUTOFF))
+    filtered = smooth_bone_rotations(quat_global.copy(), times, found, filters.ROTATION_CUTOFF)
+    inner = slice(15, 75)  # away from the ends, where any smoother of a bend flattens it a little
+    fingers = rotations.angle_between(kinematics.global_to_local(filtered)[inner, 1:], local[inner, 1:])
+    kept_jitter = rotations.angle_between(kinematics.global_to_local(independent)[inner, 1:], local[inner, 1:])
+    assert np.degrees(fingers).max() < 0.05 and fingers.mean() < 0.35 * kept_jitter.mean()
     wrist = rotations.angle_between(filtered[:, 0], quat_global[:, 0])
     assert 0.0 < wrist.mean() < rotations.angle_between(quat_global[1:, 0], quat_global[:-1, 0]).mean()
     assert np.allclose(np.linalg.norm(filtered, axis=-1), 1.0) and np.all(np.sum(filtered[1:] * filtered[:-1], -1) >= 0)

@@ -1,5 +1,6 @@
 """Temporal smoothing: the One Euro filter (Casiez, Roussel and Vogel, "1€ Filter: A Simple Speed-based Low-pass
-Filter for Noisy Input in Interactive Systems", CHI 2012), on plain arrays and on quaternions.
+Filter for Noisy Input in Interactive Systems", CHI 2012) on plain arrays, and a hand's bone rotations smoothed by a
+smoothing spline (``smooth_bone_rotations``).
 
 The published recurrence, per scalar channel, for samples ``x_i`` at times ``t_i``::
 
@@ -17,6 +18,11 @@ channel, filtered in one vectorised pass over time.
 The filter is causal: made for live input, it lags behind the motion it smooths. A capture has the whole sequence,
 so ``one_euro_zero_phase`` runs it forward, then backward over the result (as ``filtfilt`` does a linear filter):
 the backward pass's lead cancels the forward pass's lag, and the jitter is filtered twice.
+
+The rotations, which a rig keys and an animator edits, are smoothed by ``smoothing_spline`` instead: on held-out
+rendered sequences it came closer to the truth than the zero-phase One Euro filter, and its curves, smooth where
+One Euro's keep a low-frequency wobble, need fewer keys (``ROTATION_CUTOFF``). A frame without a hand weighs
+almost nothing there, so that its pose is bridged from the frames around it.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import kinematics, rotations
+from . import kinematics, rotations, smoothing_spline
 from .frame_blocks import frame_blocks
 
 
@@ -52,8 +58,11 @@ JOINT_FILTER = OneEuroSettings(min_cutoff=1.5, beta=0.5)
 """DetNet's xyz (units of the wrist → middle-MCP bone, ≈ 9 cm): a finger flick moves several units per second,
 which lifts the cut-off by a few Hz."""
 
-ROTATION_FILTER = OneEuroSettings(min_cutoff=1.5, beta=0.5)
-"""Quaternion components (unitless): a turn of π rad/s changes them by ≈ 1.5 per second."""
+ROTATION_CUTOFF = 2.0
+"""Hz: the smoothing spline's cut-off on the bones' parent-relative quaternions (``smooth_bone_rotations``).
+Chosen on 8 held-out rendered sequences and the bundled sample (README, "Smoothing"): 1.75 Hz was closer to the
+truth on the sample but farther on the sequences, 2.25 Hz the other way round; both sets came closer at 2 Hz than
+with the zero-phase One Euro filter, and the sample's reduced keys fell from 25 % to 16 %."""
 
 PIXEL_FILTER = OneEuroSettings(min_cutoff=1.5, beta=0.01)
 """Joint pixels: a hand crossing a 1280-pixel frame in 2 s moves ≈ 600 px/s, +6 Hz."""
@@ -69,12 +78,26 @@ def for_strength(settings: OneEuroSettings, strength: float) -> OneEuroSettings 
     multiplies (weaker) ``min_cutoff`` and ``beta`` by 10, so 1.0 smooths ten times harder and 0.0 turns the
     filter off. ``d_cutoff`` stays.
     """
+    factor = _strength_factor(strength)
+    if factor is None:
+        return None
+    return replace(settings, min_cutoff=settings.min_cutoff * factor, beta=settings.beta * factor)
+
+
+def cutoff_for_strength(cutoff: float, strength: float) -> float | None:
+    """A cut-off frequency, Hz, scaled by a smoothing strength in ``[0, 1]`` as ``for_strength`` scales
+    ``min_cutoff`` (``None``: no smoothing)."""
+    factor = _strength_factor(strength)
+    return None if factor is None else cutoff * factor
+
+
+def _strength_factor(strength: float) -> float | None:
+    """The factor on cut-offs for a smoothing strength in ``[0, 1]`` (``for_strength``), ``None`` at 0."""
     if not 0.0 <= strength <= 1.0:
         raise ValueError(f"smoothing strength must be in [0, 1], got {strength}")
     if strength == 0.0:
         return None
-    factor = 100.0 ** (DEFAULT_SMOOTH - strength)
-    return replace(settings, min_cutoff=settings.min_cutoff * factor, beta=settings.beta * factor)
+    return 100.0 ** (DEFAULT_SMOOTH - strength)
 
 
 def _alpha(cutoff: np.ndarray | float, period: float) -> np.ndarray | float:
@@ -131,46 +154,42 @@ def one_euro_zero_phase(
     return forward
 
 
-def one_euro_quaternions(
-    quats: np.ndarray, times: np.ndarray, settings: OneEuroSettings, zero_phase: bool = False, in_place: bool = False
-) -> np.ndarray:
-    """One Euro on unit quaternions ``(T, ..., 4)`` along time (axis 0).
-
-    Consecutive quaternions are first put in the same hemisphere (``rotations.make_continuous``), so the
-    filter never averages ``q`` with ``−q``; the components are filtered as channels (``one_euro_zero_phase`` with
-    ``zero_phase``) and renormalised. The result stays continuous (consecutive dot products ≥ 0) and unit.
-
-    Args:
-        quats: ``(T, ..., 4)`` unit (w, x, y, z) quaternions, time on axis 0.
-        times: ``(T,)`` strictly increasing sample times, seconds.
-        settings: the filter's parameters (on the components, which are unitless).
-        zero_phase: forward, then backward (``one_euro_zero_phase``), else forward only.
-        in_place: every step overwrites ``quats`` (a float64 array, else ``TypeError``), which is returned.
-    """
-    continuous = rotations.make_continuous(quats, axis=0, in_place=in_place)
-    (one_euro_zero_phase if zero_phase else one_euro)(continuous, times, settings, out=continuous)
-    rotations.normalize(continuous, in_place=True)
-    return rotations.make_continuous(continuous, axis=0, in_place=True)
-
-
-def one_euro_bone_rotations(quat_global: np.ndarray, times: np.ndarray, settings: OneEuroSettings) -> np.ndarray:
-    """Zero-phase One Euro on a hand's bone rotations, each filtered relative to its parent bone, in place.
+def smooth_bone_rotations(quat_global: np.ndarray, times: np.ndarray, found: np.ndarray, cutoff: float) -> np.ndarray:
+    """A hand's bone rotations smoothed by the smoothing spline, each bone relative to its parent, in place.
 
     A bone's pose in a rig is its rotation relative to its parent (``bone_space.parent_local``), and that is what
-    an animator's curves hold. Filtered as global rotations, each bone independently, a finger's relative rotation
-    keeps the difference of two filters' residual jitter; filtered parent-relative, it is smoothed itself. On the
-    held-out rendered sequences and the bundled sample both, at the same settings, the bones came closer to the
-    truth this way and the reduced keys fewer (README, "Smoothing").
+    an animator's curves hold: filtered as global rotations, each bone on its own, a finger's relative rotation
+    would keep the difference of two filters' residual jitter. The parent-relative quaternions are put in one
+    hemisphere over time (``rotations.make_continuous``, so that ``q`` is never averaged with ``−q``), their
+    components smoothed as channels (``smoothing_spline.smooth``) and renormalised.
+
+    Frames without a hand are bridged, as the keys bridge them (``key_plan``): between frames with a hand they
+    weigh nothing, so that the spline runs through them from its neighbours; before the first frame with a hand
+    and after the last they hold its pose. With fewer than two frames with a hand every frame weighs the same.
 
     Args:
-        quat_global: ``(T, 21, 4)`` float64 unit (w, x, y, z) global rotations in DESIGN.md's joint order,
-            continuous in time; overwritten with the result, which is returned (continuous, unit).
+        quat_global: ``(T, 21, 4)`` float64 unit (w, x, y, z) global rotations in DESIGN.md's joint order;
+            overwritten with the result, which is returned (continuous in time, unit).
         times: ``(T,)`` strictly increasing sample times, seconds.
-        settings: the filter's parameters (on the quaternion components).
+        found: ``(T,)`` bool, the frames with a hand (``TrackerSettings.found_hand``).
+        cutoff: the spline's cut-off, Hz (``ROTATION_CUTOFF`` at the default strength).
     """
+    seen = np.flatnonzero(found)
+    bridged = len(seen) >= 2
+    weights = np.asarray(found, dtype=np.float64) if bridged else np.ones(len(quat_global))
+    if bridged:
+        # Weighing nothing, a frame without a hand could still carry a wrong hemisphere across its gap: it takes the
+        # pose of the last frame with a hand before it (the first frame's, before that), so the signs run on.
+        lost = np.flatnonzero(~np.asarray(found, dtype=bool))
+        quat_global[lost] = quat_global[seen[np.maximum(np.searchsorted(seen, lost) - 1, 0)]]
     for block in frame_blocks(len(quat_global)):  # temporaries a block's size, not the sequence's
         quat_global[block] = kinematics.global_to_local(quat_global[block])
-    one_euro_quaternions(quat_global, times, settings, zero_phase=True, in_place=True)
+    rotations.make_continuous(quat_global, axis=0, in_place=True)
+    smoothing_spline.smooth(quat_global, times, weights, cutoff, out=quat_global)
+    rotations.normalize(quat_global, in_place=True)
     for block in frame_blocks(len(quat_global)):
         quat_global[block] = kinematics.local_to_global(quat_global[block])
+    if bridged:
+        quat_global[: seen[0]] = quat_global[seen[0]]
+        quat_global[seen[-1] + 1 :] = quat_global[seen[-1]]
     return rotations.make_continuous(quat_global, axis=0, in_place=True)

@@ -14,8 +14,8 @@ Per sequence:
 3. β is fitted once from the bone-length ratios of the sequence (``shape_fit.fit_shape_to_sequence``);
 4. IKNet maps each frame's joints (in the right-hand view), with the rest joints at β, to global rotations
    (a left hand's mirrored back, ``rotations.mirror_x``), made continuous in time;
-5. One Euro filters, run forward and backward (no lag), smooth pixels, joints and rotations (``settings.smooth``; 0
-   turns them off);
+5. One Euro filters, run forward and backward (no lag), smooth pixels and joints, and a smoothing spline the
+   rotations, bridging the frames without a hand (``settings.smooth``; 0 turns them off);
 6. the wrist is placed in the camera by a PnP solve with the known rotation (``placement``), and smoothed.
 
 Steps 4 and 6 run a block of frames at a time (``core.frame_blocks``) and the filters work in place, so beyond the
@@ -90,7 +90,7 @@ class CaptureSettings:
         crop: ``"track"`` (a box following the hand) or ``"full"`` (each whole frame, for pre-cropped footage).
         frame_range: which source frames to use.
         fps: frames per second instead of the file's.
-        smooth: One Euro strength in [0, 1] (``filters.for_strength``; 0 = off).
+        smooth: smoothing strength in [0, 1] (``filters.for_strength``, ``filters.cutoff_for_strength``; 0 = off).
         focal: focal length, pixels (``None``: ``placement.DEFAULT_FOV_DEGREES``).
         threads: onnxruntime intra-op threads (0: its default, one per core).
         provider: ``"cpu"`` or ``"cuda"``.
@@ -424,7 +424,10 @@ def _hand_result(
     root = np.zeros((len(frame_index), 3))
     for part in stretches:
         with times.stage("filter"):
-            uv[part], xyz[part], quat[part] = _smooth(uv[part], xyz[part], quat[part], seconds[part], settings.smooth)
+            found_hand = settings.tracker.found_hand(confidence[part])
+            uv[part], xyz[part], quat[part] = _smooth(
+                uv[part], xyz[part], quat[part], seconds[part], found_hand, settings.smooth
+            )
         with times.stage("placement"):
             root[part] = _place(
                 uv[part],
@@ -483,20 +486,21 @@ def _report_lost_hand(settings: CaptureSettings, confidence: np.ndarray, report:
 
 
 def _smooth(
-    uv: np.ndarray, xyz: np.ndarray, quat: np.ndarray, seconds: np.ndarray, strength: float
+    uv: np.ndarray, xyz: np.ndarray, quat: np.ndarray, seconds: np.ndarray, found: np.ndarray, strength: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One Euro on pixels, joints and rotations at ``strength`` (unchanged at 0)."""
+    """Pixels and joints by One Euro, rotations by the smoothing spline (bridging the ``(T,)`` frames not
+    ``found``), at ``strength`` (unchanged at 0)."""
     pixel = filters.for_strength(filters.PIXEL_FILTER, strength)
     if pixel is None or len(seconds) < 2:
         return uv, xyz, quat
     joint = filters.for_strength(filters.JOINT_FILTER, strength)
-    rotation = filters.for_strength(filters.ROTATION_FILTER, strength)
-    # Zero-phase (forward, then backward): the whole sequence is at hand, so nothing need lag (filters docstring).
+    rotation_cutoff = filters.cutoff_for_strength(filters.ROTATION_CUTOFF, strength)
+    # Zero-phase (forward, then backward) and a spline over the whole sequence: nothing lags (filters docstring).
     # In place: a long capture holds no second copy of its joints and rotations.
     return (
         filters.one_euro_zero_phase(uv, seconds, pixel, out=uv),
         filters.one_euro_zero_phase(xyz, seconds, joint, out=xyz),
-        filters.one_euro_bone_rotations(quat, seconds, rotation),
+        filters.smooth_bone_rotations(quat, seconds, found, rotation_cutoff),
     )
 
 

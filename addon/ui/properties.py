@@ -70,7 +70,7 @@ class HANDMOCAP_PG_settings(bpy.types.PropertyGroup):  # noqa: N801  (Blender's 
     frame_step: bpy.props.IntProperty(name="Step", description="Capture every Step-th frame", default=1, min=1)
     smooth: bpy.props.FloatProperty(
         name="Smoothing",
-        description="Strength of the One Euro filters on joints, rotations and the wrist path (0: off)",
+        description="Strength of the smoothing of joints, rotations and the wrist path (0: off)",
         default=DEFAULT_SMOOTH,
         min=0.0,
         max=1.0,
