@@ -39,7 +39,7 @@ from .core.atomic import staged_files
 from .core.errors import HandMocapError
 from .core.filters import DEFAULT_SMOOTH
 from .core.hand_model import HandModel, default_hand_model
-from .core.interrupts import interrupt_status, terminate_as_interrupt
+from .core.interrupts import INTERRUPTED_STATUS, TERMINATED_STATUS, interrupt_status, terminate_as_interrupt
 from .core.key_plan import add_key_arguments, key_settings
 from .core.kinematics import bone_vectors, reference_length
 from .core.metadata_summary import metadata_lines
@@ -426,5 +426,22 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def console_main() -> int:
+    """The ``handmocap`` console script and ``python -m addon.cli``: ``main``, whose status ends the process.
+
+    After an interrupt, once its clean-up has run and been reported, the process ends at once (``os._exit``) rather
+    than through the interpreter's shutdown: there, a native library's thread caught mid-call by the signal once
+    aborted it (``terminate called without an active exception``, status −6 for 143: once in CI, not in 100 runs
+    here).
+    """
+    status = main()
+    if status in (INTERRUPTED_STATUS, TERMINATED_STATUS):
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console_main())
