@@ -28,7 +28,7 @@ FLOAT32_SLACK = 1e-5
 
 @pytest.fixture(scope="module")
 def sample_capture():
-    """The bundled sample, captured with the crop alone (quicker; its curves jitter more than with five views)."""
+    """The bundled sample, captured with the default settings (the crop alone)."""
     return run_capture(CaptureSettings(input=asset_path(SAMPLE_CLIP), crop_views=1), report=lambda *_: None)
 
 
@@ -64,7 +64,8 @@ def test_reduced_keys_of_the_sample_evaluate_within_the_tolerances_on_every_fram
     action = rig.animation_data.action
     curves = [fcurve for bag in channelbags(action) for fcurve in bag.fcurves]
     keys = sum(len(fcurve.keyframe_points) for fcurve in curves)
-    assert len(curves) == 67 and keys < 0.8 * 67 * len(frames)
+    # Issue 39's bound: at most a fifth of a key per frame on every curve (16.4 % when written).
+    assert len(curves) == 67 and keys <= 0.2 * 67 * len(frames)
     for fcurve in curves:
         points = fcurve.keyframe_points
         kinds = np.empty(len(points), dtype=int)
