@@ -1,99 +1,42 @@
-import math
-
 import numpy as np
 import pytest
 
 from addon.core import filters, kinematics, rotations, smoothing_spline
-from addon.core.filters import (
-    OneEuroSettings,
-    cutoff_for_strength,
-    for_strength,
-    one_euro,
-    one_euro_zero_phase,
-    smooth_bone_rotations,
-)
+from addon.core.filters import cutoff_for_strength, smooth_bone_rotations, smooth_track, smooth_wrist_position
 
 
-def reference_one_euro(samples, times, min_cutoff, beta, d_cutoff):
-    """Casiez et al. 2012, written out for one scalar signal as the paper's pseudo-code states it."""
-
-    def smoothing_factor(rate, cutoff):
-        r = 2 * math.pi * cutoff / rate
-        return r / (r + 1)
-
-    x_hat, dx_hat, t_prev = samples[0], 0.0, times[0]
-    out = [x_hat]
-    for x, t in zip(samples[1:], times[1:], strict=True):
-        rate = 1.0 / (t - t_prev)
-        dx = (x - x_hat) * rate
-        a_d = smoothing_factor(rate, d_cutoff)
-        dx_hat = a_d * dx + (1 - a_d) * dx_hat
-        a = smoothing_factor(rate, min_cutoff + beta * abs(dx_hat))
-        x_hat = a * x + (1 - a) * x_hat
-        t_prev = t
-        out.append(x_hat)
-    return np.array(out)
-
-
-def test_matches_the_published_recurrence_on_a_noisy_chirp():
-    rng = np.random.default_rng(0)
-    times = np.cumsum(rng.uniform(1 / 40, 1 / 20, 200))  # irregular sampling, 20-40 Hz
-    signal = np.sin(2 * np.pi * (0.2 + 0.5 * times) * times) + rng.normal(0, 0.05, times.shape)
-    settings = OneEuroSettings(min_cutoff=1.2, beta=0.7, d_cutoff=1.0)
-    expected = reference_one_euro(list(signal), list(times), 1.2, 0.7, 1.0)
-    assert np.allclose(one_euro(signal, times, settings), expected, rtol=0, atol=1e-12)
-
-    # Every trailing element is its own channel: a (T, 2, 3) stack filters like six scalar signals.
-    stack = signal[:, None, None] * rng.uniform(0.5, 3.0, (1, 2, 3)) + rng.normal(size=(1, 2, 3))
-    filtered = one_euro(stack, times, settings)
-    for i in range(2):
-        for j in range(3):
-            channel = reference_one_euro(list(stack[:, i, j]), list(times), 1.2, 0.7, 1.0)
-            assert np.allclose(filtered[:, i, j], channel, rtol=0, atol=1e-12)
-
-
-def test_smooths_jitter_and_follows_fast_motion():
+def test_a_track_is_smoothed_and_its_frames_without_a_hand_bridged():
+    # Joints on a slow swing with jitter; on frames 0-4 and 40-49 the hand is lost and the values are wild.
+    rng = np.random.default_rng(1)
     times = np.arange(120) / 30.0
-    jitter = np.random.default_rng(1).normal(0, 0.1, 120)
-    still = one_euro(jitter, times, OneEuroSettings(min_cutoff=1.0, beta=0.0))
-    assert np.std(still[30:]) < 0.4 * np.std(jitter[30:])
-    ramp = 10.0 * times  # fast, steady motion
-    slow = one_euro(ramp, times, OneEuroSettings(min_cutoff=1.0, beta=0.0))
-    adaptive = one_euro(ramp, times, OneEuroSettings(min_cutoff=1.0, beta=1.0))
-    assert abs(ramp[-1] - adaptive[-1]) < 0.2 * abs(ramp[-1] - slow[-1])
+    swing = np.sin(2.0 * np.pi * 0.5 * times)[:, None, None] * rng.normal(size=(1, 21, 3))
+    captured = swing + rng.normal(0.0, 0.05, swing.shape)
+    found = np.ones(120, dtype=bool)
+    found[:5] = found[40:50] = False
+    captured[~found] = rng.normal(0.0, 10.0, (15, 21, 3))
+    smoothed = smooth_track(captured, times, found, filters.JOINT_CUTOFF)
+    assert smoothed is captured
+    error, jitter = np.abs(smoothed - swing)[5:], 0.05
+    assert error[found[5:]].mean() < 0.5 * jitter and error[35:45].max() < 4 * jitter  # bridged, not wild
+    assert np.array_equal(smoothed[:5], np.broadcast_to(smoothed[5], (5, 21, 3)))
 
 
-def test_zero_phase_does_not_lag_and_filters_jitter_twice():
-    times = np.arange(120) / 30.0
-    settings = OneEuroSettings(min_cutoff=1.0, beta=0.0)
-    motion = np.sin(2.0 * np.pi * 0.5 * times)  # a slow swing
-    causal, both = one_euro(motion, times, settings), one_euro_zero_phase(motion, times, settings)
-    lag = np.argmax(causal[30:90]) - np.argmax(motion[30:90])
-    assert lag >= 3 and abs(np.argmax(both[30:90]) - np.argmax(motion[30:90])) <= 1
-    assert np.abs(both - motion)[20:100].max() < 0.6 * np.abs(causal - motion)[20:100].max()
-    jitter = np.random.default_rng(3).normal(0, 0.1, 120)
-    assert np.std(one_euro_zero_phase(jitter, times, settings)[20:100]) < np.std(one_euro(jitter, times, settings)[20:])
-
-
-def test_in_place_filtering_gives_the_new_arrays_values():
-    # A long capture filters its joints in the arrays that hold them: the result must not depend on that.
-    rng = np.random.default_rng(4)
-    times = np.cumsum(rng.uniform(1 / 40, 1 / 20, 150))
-    values = np.cumsum(rng.normal(0, 0.1, (150, 21, 3)), axis=0)
-    settings = OneEuroSettings(min_cutoff=1.2, beta=0.7)
-    for run in (one_euro, one_euro_zero_phase):
-        expected = run(values, times, settings)
-        in_place = values.copy()
-        assert run(in_place, times, settings, out=in_place) is in_place
-        assert np.array_equal(in_place, expected)
-    zero_phase = one_euro_zero_phase(values, times, settings)
-    backward = one_euro(one_euro(values, times, settings)[::-1], times[-1] - times[::-1], settings)[::-1]
-    assert np.array_equal(zero_phase, backward)
-
-
-def test_rejects_non_increasing_times():
-    with pytest.raises(ValueError, match="increase strictly"):
-        one_euro(np.zeros(3), np.array([0.0, 1.0, 1.0]), OneEuroSettings())
+def test_the_wrist_keeps_its_motion_across_the_image_while_its_depth_is_steadied():
+    # The wrist sweeps across the image at 2 Hz, 40 cm away; a single view reads its depth with 2 cm of jitter.
+    rng = np.random.default_rng(3)
+    times, found = np.arange(300) / 30.0, np.ones(300, dtype=bool)
+    depth = 0.4 + 0.02 * np.sin(2.0 * np.pi * 0.2 * times)
+    ray = np.stack((0.3 * np.sin(2.0 * np.pi * 2.0 * times), 0.1 * np.cos(2.0 * np.pi * 0.5 * times)), axis=-1)
+    truth = np.concatenate((ray * depth[:, None], depth[:, None]), axis=-1)
+    read_depth = depth + rng.normal(0.0, 0.02, 300)
+    captured = np.concatenate((ray * read_depth[:, None], read_depth[:, None]), axis=-1)
+    smoothed = smooth_wrist_position(captured.copy(), times, found, filters.RAY_CUTOFF, filters.DEPTH_CUTOFF)
+    inner = slice(30, 270)
+    assert np.abs(smoothed - truth)[inner, 2].mean() < 0.3 * np.abs(captured - truth)[inner, 2].mean()
+    # Smoothed as one signal at the depth's cut-off, the sweep would all but vanish; apart, it is kept.
+    assert np.abs(smoothed[inner, 0]).max() > 0.85 * np.abs(truth[inner, 0]).max()
+    together = smoothing_spline.smooth(captured, times, np.ones(300), filters.DEPTH_CUTOFF)
+    assert np.abs(together[inner, 0]).max() < 0.2 * np.abs(truth[inner, 0]).max()
 
 
 def test_bone_rotations_stay_unit_continuous_and_blind_to_signs():
@@ -136,19 +79,12 @@ def test_frames_without_a_hand_are_bridged_by_their_neighbours():
 
 
 def test_strength_scales_cutoffs_by_decades():
-    base = OneEuroSettings(min_cutoff=2.0, beta=0.4, d_cutoff=1.0)
-    assert for_strength(base, 0.0) is None
-    assert for_strength(base, filters.DEFAULT_SMOOTH) == base
-    strong, weak = for_strength(base, 1.0), for_strength(base, 0.25)
-    assert strong.min_cutoff == pytest.approx(0.2) and strong.beta == pytest.approx(0.04)
-    assert weak.min_cutoff == pytest.approx(2.0 * 10**0.5) and weak.d_cutoff == 1.0
-    with pytest.raises(ValueError, match="\\[0, 1\\]"):
-        for_strength(base, 1.5)
     assert cutoff_for_strength(2.0, 0.0) is None
     assert cutoff_for_strength(2.0, filters.DEFAULT_SMOOTH) == 2.0
-    assert cutoff_for_strength(2.0, 1.0) == pytest.approx(0.2) and cutoff_for_strength(2.0, 0.25) == pytest.approx(
-        2.0 * 10**0.5
-    )
+    assert cutoff_for_strength(2.0, 1.0) == pytest.approx(0.2)
+    assert cutoff_for_strength(2.0, 0.25) == pytest.approx(2.0 * 10**0.5)
+    with pytest.raises(ValueError, match="\\[0, 1\\]"):
+        cutoff_for_strength(2.0, 1.5)
 
 
 def test_bone_rotations_are_smoothed_relative_to_their_parents():

@@ -60,9 +60,9 @@ def test_the_sample_is_read_closely_with_one_crop_view_and_with_five(captures_by
         error_px = np.linalg.norm(result.joints_uv - truth.joints_uv, axis=-1)
         mean_error_px[views] = float(error_px.mean())
         record_property(f"mean_2d_error_px_{views}_views", mean_error_px[views])
-    # Measured with the shipped models: 6.19 px with the crop alone (the default, crop_views.DEFAULT_CROP_VIEWS) and
-    # 7.31 px with five views, with the int8 DetNet (the default); with the float one 5.76 and 6.13 px.
-    assert mean_error_px[1] < 6.5 and mean_error_px[5] < 7.8
+    # Measured with the shipped models: 6.06 px with the crop alone (the default, crop_views.DEFAULT_CROP_VIEWS) and
+    # 6.84 px with five views, with the int8 DetNet (the default); with the float one 5.73 and 6.07 px.
+    assert mean_error_px[1] < 6.4 and mean_error_px[5] < 7.3
 
 
 def test_the_fitted_hand_is_plausible_and_the_same_whatever_the_views(captures_by_views, record_property):

@@ -68,7 +68,7 @@ def test_each_hand_is_captured_as_well_as_the_one_hand_sample_without_a_swap_or_
     assert take.sides == ("right", "left") and take.num_frames == truth.num_frames == 105
     assert np.array_equal(take.frame_index, truth.frame_index)
     one_error = np.linalg.norm(one.joints_uv - one_truth.joints_uv, axis=-1).mean(axis=1)
-    # The one-hand sample's error where its capture found the hand: 6.1 px (6.2 px over all frames).
+    # The one-hand sample's error where its capture found the hand: 6.0 px (6.1 px over all frames).
     reference = float(one_error[one.presence].mean())
     record_property("one_hand_mean_2d_error_px", reference)
     for side in take.sides:
@@ -79,7 +79,7 @@ def test_each_hand_is_captured_as_well_as_the_one_hand_sample_without_a_swap_or_
         error_other = np.linalg.norm(hand.joints_uv - other.joints_uv, axis=-1).mean(axis=1)
         record_property(f"{side}_mean_2d_error_px", float(error[whole & hand.present].mean()))
         record_property(f"{side}_in_view_recall", float(hand.present[whole].mean()))
-        # Measured 7.3 px (right) and 6.0 px (left) against 6.1 px, on 94 % and 80 % of the whole frames, with the
+        # Measured 7.1 px (right) and 5.9 px (left) against 6.0 px, on 94 % and 80 % of the whole frames, with the
         # shipped models at the defaults (the palm detector misses the rendered left hand for some frames after it
         # comes back).
         assert error[whole & hand.present].mean() <= ERROR_RATIO * reference, side

@@ -14,8 +14,8 @@ Per sequence:
 3. β is fitted once from the bone-length ratios of the sequence (``shape_fit.fit_shape_to_sequence``);
 4. IKNet maps each frame's joints (in the right-hand view), with the rest joints at β, to global rotations
    (a left hand's mirrored back, ``rotations.mirror_x``), made continuous in time;
-5. One Euro filters, run forward and backward (no lag), smooth pixels and joints, and a smoothing spline the
-   rotations, bridging the frames without a hand (``settings.smooth``; 0 turns them off);
+5. a smoothing spline over the whole take (no lag) smooths pixels, joints and rotations, bridging the frames
+   without a hand (``filters``; ``settings.smooth``, 0 turns it off);
 6. the wrist is placed in the camera by a PnP solve with the known rotation (``placement``), and smoothed.
 
 Steps 4 and 6 run a block of frames at a time (``core.frame_blocks``) and the filters work in place, so beyond the
@@ -90,7 +90,7 @@ class CaptureSettings:
         crop: ``"track"`` (a box following the hand) or ``"full"`` (each whole frame, for pre-cropped footage).
         frame_range: which source frames to use.
         fps: frames per second instead of the file's.
-        smooth: smoothing strength in [0, 1] (``filters.for_strength``, ``filters.cutoff_for_strength``; 0 = off).
+        smooth: smoothing strength in [0, 1] (``filters.cutoff_for_strength``; 0 = off).
         focal: focal length, pixels (``None``: ``placement.DEFAULT_FOV_DEGREES``).
         threads: onnxruntime intra-op threads (0: its default, one per core).
         provider: ``"cpu"`` or ``"cuda"``.
@@ -436,6 +436,7 @@ def _hand_result(
                 rest_joints,
                 source.image_size,
                 focal,
+                found_hand,
                 settings.smooth,
                 seconds[part],
             )
@@ -488,19 +489,16 @@ def _report_lost_hand(settings: CaptureSettings, confidence: np.ndarray, report:
 def _smooth(
     uv: np.ndarray, xyz: np.ndarray, quat: np.ndarray, seconds: np.ndarray, found: np.ndarray, strength: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixels and joints by One Euro, rotations by the smoothing spline (bridging the ``(T,)`` frames not
-    ``found``), at ``strength`` (unchanged at 0)."""
-    pixel = filters.for_strength(filters.PIXEL_FILTER, strength)
-    if pixel is None or len(seconds) < 2:
+    """Pixels, joints and rotations smoothed in place at ``strength`` (unchanged at 0), the ``(T,)`` frames not
+    ``found`` bridged (``filters``)."""
+    if strength == 0.0 or len(seconds) < 2:
         return uv, xyz, quat
-    joint = filters.for_strength(filters.JOINT_FILTER, strength)
-    rotation_cutoff = filters.cutoff_for_strength(filters.ROTATION_CUTOFF, strength)
-    # Zero-phase (forward, then backward) and a spline over the whole sequence: nothing lags (filters docstring).
-    # In place: a long capture holds no second copy of its joints and rotations.
     return (
-        filters.one_euro_zero_phase(uv, seconds, pixel, out=uv),
-        filters.one_euro_zero_phase(xyz, seconds, joint, out=xyz),
-        filters.smooth_bone_rotations(quat, seconds, found, rotation_cutoff),
+        filters.smooth_track(uv, seconds, found, filters.cutoff_for_strength(filters.PIXEL_CUTOFF, strength)),
+        filters.smooth_track(xyz, seconds, found, filters.cutoff_for_strength(filters.JOINT_CUTOFF, strength)),
+        filters.smooth_bone_rotations(
+            quat, seconds, found, filters.cutoff_for_strength(filters.ROTATION_CUTOFF, strength)
+        ),
     )
 
 
@@ -511,18 +509,20 @@ def _place(
     rest_joints: np.ndarray,
     image_size: tuple[int, int],
     focal: float,
+    found: np.ndarray,
     smooth: float,
     seconds: np.ndarray,
 ) -> np.ndarray:
-    """``root_cam`` ``(T, 3)``: the PnP wrist position through a pinhole of ``focal`` pixels, smoothed like the rest."""
+    """``root_cam`` ``(T, 3)``: the PnP wrist position through a pinhole of ``focal`` pixels, smoothed like the rest
+    (``filters.smooth_wrist_position``)."""
     length = float(kinematics.reference_length(rest_joints))
     root = np.empty((len(uv), 3))
     for part in frame_blocks(len(uv)):
         root[part] = place_wrist(uv[part], xyz[part], length, image_size, focal, confidence[part])
-    position = filters.for_strength(filters.POSITION_FILTER, smooth)
-    if position is None or len(seconds) < 2:
+    if smooth == 0.0 or len(seconds) < 2:
         return root
-    return filters.one_euro_zero_phase(root, seconds, position, out=root)
+    ray, depth = (filters.cutoff_for_strength(cutoff, smooth) for cutoff in (filters.RAY_CUTOFF, filters.DEPTH_CUTOFF))
+    return filters.smooth_wrist_position(root, seconds, found, ray, depth)
 
 
 def _quiet(level: str, message: str) -> None:
