@@ -12,13 +12,27 @@ def test_a_track_is_smoothed_and_its_frames_without_a_hand_bridged():
     swing = np.sin(2.0 * np.pi * 0.5 * times)[:, None, None] * rng.normal(size=(1, 21, 3))
     captured = swing + rng.normal(0.0, 0.05, swing.shape)
     found = np.ones(120, dtype=bool)
-    found[:5] = found[40:50] = False
-    captured[~found] = rng.normal(0.0, 10.0, (15, 21, 3))
+    found[:5] = found[40:50] = found[115:] = False
+    captured[~found] = rng.normal(0.0, 10.0, (20, 21, 3))
     smoothed = smooth_track(captured, times, found, filters.JOINT_CUTOFF)
     assert smoothed is captured
-    error, jitter = np.abs(smoothed - swing)[5:], 0.05
-    assert error[found[5:]].mean() < 0.5 * jitter and error[35:45].max() < 4 * jitter  # bridged, not wild
+    error, jitter = np.abs(smoothed - swing)[5:115], 0.05
+    assert error[found[5:115]].mean() < 0.5 * jitter and error[35:45].max() < 4 * jitter  # bridged, not wild
     assert np.array_equal(smoothed[:5], np.broadcast_to(smoothed[5], (5, 21, 3)))
+    assert np.array_equal(smoothed[115:], np.broadcast_to(smoothed[114], (5, 21, 3)))
+
+
+def test_a_single_frame_with_a_hand_is_held_and_short_takes_pass_through():
+    values = np.random.default_rng(2).normal(size=(30, 21, 2))
+    found = np.zeros(30, dtype=bool)
+    found[12] = True
+    held = smooth_track(values.copy(), np.arange(30) / 30.0, found, filters.PIXEL_CUTOFF)
+    assert np.array_equal(held, np.broadcast_to(values[12], values.shape))
+    for count in (0, 1, 2):
+        short = values[:count].copy()
+        assert np.array_equal(smooth_track(short, np.arange(count) / 30.0, np.ones(count, bool), 2.0), values[:count])
+    with pytest.raises(ValueError, match="bool"):
+        smooth_track(values.copy(), np.arange(30) / 30.0, np.ones(30), filters.PIXEL_CUTOFF)
 
 
 def test_the_wrist_keeps_its_motion_across_the_image_while_its_depth_is_steadied():
@@ -37,6 +51,11 @@ def test_the_wrist_keeps_its_motion_across_the_image_while_its_depth_is_steadied
     assert np.abs(smoothed[inner, 0]).max() > 0.85 * np.abs(truth[inner, 0]).max()
     together = smoothing_spline.smooth(captured, times, np.ones(300), filters.DEPTH_CUTOFF)
     assert np.abs(together[inner, 0]).max() < 0.2 * np.abs(truth[inner, 0]).max()
+    # A wrist placed behind the camera on one frame (read wrongly) is bridged, not taken near the lens.
+    behind = captured.copy()
+    behind[150] = (0.05, 0.0, -0.3)
+    bridged = smooth_wrist_position(behind, times, found, filters.RAY_CUTOFF, filters.DEPTH_CUTOFF)
+    assert np.abs(bridged - smoothed)[inner].max() < 0.01
 
 
 def test_bone_rotations_stay_unit_continuous_and_blind_to_signs():

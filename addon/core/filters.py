@@ -1,10 +1,10 @@
 """Temporal smoothing of a capture: the smoothing spline (``smoothing_spline``) on every signal, over the whole take.
 
-A capture has the whole sequence, so nothing need be causal: the spline smooths each signal with no lag and no
+A capture has the whole sequence, so nothing need be causal: the spline smooths each signal with no lag and little
 overshoot at a turn, passing slow motion and halving its cut-off frequency. Frames without a hand (``found`` false,
 the tracker's ``found_hand``) weigh nothing: between frames with a hand the spline runs through them from its
 neighbours, and before the first frame with a hand and after the last they hold its values, as the keys do
-(``key_plan``). With fewer than two frames with a hand every frame weighs the same.
+(``key_plan``). With a single frame with a hand every frame holds it; with none, every frame weighs the same.
 
 Every cut-off was chosen on 8 held-out rendered sequences and the bundled sample, against the zero-phase One Euro
 filters the spline replaced, which were farther from the truth on both (README, "Smoothing"). ``--smooth`` scales
@@ -66,7 +66,8 @@ def smooth_track(values: np.ndarray, times: np.ndarray, found: np.ndarray, cutof
         cutoff: the spline's cut-off, Hz.
     """
     weights, seen = _bridging(found, len(values))
-    smoothing_spline.smooth(values, times, weights, cutoff, out=values)
+    if len(seen) > 1:
+        smoothing_spline.smooth(values, times, weights, cutoff, out=values)
     return _hold_ends(values, seen)
 
 
@@ -79,9 +80,13 @@ def smooth_wrist_position(
     The wrist's direction from the camera (``x / z``, ``y / z``: where it is in the image, read as well as the
     joints' pixels) and its depth ``z`` (read from the hand's size in the image, far noisier) are smoothed apart, at
     ``ray_cutoff`` and ``depth_cutoff`` Hz, so that the depth's jitter is taken out without slowing the wrist's
-    motion across the image.
+    motion across the image. A frame whose wrist is placed nearer than ``MIN_DEPTH`` (behind the camera, at its lens:
+    read wrongly) is bridged too.
     """
-    weights, seen = _bridging(found, len(root_cam))
+    placed = np.asarray(found, dtype=bool) & (root_cam[:, 2] >= MIN_DEPTH)
+    weights, seen = _bridging(placed, len(root_cam))
+    if len(seen) == 1:
+        return _hold_ends(root_cam, seen)
     depth = np.maximum(root_cam[:, 2], MIN_DEPTH)
     ray = root_cam[:, :2] / depth[:, None]
     smoothing_spline.smooth(ray, times, weights, ray_cutoff, out=ray)
@@ -108,6 +113,8 @@ def smooth_bone_rotations(quat_global: np.ndarray, times: np.ndarray, found: np.
         cutoff: the spline's cut-off, Hz (``ROTATION_CUTOFF`` at the default strength).
     """
     weights, seen = _bridging(found, len(quat_global))
+    if len(seen) == 1:
+        return _hold_ends(quat_global, seen)
     # Weighing nothing, a frame without a hand could still carry a wrong hemisphere across its gap: it takes the pose
     # of the last frame with a hand before it (the first frame's, before that), so the signs run on.
     lost = np.flatnonzero(weights == 0.0)
@@ -124,19 +131,21 @@ def smooth_bone_rotations(quat_global: np.ndarray, times: np.ndarray, found: np.
 
 
 def _bridging(found: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(T,)`` spline weights (1 where ``found``, else 0; all 1 with fewer than two found) and the ``(K,)`` frames
-    found, for ``count`` frames."""
-    found = np.asarray(found, dtype=bool)
-    if found.shape != (count,):
-        raise ValueError(f"found has shape {found.shape}, expected ({count},)")
+    """``(T,)`` spline weights (1 where ``found``, else 0) and the ``(K,)`` frames found, for ``count`` frames; with
+    none found, every frame's weight is 1 and every frame counts as found (nothing to bridge from)."""
+    found = np.asarray(found)
+    if found.dtype != bool or found.shape != (count,):
+        raise ValueError(f"found must be ({count},) bool, got {found.dtype} of shape {found.shape}")
     seen = np.flatnonzero(found)
-    if len(seen) < 2:
+    if len(seen) == 0:
         return np.ones(count), np.arange(count)
     return found.astype(np.float64), seen
 
 
 def _hold_ends(values: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """``values`` with the frames before the first of ``seen`` and after the last set to theirs, in place."""
+    if len(seen) == 0:
+        return values
     values[: seen[0]] = values[seen[0]]
     values[seen[-1] + 1 :] = values[seen[-1]]
     return values

@@ -7,8 +7,8 @@ For samples ``y_i`` at times ``t_i`` with weights ``w_i``, the smoothed ``z`` mi
 where ``z''_i`` is the second divided difference at an inner sample (``2 ((z_{i+1} − z_i) / h_i − (z_i − z_{i−1})
 / h_{i−1}) / (h_{i−1} + h_i)``, ``h_i = t_{i+1} − t_i``), ``h̄_i`` the mean of its two steps and ``h`` the mean step.
 At a steady rate this is a linear filter with the gain ``1 / (1 + Λ (2 sin(π f h) / h)⁴)`` at frequency ``f``:
-``Λ = (2π f_c)⁻⁴`` passes slow motion, halves the frequency ``f_c`` and removes faster jitter, with no lag and no
-overshoot at a turn. A weight near zero leaves a sample to be bridged by its neighbours (the spline runs straight
+``Λ = (2π f_c)⁻⁴`` passes slow motion, halves the frequency ``f_c`` and removes faster jitter, with no lag and little
+overshoot at a turn. A weight near zero leaves a sample to be bridged by its neighbours (the spline runs smoothly
 through a gap), which is how a frame without a hand gets the pose of the frames around it.
 
 The normal equations ``(W + Λ DᵀSD) z = W y`` are pentadiagonal; ``smooth`` solves them in ``O(T)`` by an
@@ -58,7 +58,7 @@ def smooth(
         raise ValueError("sample times must increase strictly")
     if np.any(weights < 0.0) or not np.all(np.isfinite(weights)):
         raise ValueError("weights must be finite and at least 0")
-    result = np.empty_like(values) if out is None else out
+    result = np.empty(values.shape) if out is None else out  # C-contiguous: its reshape below is a view
     if len(values) < 3:
         result[...] = values
         return result
