@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import multiprocessing
 import os
 import sys
 import time
@@ -432,13 +433,14 @@ def console_main() -> int:
     After an interrupt, once its clean-up has run and been reported, the process ends at once (``os._exit``) rather
     than through the interpreter's shutdown: there, a native library's thread caught mid-call by the signal once
     aborted it (``terminate called without an active exception``, status −6 for 143: once in CI, not in 100 runs
-    here).
+    here). Not while a child process (a batch's Dask workers) is still there: the interpreter's shutdown ends those.
     """
     status = main()
-    if status in (INTERRUPTED_STATUS, TERMINATED_STATUS):
+    if status in (INTERRUPTED_STATUS, TERMINATED_STATUS) and not multiprocessing.active_children():
         logging.shutdown()
-        sys.stdout.flush()
-        sys.stderr.flush()
+        with contextlib.suppress(OSError, ValueError):  # a closed pipe: nothing more can be said
+            sys.stdout.flush()
+            sys.stderr.flush()
         os._exit(status)
     return status
 
