@@ -125,10 +125,11 @@ def peak_memory_mb(minutes: float, folder: Path) -> float:
     for k in range(count):
         writer.write(cv2.cvtColor(loop[k % len(loop)], cv2.COLOR_RGB2BGR))
     writer.release()
+    # The child's own high-water mark (VmHWM, kB): its ru_maxrss would keep this process's peak across the exec.
     code = (
-        "import resource, sys; from pathlib import Path; from addon.inference.pipeline import CaptureSettings, "
+        "import re, sys; from pathlib import Path; from addon.inference.pipeline import CaptureSettings, "
         "run_capture; run_capture(CaptureSettings(input=Path(sys.argv[1])), report=lambda l, m: None); "
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+        "print(re.search(r'VmHWM:\\s+(\\d+)', Path('/proc/self/status').read_text()).group(1))"
     )
     completed = subprocess.run([sys.executable, "-c", code, str(path)], check=True, capture_output=True, text=True)
     return int(completed.stdout.split()[-1]) / 1024.0
