@@ -22,8 +22,9 @@ DEFAULT_SMOOTH = 0.5
 """The ``--smooth`` strength used when none is given: the cut-offs below, unscaled."""
 
 PIXEL_CUTOFF = 2.5
-"""Hz, on the joints' pixels (``joints_uv``): 4 Hz read the sequences and the one-hand sample a little better, and
-the two-hand sample's right hand worse (7.28 px against 7.14), which DetNet reads with a bias on some poses."""
+"""Hz, on the joints' pixels (``joints_uv``): 4 Hz read the sequences (10.84 px against 12.66) and the one-hand
+sample (5.92 against 6.02) better, and the two-hand sample's right hand worse (7.28 px against 7.14), which DetNet
+reads with a bias on some poses."""
 
 JOINT_CUTOFF = 4.0
 """Hz, on DetNet's root-relative joints (``joints_xyz``)."""
