@@ -40,7 +40,8 @@ DEPTH_CUTOFF = 1.0
 """Hz, on the wrist's distance from the camera, which a single view reads worst (``smooth_wrist_position``)."""
 
 MIN_DEPTH = 0.01
-"""Metres: a wrist placed nearer the camera than this (a frame read wrongly) is taken to be this near."""
+"""Metres: a wrist placed nearer the camera than this (a frame read wrongly) is bridged like a frame without a
+hand (``smooth_wrist_position``)."""
 
 
 def cutoff_for_strength(cutoff: float, strength: float) -> float | None:
