@@ -7,7 +7,7 @@ The sequences are ``benchmarks/render_shape_sequences.py``'s (``seq_NN.mp4`` bes
 motion: five gestures a second). Each clip is captured with the default settings; its rotations and the truth's are
 turned into the pose quaternions a rig keys (``bone_space.pose_quaternions``: each bone relative to its parent, in
 its rest axes, at the fitted β for both), and printed per set as a Markdown row: over the frames with a hand, the
-joints' mean 2D error and PCK@0.1 (of 1.3 × the true joint box, as ``bench_vs_mediapipe``) and the wrist's mean
+joints' mean 2D error and PCK@0.1 (``bench_vs_mediapipe.errors``: of 1.3 × the true joint box) and the wrist's mean
 distance from the truth (``root_cam``); the mean angle between the rotations over bones and frames (the hand bone,
 the fingers' first bones, and their middle and last ones apart), and the share of keys ``key_plan.plan_keys`` keeps
 at issue 39's 0.5° / 1 mm.
@@ -29,6 +29,7 @@ from addon.core.hand_model import default_hand_model
 from addon.core.key_plan import KeySettings, plan_keys
 from addon.core.key_reduction import rotation_deviation
 from addon.inference.pipeline import CaptureModels, CaptureSettings, run_capture
+from benchmarks import bench_vs_mediapipe
 
 BONE_GROUPS = {
     "hand": np.flatnonzero(bone_space.ARTICULATED_PARENT < 0),
@@ -54,16 +55,13 @@ def measure(
     the smoothing strength ``smooth``, the joints' and the wrist's errors (pooled over the frames with a hand) and
     the share of keys kept."""
     angles_by_clip, kept, samples = [], 0, 0
-    pixels, within, wrist = [], [], []
+    joint_errors, wrist = [], []
     for video, truth_path in clips:
         settings = CaptureSettings(input=video, smooth=smooth)
         result = run_capture(settings, models=models, report=lambda level, message: None)
         truth = CaptureResult.load(truth_path)
         found = settings.tracker.found_hand(result.confidence)
-        box = 1.3 * np.max(truth.joints_uv.max(axis=1) - truth.joints_uv.min(axis=1), axis=1)
-        distance = np.linalg.norm(result.joints_uv - truth.joints_uv, axis=-1)[found]
-        pixels.append(distance.ravel())
-        within.append((distance <= 0.1 * box[found, None]).ravel())
+        joint_errors.append(bench_vs_mediapipe.errors(result.joints_uv, found, truth.joints_uv))
         wrist.append(np.linalg.norm(result.root_cam - truth.root_cam, axis=-1)[found])
         captured, location = pose_rotations(result, result.beta)
         true, _ = pose_rotations(truth, result.beta)
@@ -72,9 +70,10 @@ def measure(
         frames = np.arange(result.num_frames, dtype=np.float64)
         plan = plan_keys(frames, captured, location, result.confidence, KeySettings(reduce=True))
         kept, samples = kept + plan.keys, samples + plan.samples
+    frames = np.array([clip["frames_with_hand"] for clip in joint_errors])  # each clip's joints, pooled
     errors = {
-        "px": float(np.concatenate(pixels).mean()),
-        "pck": float(np.concatenate(within).mean()),
+        "px": float(np.average([clip["mean_px"] for clip in joint_errors], weights=frames)),
+        "pck": float(np.average([clip["pck@0.1"] for clip in joint_errors], weights=frames)),
         "wrist_mm": 1000.0 * float(np.concatenate(wrist).mean()),
     }
     return np.concatenate(angles_by_clip), errors, kept / samples
