@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from addon.core import rotations
+from addon.core import frame_blocks, rotations
 
 
 def random_quats(rng, count):
@@ -120,3 +120,14 @@ def test_in_place_refuses_an_array_it_would_only_copy():
     for function in (rotations.make_continuous, rotations.normalize):
         with pytest.raises(TypeError, match="float64"):
             function(single, in_place=True)
+
+
+def test_continuity_carried_across_blocks_equals_one_pass(monkeypatch):
+    quats = np.random.default_rng(6).normal(size=(50, 21, 4))
+    expected = rotations.make_continuous(quats)
+    follows = rotations.make_continuous(quats[20:], previous=-expected[19])
+    assert np.array_equal(follows, -expected[20:])  # the first follows the element before it
+    monkeypatch.setattr(frame_blocks, "BLOCK_FRAMES", 7)
+    blocked = quats.copy()
+    assert rotations.make_sequence_continuous(blocked) is blocked
+    assert np.array_equal(blocked, expected)

@@ -3,6 +3,7 @@ import math
 import numpy as np
 import pytest
 
+from addon.core import frame_blocks
 from addon.core.hand_model import default_hand_model
 from addon.core.kinematics import forward_kinematics, normalize_joints
 from addon.core.rotations import normalize
@@ -125,3 +126,14 @@ def test_implausible_ratios_give_a_bounded_shape(model):
 def test_settings_refuse_a_scale_of_zero(field):
     with pytest.raises(ValueError, match=field):
         ShapeFitSettings(**{field: 0.0})
+
+
+def test_a_sequence_read_a_few_frames_at_a_time_gives_the_ratios_of_one_pass(model, monkeypatch):
+    rng = np.random.default_rng(10)
+    joints = posed_sequence(model, rng.normal(size=10), 60, rng) + rng.normal(scale=0.03, size=(60, 21, 3))
+    confidence = rng.uniform(0.1, 1.0, size=(60, 21))
+    whole = sequence_bone_ratios(joints, confidence)
+    monkeypatch.setattr(frame_blocks, "BLOCK_FRAMES", 7)
+    blocked = sequence_bone_ratios(joints, confidence)
+    for name in ("ratios", "spread", "frames"):
+        assert np.array_equal(getattr(blocked, name), getattr(whole, name))

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from addon.core import smoothing_spline
 from addon.core.smoothing_spline import smooth, stiffness
 
 
@@ -75,3 +76,25 @@ def test_smooths_in_place_and_refuses_what_it_cannot_solve():
         smooth(values, times, np.eye(50)[0], 2.0)
     with pytest.raises(ValueError, match="above 0 Hz"):
         stiffness(0.0)
+
+
+@pytest.mark.parametrize("fps", [30.0, 240.0])
+@pytest.mark.parametrize("cutoff", [0.1, 1.0, 2.5, 12.0])
+def test_a_long_sequence_smoothed_a_window_at_a_time_equals_one_solve(monkeypatch, fps, cutoff):
+    # Windows with settled margins, across gaps and light weights, in place or not: the whole solve to its rounding.
+    rng = np.random.default_rng(3)
+    count = 2500
+    times = np.cumsum(rng.uniform(0.7, 1.3, count)) / fps
+    values = np.cumsum(rng.normal(size=(count, 2, 3)), axis=0)
+    weights = np.ones(count)
+    weights[:40] = weights[600:900] = weights[1400:1410] = weights[-25:] = 0.0
+    weights[2000:2100] = 0.3
+    monkeypatch.setattr(smoothing_spline, "WINDOW_SAMPLES", 10**9)
+    whole = smooth(values, times, weights, cutoff)
+    monkeypatch.setattr(smoothing_spline, "WINDOW_SAMPLES", 97)
+    windowed = smooth(values, times, weights, cutoff)
+    in_place = values.copy()
+    smooth(in_place, times, weights, cutoff, out=in_place)
+    scale = np.abs(whole).max()
+    assert np.abs(windowed - whole).max() < 1e-8 * scale and np.abs(in_place - whole).max() < 1e-8 * scale
+    assert np.abs(whole - values).max() > 1e-3 * scale  # it smoothed

@@ -25,13 +25,14 @@ Fields (DESIGN.md, CaptureResult), ``T`` frames, joints in DESIGN.md order (``sk
   low confidence skips them too. Absent: the hand was followed on every frame (``presence`` then derives it from
   the confidence, as the keys do: ``key_plan.lost_frames``).
 
-Every float array is float64 in memory and in the file. A file holds one hand in this layout; ``take`` reads it
-and the two-hand layout alike.
+Every float array is float64 in memory (a capture's per-frame ones mapped from temporary files: ``disk_arrays``) and
+in the file. A file holds one hand in this layout; ``take`` reads it and the two-hand layout alike.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +40,7 @@ import numpy as np
 
 from .atomic import StagedFiles, joining
 from .errors import HandMocapError
+from .frame_blocks import frame_blocks
 from .hand_model import NUM_BETAS
 from .npz_file import read_npz, write_npz
 from .skeleton import JOINT_NAMES, NUM_JOINTS
@@ -187,9 +189,9 @@ class CaptureResult:
             raise CaptureResultError(label, f"holds {frames} frames, over the limit of {MAX_FRAMES} (1 h at 30 fps)")
         for name in ("joints_uv", "joints_xyz", "quat_global", "beta", "confidence", "root_cam", "frame_time"):
             value = getattr(self, name)
-            if value is not None and not np.all(np.isfinite(value)):
+            if value is not None and not _every_block(value, lambda block: np.all(np.isfinite(block))):
                 raise CaptureResultError(label, f"{name} has non-finite values")
-        if not np.allclose(np.linalg.norm(self.quat_global, axis=-1), 1.0, atol=1e-4):
+        if not _every_block(self.quat_global, lambda q: np.allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-4)):
             raise CaptureResultError(label, "quat_global holds quaternions that are not unit")
         if frames > 1 and np.any(np.diff(self.frame_index) <= 0):
             raise CaptureResultError(label, "frame_index is not strictly increasing")
@@ -205,7 +207,9 @@ class CaptureResult:
             raise CaptureResultError(label, f"hand is {self.hand!r}, expected 'right' or 'left'")
         if self.joint_names != JOINT_NAMES:
             raise CaptureResultError(label, f"joint_names differ from this version's order {JOINT_NAMES}")
-        if self.present is not None and np.any(self.confidence[~self.present] != 0.0):
+        if self.present is not None and not all(
+            np.all(self.confidence[part][~self.present[part]] == 0.0) for part in frame_blocks(frames, self.confidence)
+        ):
             raise CaptureResultError(label, "confidence is not 0 on frames where present says the hand is absent")
 
     @property
@@ -322,6 +326,12 @@ class CaptureResult:
             if prefix:
                 problem = f"{prefix.rstrip('/')} hand: {problem}"
             raise CaptureResultError(str(path), problem) from None
+
+
+def _every_block(values: np.ndarray, holds: Callable[[np.ndarray], bool]) -> bool:
+    """Whether ``holds`` is true of every block of frames of ``values`` (``frame_blocks``: an array on disk is read
+    a block at a time)."""
+    return all(holds(values[part]) for part in frame_blocks(len(values), values))
 
 
 def _kinds(name: str) -> str:

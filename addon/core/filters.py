@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import kinematics, rotations, smoothing_spline
+from .disk_arrays import release
 from .frame_blocks import frame_blocks
 
 DEFAULT_SMOOTH = 0.5
@@ -120,16 +121,17 @@ def smooth_bone_rotations(quat_global: np.ndarray, times: np.ndarray, found: np.
     # Weighing nothing, a frame without a hand could still carry a wrong hemisphere across its gap: it takes the pose
     # of the last frame with a hand before it (the first frame's, before that), so the signs run on.
     lost = np.flatnonzero(weights == 0.0)
-    quat_global[lost] = quat_global[seen[np.maximum(np.searchsorted(seen, lost) - 1, 0)]]
-    for block in frame_blocks(len(quat_global)):  # temporaries a block's size, not the sequence's
+    held = seen[np.maximum(np.searchsorted(seen, lost) - 1, 0)]
+    for part in frame_blocks(len(lost), quat_global):  # each block's work and resident pages a block's size
+        quat_global[lost[part]] = quat_global[held[part]]
+    for block in frame_blocks(len(quat_global), quat_global):
         quat_global[block] = kinematics.global_to_local(quat_global[block])
-    rotations.make_continuous(quat_global, axis=0, in_place=True)
+    rotations.make_sequence_continuous(quat_global)
     smoothing_spline.smooth(quat_global, times, weights, cutoff, out=quat_global)
-    rotations.normalize(quat_global, in_place=True)
-    for block in frame_blocks(len(quat_global)):
-        quat_global[block] = kinematics.local_to_global(quat_global[block])
+    for block in frame_blocks(len(quat_global), quat_global):
+        quat_global[block] = kinematics.local_to_global(rotations.normalize(quat_global[block], in_place=True))
     _hold_ends(quat_global, seen)
-    return rotations.make_continuous(quat_global, axis=0, in_place=True)
+    return rotations.make_sequence_continuous(quat_global)
 
 
 def _bridging(found: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -145,9 +147,11 @@ def _bridging(found: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _hold_ends(values: np.ndarray, seen: np.ndarray) -> np.ndarray:
-    """``values`` with the frames before the first of ``seen`` and after the last set to theirs, in place."""
+    """``values`` with the frames before the first of ``seen`` and after the last set to theirs, in place (its pages
+    released after: ``disk_arrays``)."""
     if len(seen) == 0:
         return values
     values[: seen[0]] = values[seen[0]]
     values[seen[-1] + 1 :] = values[seen[-1]]
+    release(values)
     return values

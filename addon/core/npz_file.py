@@ -13,6 +13,7 @@ from typing import IO
 
 import numpy as np
 
+from .disk_arrays import release
 from .errors import HandMocapError
 
 MAX_HEADER_BYTES = 10_000
@@ -37,6 +38,7 @@ def write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
         for name, value in arrays.items():
             with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
                 np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+            release(value)  # an array on disk: its pages resident one member at a time
 
 
 def read_npz(path: Path, error: type[HandMocapError], what: str, limits: Mapping[str, int]) -> dict[str, np.ndarray]:

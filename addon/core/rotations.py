@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .frame_blocks import frame_blocks
+
 _EPS = 1e-12
 
 
@@ -190,23 +192,40 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     return normalize(wa * a + wb * b)
 
 
-def make_continuous(q: np.ndarray, axis: int = 0, in_place: bool = False) -> np.ndarray:
+def make_continuous(
+    q: np.ndarray, axis: int = 0, in_place: bool = False, previous: np.ndarray | None = None
+) -> np.ndarray:
     """Hemisphere continuity along ``axis`` (time): flip signs so consecutive quaternions have a
-    non-negative dot product. The first element keeps its sign; rotations are unchanged.
+    non-negative dot product. The first element keeps its sign, or with ``previous`` follows it; rotations are
+    unchanged.
 
     Args:
         q: ``(..., 4)`` with time on ``axis`` (not the last axis).
         in_place: flip the signs in ``q`` (a float64 array) and return it, for a long sequence's rotations.
+        previous: the element before the first (``q``'s shape without ``axis``), from an earlier block of the sequence.
     """
     result = _writable(q) if in_place else np.array(q, dtype=np.float64)
     flipped = np.moveaxis(result, axis, 0)  # a view: its sign flips land in ``result``
-    if flipped.shape[0] < 2:
+    if flipped.shape[0] == 0:
         return result
+    first_flip = np.zeros(flipped.shape[1:-1], dtype=bool)
+    if previous is not None:
+        first_flip = np.einsum("...i,...i->...", flipped[0], previous) < 0.0
     step_flips = np.einsum("...i,...i->...", flipped[1:], flipped[:-1]) < 0.0
     # Each element's sign is the parity of the flips up to it.
-    parity = np.concatenate((np.zeros_like(step_flips[:1]), np.cumsum(step_flips, axis=0) % 2 == 1), axis=0)
+    parity = np.cumsum(np.concatenate((first_flip[None], step_flips), axis=0), axis=0) % 2 == 1
     np.negative(flipped, out=flipped, where=parity[..., None])
     return result
+
+
+def make_sequence_continuous(q: np.ndarray) -> np.ndarray:
+    """``make_continuous`` in place along axis 0 of a ``(T, ..., 4)`` float64 sequence, a block of frames at a time
+    (``frame_blocks``: a sequence on disk stays resident a block at a time); ``q`` is returned."""
+    previous = None
+    for part in frame_blocks(len(q), q):
+        make_continuous(q[part], axis=0, in_place=True, previous=previous)
+        previous = q[part.stop - 1].copy()
+    return q
 
 
 def mirror_x(q: np.ndarray) -> np.ndarray:

@@ -38,6 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .disk_arrays import disk_array, release
+from .frame_blocks import frame_blocks
 from .hand_model import HandModel
 from .kinematics import bone_vectors
 from .skeleton import BONES, PARENTS, REFERENCE_BONE
@@ -121,21 +123,31 @@ def sequence_bone_ratios(
         confidence: ``(T, 21)`` per-joint confidence in [0, 1], or ``None`` to weigh every frame alike.
         min_confidence: a frame counts for a bone where its two joints and the reference bone's reach this.
     """
-    log_ratios = np.log(np.maximum(bone_length_ratios(joints), 1e-12))
-    if confidence is None:
-        weights = np.ones_like(log_ratios)
-    else:
-        confidence = np.asarray(confidence, dtype=np.float64)
-        reference = np.minimum(confidence[:, REFERENCE_BONE[0]], confidence[:, REFERENCE_BONE[1]])
-        bone = np.minimum(confidence[:, _FIT_BONES], confidence[:, PARENTS[_FIT_BONES]])
-        weights = np.minimum(bone, reference[:, None])
-        weights = np.where(weights >= min_confidence, weights, 0.0)
-    unseen = ~(weights > 0.0).any(axis=0)
-    weights[:, unseen] = 1.0
-    centre = weighted_median(log_ratios, weights)
-    spread = _MAD_TO_SIGMA * weighted_median(np.abs(log_ratios - centre), weights)
-    frames = np.where(unseen, 1.0, weights.sum(axis=0) ** 2 / (weights**2).sum(axis=0))
+    count = len(joints)
+    # Frames × bones, stored bone by bone on disk: each bone's median reads one row, a clip's length in memory.
+    log_ratios, weights = disk_array((len(_FIT_BONES), count)), disk_array((len(_FIT_BONES), count))
+    for part in frame_blocks(count, joints, log_ratios, weights, *(() if confidence is None else (confidence,))):
+        log_ratios[:, part] = np.log(np.maximum(bone_length_ratios(joints[part]), 1e-12)).T
+        weights[:, part] = 1.0 if confidence is None else _bone_weights(confidence[part], min_confidence).T
+    centre, spread, frames = (np.empty(len(_FIT_BONES)) for _ in range(3))
+    for bone in range(len(_FIT_BONES)):
+        values, weight = np.array(log_ratios[bone]), np.array(weights[bone])
+        release(log_ratios, weights)
+        unseen = not (weight > 0.0).any()
+        if unseen:
+            weight[:] = 1.0
+        centre[bone] = weighted_median(values[:, None], weight[:, None])[0]
+        spread[bone] = _MAD_TO_SIGMA * weighted_median(np.abs(values - centre[bone])[:, None], weight[:, None])[0]
+        frames[bone] = 1.0 if unseen else weight.sum() ** 2 / (weight**2).sum()
     return SequenceRatios(np.exp(centre), spread, frames)
+
+
+def _bone_weights(confidence: np.ndarray, min_confidence: float) -> np.ndarray:
+    """``(T, 19)`` each frame's weight for each fitted bone from ``(T, 21)`` joint confidences (module docstring)."""
+    confidence = np.asarray(confidence, dtype=np.float64)
+    reference = np.minimum(confidence[:, REFERENCE_BONE[0]], confidence[:, REFERENCE_BONE[1]])
+    weights = np.minimum(np.minimum(confidence[:, _FIT_BONES], confidence[:, PARENTS[_FIT_BONES]]), reference[:, None])
+    return np.where(weights >= min_confidence, weights, 0.0)
 
 
 def weighted_median(values: np.ndarray, weights: np.ndarray) -> np.ndarray:

@@ -12,7 +12,11 @@ overshoot at a turn. A weight near zero leaves a sample to be bridged by its nei
 through a gap), which is how a frame without a hand gets the pose of the frames around it.
 
 The normal equations ``(W + Λ DᵀSD) z = W y`` are pentadiagonal; ``smooth`` solves them in ``O(T)`` by an
-``LDLᵀ`` factorisation, once for all channels.
+``LDLᵀ`` factorisation, once for all channels, a window of ``WINDOW_SAMPLES`` at a time: the spline's answer to a
+sample dies away as ``exp(−π√2 f_c |t|)`` over samples with weight (its poles, ``Λ s⁴ = −1``), so each window is
+solved with margins of ``SETTLED_DECAY`` such lengths of weighted time on either side and equals the whole
+sequence's solution to rounding, while a long sequence (on disk, ``disk_arrays``) stays resident a window at a
+time.
 """
 
 from __future__ import annotations
@@ -20,6 +24,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from .disk_arrays import disk_array, release
+from .frame_blocks import frame_blocks
+
+WINDOW_SAMPLES = 2048
+"""Samples solved at once besides the margins (module docstring): a minute of 30 fps footage."""
+
+SETTLED_DECAY = 36.0
+"""Decay lengths in a window's margins: a sample beyond them moves the window's answer by ``e⁻³⁶`` (2e-16) of its
+size."""
 
 
 def stiffness(cutoff: float) -> float:
@@ -64,21 +78,52 @@ def smooth(
         return result
     if np.count_nonzero(weights) < 2:
         raise ValueError("a smoothing spline needs two samples with a weight above 0")
-    columns = result.reshape(len(values), -1)  # a view: C-contiguous
-    np.multiply(values.reshape(len(values), -1), weights[:, None], out=columns)
-    bands = _normal_bands(steps, weights, stiffness(cutoff))
-    _solve_pentadiagonal(*bands, columns)
+    source = values
+    if len(values) > WINDOW_SAMPLES and np.shares_memory(values, result):  # windows read samples others overwrite
+        source = disk_array(values.shape)
+        for part in frame_blocks(len(values), values, source):
+            source[part] = values[part]
+    samples, columns = source.reshape(len(values), -1), result.reshape(len(values), -1)  # views: C-contiguous
+    stiffness_s4, mean_step = stiffness(cutoff), float(np.mean(steps))
+    for lo, start, end, hi in _windows(steps, weights, cutoff):
+        rhs = samples[lo:hi] * weights[lo:hi, None]
+        _solve_pentadiagonal(*_normal_bands(steps[lo : hi - 1], weights[lo:hi], stiffness_s4, mean_step), rhs)
+        columns[start:end] = rhs[start - lo : end - lo]
+        release(source, result)
     return result
 
 
-def _normal_bands(steps: np.ndarray, weights: np.ndarray, stiffness_s4: float) -> tuple[np.ndarray, ...]:
-    """The diagonal ``(T,)`` and the first ``(T−1,)`` and second ``(T−2,)`` super-diagonals of ``W + Λ DᵀSD``."""
+def _windows(steps: np.ndarray, weights: np.ndarray, cutoff: float) -> list[tuple[int, int, int, int]]:
+    """``(lo, start, end, hi)`` of each window: samples ``start:end`` are solved from ``lo:hi``, whose margins hold
+    ``SETTLED_DECAY`` decay lengths of weighted time (a weight's fourth root, up to 1, times each step after a sample),
+    or reach the sequence's ends; at least two samples each side, and two with a weight above 0 in all."""
+    count = len(weights)
+    margin = SETTLED_DECAY / (math.pi * math.sqrt(2.0) * cutoff)
+    reach = np.concatenate(([0.0], np.cumsum(steps * np.minimum(weights[:-1], 1.0) ** 0.25)))
+    weighted = np.concatenate(([0], np.cumsum(weights > 0.0)))
+    windows = []
+    for start in range(0, count, WINDOW_SAMPLES):
+        end = min(start + WINDOW_SAMPLES, count)
+        lo = int(np.searchsorted(reach, reach[start] - margin, side="right")) - 1
+        hi = int(np.searchsorted(reach, reach[end - 1] + margin, side="left")) + 1
+        lo, hi = max(min(lo, start - 2), 0), min(max(hi, end + 2), count)
+        if weighted[hi] - weighted[lo] < 2:
+            lo, hi = 0, count
+        windows.append((lo, start, end, hi))
+    return windows
+
+
+def _normal_bands(
+    steps: np.ndarray, weights: np.ndarray, stiffness_s4: float, mean_step: float
+) -> tuple[np.ndarray, ...]:
+    """The diagonal ``(T,)`` and the first ``(T−1,)`` and second ``(T−2,)`` super-diagonals of ``W + Λ DᵀSD`` over
+    samples ``weights`` ``(T,)`` ``steps`` ``(T−1,)`` apart, ``h`` being the whole sequence's ``mean_step``."""
     before, after = steps[:-1], steps[1:]
     span = before + after
     # Row i of D: the second divided difference at sample i + 1, over samples i, i + 1, i + 2.
     first, last = 2.0 / (before * span), 2.0 / (after * span)
     middle = -(first + last)
-    scale = stiffness_s4 * (0.5 * span) / np.mean(steps)
+    scale = stiffness_s4 * (0.5 * span) / mean_step
     diagonal = weights.copy()
     diagonal[:-2] += scale * first * first
     diagonal[1:-1] += scale * middle * middle

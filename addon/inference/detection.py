@@ -27,7 +27,9 @@ from functools import partial
 import numpy as np
 
 from ..core.crop_framing import CropFraming
+from ..core.disk_arrays import release
 from ..core.errors import HandMocapError
+from ..core.frame_blocks import gathered
 from ..core.skeleton import NUM_JOINTS
 from .crop_views import CROP_VIEWS, CropView, detect_views
 from .frame_rows import FrameRows
@@ -51,7 +53,7 @@ FindPalms = Callable[[np.ndarray], list[CropBox]]
 @dataclass(frozen=True)
 class SequenceDetections:
     """DetNet's joints for every selected frame, in frame order (``detect_sequence`` keeps them in float32, as
-    DetNet gives them: a long capture holds these until its sequence stages have run).
+    DetNet gives them, in temporary files: ``frame_rows``).
 
     Attributes:
         hand: the view kept, ``"right"`` or ``"left"``.
@@ -336,6 +338,9 @@ def _assemble(view: _View, missing: list[int]) -> SequenceDetections:
     held = np.maximum.accumulate(np.where(readable, positions, -1))
     held = np.where(held < 0, np.argmax(readable), held)
     rows = order[held]  # the readable row each frame reads
-    uv, xyz, confidence = view.uv.take()[rows], view.xyz.take()[rows], view.confidence.take()[rows]
-    confidence[~readable] = 0.0
+    uv, xyz, confidence = view.uv.take(), view.xyz.take(), view.confidence.take()
+    if not np.array_equal(rows, positions):
+        uv, xyz, confidence = (gathered(values, rows) for values in (uv, xyz, confidence))
+        confidence[~readable] = 0.0
+        release(confidence)
     return SequenceDetections(view.hand, index[order], uv, xyz, confidence, readable)

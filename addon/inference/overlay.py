@@ -19,7 +19,9 @@ import numpy as np
 
 from ..core.atomic import StagedFiles, joining
 from ..core.capture_result import CaptureResult
+from ..core.disk_arrays import release
 from ..core.errors import HandMocapError
+from ..core.frame_blocks import BLOCK_FRAMES
 from ..core.skeleton import JOINTS
 from ..core.take import Take
 from .frame_source import Frame
@@ -157,11 +159,11 @@ def _write_frames(
     """Draw and write each frame of the capture; returns how many were written."""
     take = result if isinstance(result, Take) else Take((result,))
     width, height = result.image_size
-    entry_of = {int(index): entry for entry, index in enumerate(result.frame_index)}
+    frame_index = result.frame_index  # increasing: each frame's entry is found by bisection
     written = 0
     for frame in frames:
-        entry = entry_of.get(frame.index)
-        if entry is None:
+        entry = int(np.searchsorted(frame_index, frame.index))
+        if entry == len(frame_index) or frame_index[entry] != frame.index:
             continue
         if should_cancel():
             raise CaptureCancelledError(f"{path}: cancelled")
@@ -183,4 +185,6 @@ def _write_frames(
             _caption(canvas, f"frame {frame.index}  " + "  ".join(notes))
         writer.write(cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
         written += 1
+        if written % BLOCK_FRAMES == 0:  # a capture's arrays on disk stay resident a block of frames at a time
+            release(*(values for hand in take for values in (hand.joints_uv, hand.confidence)))
     return written

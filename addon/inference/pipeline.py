@@ -10,7 +10,7 @@ Per sequence:
 1. frames stream from the source, are cropped and read by DetNet (``detection``: the palm detector where the
    tracker searches, tracking, crop views, left-hand mirroring, the ``auto`` hand choice; unreadable frames kept
    with zero confidence);
-2. the whole sequence's joints are then in memory (float32, ≈ 0.5 kB per frame; frames are not);
+2. the whole sequence's joints are then in temporary files (float32, ≈ 0.5 kB per frame; frames are not kept);
 3. β is fitted once from the bone-length ratios of the sequence (``shape_fit.fit_shape_to_sequence``);
 4. IKNet maps each frame's joints (in the right-hand view), with the rest joints at β, to global rotations
    (a left hand's mirrored back, ``rotations.mirror_x``), made continuous in time;
@@ -18,9 +18,11 @@ Per sequence:
    without a hand (``filters``; ``settings.smooth``, 0 turns it off);
 6. the wrist is placed in the camera by a PnP solve with the known rotation (``placement``), and smoothed.
 
-Steps 4 and 6 run a block of frames at a time (``core.frame_blocks``) and the filters work in place, so beyond the
-result itself (≈ 1.7 kB per frame, float64 as the ``.npz`` contract has it) a capture's memory hardly grows with its
-length.
+Every per-frame array, the result's among them (≈ 1.7 kB per frame, float64 as the ``.npz`` contract has it), is
+kept in an unnamed temporary file (``core.disk_arrays``), and every step works a block of frames at a time
+(``core.frame_blocks``; the spline a window at a time), releasing each block's pages after it: a capture's memory does
+not grow with its length, only the temporary files and the system's page cache do. The result's arrays read like any
+others.
 """
 
 from __future__ import annotations
@@ -42,8 +44,9 @@ from ..core.assets import (
 )
 from ..core.atomic import StagedFiles, check_can_write, joining
 from ..core.capture_result import MAX_FRAMES, CaptureResult
+from ..core.disk_arrays import disk_array
 from ..core.errors import HandMocapError
-from ..core.frame_blocks import frame_blocks
+from ..core.frame_blocks import frame_blocks, gathered
 from ..core.hand_model import HandModel, default_hand_model
 from ..core.shape_fit import fit_shape_to_sequence
 from ..core.skeleton import NUM_JOINTS
@@ -402,32 +405,34 @@ def _hand_result(
             shape is fitted from those frames only, the filters run over each stretch of them on its own, and the
             others keep zero confidence and the values of the nearest frame with the hand.
     """
-    frame_index, mirrored = found.frame_index, found.hand == "left"
+    frame_index, mirrored, count = found.frame_index, found.hand == "left", len(found.frame_index)
     seen = found.readable if present is None else found.readable & present
     with times.stage("shape"):
-        beta = fit_shape_to_sequence(model, found.xyz[seen], found.confidence[seen])
+        fitted = (found.xyz, found.confidence)
+        if not seen.all():
+            fitted = tuple(gathered(values, np.flatnonzero(seen)) for values in fitted)
+        beta = fit_shape_to_sequence(model, *fitted)
         rest_joints = model.rest_joints(beta)
-    # The result's arrays, float64 as its contract has it; the stages below fill and filter them in place.
-    uv, xyz = found.uv.astype(np.float64), found.xyz.astype(np.float64)
-    confidence = found.confidence.astype(np.float64)
+    # The result's arrays, float64 as its contract has it, on disk; the stages below fill and filter them in place.
+    uv, xyz = disk_array((count, NUM_JOINTS, 2)), disk_array((count, NUM_JOINTS, 3))
+    confidence, quat = disk_array((count, NUM_JOINTS)), disk_array((count, NUM_JOINTS, 4))
+    for part in frame_blocks(count, found.uv, found.xyz, found.confidence, uv, xyz, confidence):
+        uv[part], xyz[part], confidence[part] = found.uv[part], found.xyz[part], found.confidence[part]
     with times.stage("iknet"):
         mirror = np.array([-1.0, 1.0, 1.0]) if mirrored else np.ones(3)
-        quat = np.empty((len(frame_index), NUM_JOINTS, 4))
-        for part in frame_blocks(len(quat)):
+        for part in frame_blocks(count, xyz, quat):
             chunk = iknet(kinematics.iknet_input(xyz[part] * mirror, rest_joints))
             quat[part] = rotations.canonical(rotations.mirror_x(chunk) if mirrored else chunk)
-        quat = rotations.make_continuous(quat, axis=0, in_place=True)
+        rotations.make_sequence_continuous(quat)
     frame_time = source.frame_times(frame_index)  # a variable-rate video's timestamps, else None
     seconds = frame_index / source.fps if frame_time is None else frame_time
     stretches = [slice(None)] if present is None else [slice(a, b + 1) for a, b in key_plan.stretches(present)]
     focal = settings.focal or focal_from_fov(source.image_size)
-    root = np.zeros((len(frame_index), 3))
+    root = np.zeros((count, 3))
+    found_hand = _found_hand(settings, confidence)
     for part in stretches:
         with times.stage("filter"):
-            found_hand = settings.tracker.found_hand(confidence[part])
-            uv[part], xyz[part], quat[part] = _smooth(
-                uv[part], xyz[part], quat[part], seconds[part], found_hand, settings.smooth
-            )
+            _smooth(uv[part], xyz[part], quat[part], seconds[part], found_hand[part], settings.smooth)
         with times.stage("placement"):
             root[part] = _place(
                 uv[part],
@@ -436,14 +441,16 @@ def _hand_result(
                 rest_joints,
                 source.image_size,
                 focal,
-                found_hand,
+                found_hand[part],
                 settings.smooth,
                 seconds[part],
             )
     if present is not None:
         held = _nearest(present)
-        uv, xyz, quat, root = uv[held], xyz[held], quat[held], root[held]
-        confidence = np.where(present[:, None], confidence, 0.0)
+        uv, xyz, quat, confidence = (gathered(values, held) for values in (uv, xyz, quat, confidence))
+        root = root[held]
+        for part in frame_blocks(count, confidence):
+            confidence[part][~present[part]] = 0.0
     return CaptureResult(
         joints_uv=uv,
         joints_xyz=xyz,
@@ -474,10 +481,19 @@ def _nearest(present: np.ndarray) -> np.ndarray:
     return np.where(np.abs(seen[before] - positions) <= np.abs(seen[after] - positions), seen[before], seen[after])
 
 
+def _found_hand(settings: CaptureSettings, confidence: np.ndarray) -> np.ndarray:
+    """``(T,)`` bool: the frames whose ``(T, 21)`` confidences say a hand is there (``TrackerSettings.found_hand``),
+    read a block at a time."""
+    found = np.empty(len(confidence), dtype=bool)
+    for part in frame_blocks(len(confidence), confidence):
+        found[part] = settings.tracker.found_hand(confidence[part])
+    return found
+
+
 def _report_lost_hand(settings: CaptureSettings, confidence: np.ndarray, report: Report) -> None:
     """Warn how many frames' ``(T, 21)`` confidences say no hand (``TrackerSettings.found_hand``; unreadable frames,
     whose confidence is zero, among them)."""
-    lost = int(np.sum(~settings.tracker.found_hand(confidence)))
+    lost = int(np.sum(~_found_hand(settings, confidence)))
     if lost:
         report(
             "WARNING",
@@ -488,18 +504,14 @@ def _report_lost_hand(settings: CaptureSettings, confidence: np.ndarray, report:
 
 def _smooth(
     uv: np.ndarray, xyz: np.ndarray, quat: np.ndarray, seconds: np.ndarray, found: np.ndarray, strength: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> None:
     """Pixels, joints and rotations smoothed in place at ``strength`` (unchanged at 0), the ``(T,)`` frames not
     ``found`` bridged (``filters``)."""
     if strength == 0.0 or len(seconds) < 2:
-        return uv, xyz, quat
-    return (
-        filters.smooth_track(uv, seconds, found, filters.cutoff_for_strength(filters.PIXEL_CUTOFF, strength)),
-        filters.smooth_track(xyz, seconds, found, filters.cutoff_for_strength(filters.JOINT_CUTOFF, strength)),
-        filters.smooth_bone_rotations(
-            quat, seconds, found, filters.cutoff_for_strength(filters.ROTATION_CUTOFF, strength)
-        ),
-    )
+        return
+    filters.smooth_track(uv, seconds, found, filters.cutoff_for_strength(filters.PIXEL_CUTOFF, strength))
+    filters.smooth_track(xyz, seconds, found, filters.cutoff_for_strength(filters.JOINT_CUTOFF, strength))
+    filters.smooth_bone_rotations(quat, seconds, found, filters.cutoff_for_strength(filters.ROTATION_CUTOFF, strength))
 
 
 def _place(
@@ -517,7 +529,7 @@ def _place(
     (``filters.smooth_wrist_position``)."""
     length = float(kinematics.reference_length(rest_joints))
     root = np.empty((len(uv), 3))
-    for part in frame_blocks(len(uv)):
+    for part in frame_blocks(len(uv), uv, xyz, confidence):
         root[part] = place_wrist(uv[part], xyz[part], length, image_size, focal, confidence[part])
     if smooth == 0.0 or len(seconds) < 2:
         return root

@@ -37,8 +37,9 @@ PROVIDERS: dict[str, tuple[str, ...]] = {
 DETNET_BATCH = 16
 """Crops per DetNet call when more are given at once (bounds the session's working memory)."""
 
-IKNET_BATCH = 1024
-"""Frames per IKNet call."""
+IKNET_BATCH = 256
+"""Frames per IKNet call: onnxruntime's arena keeps what the largest call needed (about 20 MB at 1,024 frames, 3 MB
+here); a frame costs 0.1–0.2 ms either way, under 1 % of a capture."""
 
 
 class ModelOutputError(ModelFileError):
