@@ -122,8 +122,9 @@ def smooth_bone_rotations(quat_global: np.ndarray, times: np.ndarray, found: np.
     # of the last frame with a hand before it (the first frame's, before that), so the signs run on.
     lost = np.flatnonzero(weights == 0.0)
     held = seen[np.maximum(np.searchsorted(seen, lost) - 1, 0)]
-    for part in frame_blocks(len(lost), quat_global):  # each block's work and resident pages a block's size
-        quat_global[lost[part]] = quat_global[held[part]]
+    for block in frame_blocks(len(quat_global), quat_global):  # resident pages a block of frames at a time
+        inside = slice(*np.searchsorted(lost, (block.start, block.stop)))
+        quat_global[lost[inside]] = quat_global[held[inside]]
     for block in frame_blocks(len(quat_global), quat_global):
         quat_global[block] = kinematics.global_to_local(quat_global[block])
     rotations.make_sequence_continuous(quat_global)

@@ -78,7 +78,7 @@ class _View:
 
     hand: str
     tracker: HandTracker | None
-    index: list[int] = field(default_factory=list)
+    index: FrameRows = field(default_factory=lambda: FrameRows((), np.int64))
     uv: FrameRows = field(default_factory=lambda: FrameRows((NUM_JOINTS, 2)))
     xyz: FrameRows = field(default_factory=lambda: FrameRows((NUM_JOINTS, 3)))
     confidence: FrameRows = field(default_factory=lambda: FrameRows((NUM_JOINTS,)))
@@ -310,7 +310,7 @@ def detect_sequence(
         first, count = source.frame_range.start, source.frame_count
         raise HandMocapError(f"{source.path}: no frame from frame {first} on (the file states {count} frames)")
     view = views[0] if len(views) == 1 else _decide_hand(views, report)
-    if not view.index:
+    if not len(view.index):
         raise HandMocapError(f"{source.path}: none of the selected frames could be read")
     return _assemble(view, missing)
 
@@ -331,9 +331,10 @@ def _decide_hand(views: list[_View], report: Report) -> _View:
 
 def _assemble(view: _View, missing: list[int]) -> SequenceDetections:
     """Per-frame arrays in frame order, unreadable frames holding the nearest earlier (else later) readable pose."""
-    index = np.array(view.index + missing, dtype=np.int64)
+    read = len(view.index)
+    index = np.concatenate((view.index.take(), np.array(missing, dtype=np.int64)))
     order = np.argsort(index, kind="stable")
-    readable = order < len(view.index)
+    readable = order < read
     positions = np.arange(len(index))
     held = np.maximum.accumulate(np.where(readable, positions, -1))
     held = np.where(held < 0, np.argmax(readable), held)
