@@ -14,9 +14,9 @@ through a gap), which is how a frame without a hand gets the pose of the frames 
 The normal equations ``(W + Λ DᵀSD) z = W y`` are pentadiagonal; ``smooth`` solves them in ``O(T)`` by an
 ``LDLᵀ`` factorisation, once for all channels, a window of ``WINDOW_SAMPLES`` at a time: the spline's answer to a
 sample dies away as ``exp(−π√2 f_c |t|)`` over samples with weight (its poles, ``Λ s⁴ = −1``), so each window is
-solved with margins of ``SETTLED_DECAY`` such lengths of weighted time on either side and equals the whole
-sequence's solution to rounding, while a long sequence (on disk, ``disk_arrays``) stays resident a window at a
-time.
+solved with margins of ``SETTLED_DECAY`` such lengths of weighted time on either side and equals one solve of the
+whole sequence within that solve's own rounding (1e-9 of the signal's size where a stiff spline spans long gaps),
+while a long sequence (on disk, ``disk_arrays``) stays resident a window at a time.
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ WINDOW_SAMPLES = 2048
 """Samples solved at once besides the margins (module docstring): a minute of 30 fps footage."""
 
 SETTLED_DECAY = 36.0
-"""Decay lengths in a window's margins: a sample beyond them moves the window's answer by ``e⁻³⁶`` (2e-16) of its
-size."""
+"""Decay lengths in a window's margins: a sample beyond them would move the window's answer by ``e⁻³⁶`` (2e-16) of
+its size, less than the solve's rounding."""
 
 
 def stiffness(cutoff: float) -> float:
