@@ -32,3 +32,16 @@ def test_a_row_of_another_shape_is_refused():
     with pytest.raises(ValueError, match=r"\(21, 2\)"):
         rows.append(np.zeros((21, 2)))
     assert len(rows) == 0
+
+
+def test_the_last_rows_are_taken_back_across_a_block_boundary(monkeypatch):
+    monkeypatch.setattr(frame_rows, "BLOCK_ROWS", 4)
+    rows = FrameRows((2,), dtype=np.float64)
+    for k in range(10):
+        rows.append(np.full(2, float(k)))
+    rows.drop_last(5)
+    assert len(rows) == 5 and np.isclose(rows.mean(), 2.0)
+    rows.append(np.full(2, 9.0))
+    assert np.array_equal(rows.take()[:, 0], [0, 1, 2, 3, 4, 9])
+    rows.drop_last(3)
+    assert len(rows) == 0 and rows.take().shape == (0, 2)

@@ -47,6 +47,14 @@ class FrameRows:
         if filled == BLOCK_ROWS - 1:
             release(block)
 
+    def drop_last(self, count: int) -> None:
+        """Remove the last ``count`` rows appended (at most all of them)."""
+        kept = max(self._count - count, 0)
+        for row in range(kept, self._count):
+            self._total -= float(np.sum(self._blocks[row // BLOCK_ROWS][row % BLOCK_ROWS], dtype=np.float64))
+        self._blocks = self._blocks[: -(-kept // BLOCK_ROWS)]
+        self._count = kept
+
     def mean(self) -> float:
         """The mean of every element appended (0 when empty)."""
         return self._total / (self._count * int(np.prod(self.shape))) if self._count else 0.0

@@ -45,9 +45,11 @@ import numpy as np
 
 from ..core.crop_framing import CropFraming
 from ..core.errors import HandMocapError
+from ..core.frame_blocks import frame_blocks, gathered
 from ..core.skeleton import NUM_JOINTS
 from .crop_views import CROP_VIEWS, CropView, detect_views
 from .detection import Detect, SequenceDetections, _crops, _run_detnet, decoded_frames
+from .frame_rows import FrameRows
 from .frame_source import FrameSource
 from .palm_detector import MIDDLE_MCP_KEYPOINT, WRIST_KEYPOINT, PalmDetection, PalmDetector
 from .report import Progress, Report, ShouldCancel
@@ -125,18 +127,46 @@ class _Reading:
         return float(np.clip(np.log(p / (1.0 - p)), -HANDEDNESS_CLIP, HANDEDNESS_CLIP))
 
 
+class _TrackRows:
+    """The frames a side's hand was found on and its joints there, in frame order, in temporary files (``FrameRows``):
+    ``index`` ``(K,)``, ``uv`` ``(K, 21, 2)``, ``xyz`` ``(K, 21, 3)``, ``confidence`` ``(K, 21)`` (float64)."""
+
+    def __init__(self) -> None:
+        self.index = FrameRows((), np.int64)
+        self.uv = FrameRows((NUM_JOINTS, 2), np.float64)
+        self.xyz = FrameRows((NUM_JOINTS, 3), np.float64)
+        self.confidence = FrameRows((NUM_JOINTS,), np.float64)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def append(self, index: int, reading: _Reading) -> None:
+        """Record ``reading`` for frame ``index`` (later than every frame recorded)."""
+        self.index.append(np.int64(index))
+        self.uv.append(reading.uv)
+        self.xyz.append(reading.xyz)
+        self.confidence.append(reading.confidence)
+
+    def drop_last(self, count: int) -> None:
+        """Take back the last ``count`` frames recorded."""
+        for rows in (self.index, self.uv, self.xyz, self.confidence):
+            rows.drop_last(count)
+
+
 @dataclass
 class _Track:
-    """One side's tracker, its last reading and what it recorded."""
+    """One side's tracker, its last reading and what it recorded (``before_tentative``: the last reading before its
+    tentative frames, which it returns to when they are taken back)."""
 
     side: str
     tracker: HandTracker
     last: _Reading | None = None
+    before_tentative: _Reading | None = None
     following: bool = False
     wait: int = 0
     backoff: int = 1
     tentative: list[int] = field(default_factory=list)
-    rows: dict[int, _Reading] = field(default_factory=dict)
+    rows: _TrackRows = field(default_factory=_TrackRows)
 
     @property
     def mirror(self) -> bool:
@@ -256,14 +286,12 @@ class _TwoHands:
         them (``TrackerSettings.lost_after``, the tracker's search) ends the following."""
         track.tracker.update(reading.box, reading.uv, reading.confidence if found else np.zeros(NUM_JOINTS))
         if found:
-            track.rows[index] = reading
+            track.rows.append(index, reading)
             track.last = reading
             track.tentative = [*track.tentative, index] if 0 < len(track.tentative) < CONFIRM_FRAMES else []
         elif track.tentative:  # a search's hand not found again on its first frames: taken back
-            for frame in track.tentative:
-                del track.rows[frame]
-            track.last = track.rows[max(track.rows)] if track.rows else None
-            track.tentative = []
+            track.rows.drop_last(len(track.tentative))
+            track.last, track.tentative = track.before_tentative, []
             self._lose(track)
         elif track.tracker.needs_search:
             self._lose(track)
@@ -295,7 +323,8 @@ class _TwoHands:
                 reading = given[track.side]
                 track.tracker.update(reading.box, reading.uv, reading.confidence, searched=True)
                 track.following, track.backoff, track.wait = True, 1, 0
-                track.rows[index] = reading
+                track.rows.append(index, reading)
+                track.before_tentative = track.last
                 track.tentative, track.last = [index], reading
             elif track in searched:
                 track.wait = track.backoff
@@ -424,25 +453,26 @@ def detect_hands(
         raise HandMocapError(f"{source.path}: none of the selected frames could be read")
     index = np.array(sorted(read + missing), dtype=np.int64)
     readable = np.isin(index, read)
-    tracks = {track.side: _assemble(track, index, readable) for track in hands.tracks if track.rows}
+    tracks = {track.side: _assemble(track, index, readable) for track in hands.tracks if len(track.rows)}
     if not tracks:
         raise HandMocapError(f"{source.path}: no hand found in any of its {len(index)} frames")
     return tracks
 
 
 def _assemble(track: _Track, index: np.ndarray, readable: np.ndarray) -> HandTrack:
-    """``track``'s rows as per-frame arrays in frame order, frames without the hand holding the nearest with it."""
-    present = np.isin(index, list(track.rows))
-    uv = np.zeros((len(index), NUM_JOINTS, 2))
-    xyz = np.zeros((len(index), NUM_JOINTS, 3))
-    confidence = np.zeros((len(index), NUM_JOINTS))
-    for position in np.flatnonzero(present):
-        reading = track.rows[int(index[position])]
-        uv[position], xyz[position], confidence[position] = reading.uv, reading.xyz, reading.confidence
+    """``track``'s rows as per-frame arrays in frame order (on disk), frames without the hand holding the nearest with
+    it."""
+    found = track.rows.index.take()
+    present = np.isin(index, found)
     positions = np.arange(len(index))
     before = np.maximum.accumulate(np.where(present, positions, -1))
     after = np.minimum.accumulate(np.where(present, positions, len(index))[::-1])[::-1]
     nearest = np.where(before < 0, after, before)
     nearest = np.where((after < len(index)) & (before >= 0) & (after - positions < positions - before), after, nearest)
-    detections = SequenceDetections(track.side, index, uv[nearest], xyz[nearest], confidence, readable)
-    return HandTrack(detections, present)
+    rows = (np.cumsum(present) - 1)[nearest]  # the recorded row each frame holds
+    uv, xyz, confidence = (
+        gathered(values.take(), rows) for values in (track.rows.uv, track.rows.xyz, track.rows.confidence)
+    )
+    for part in frame_blocks(len(index), confidence):
+        confidence[part][~present[part]] = 0.0
+    return HandTrack(SequenceDetections(track.side, index, uv, xyz, confidence, readable), present)
