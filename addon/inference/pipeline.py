@@ -22,7 +22,7 @@ Every per-frame array, the result's among them (≈ 1.7 kB per frame, float64 as
 kept in an unnamed temporary file (``core.disk_arrays``), and every step works a block of frames at a time
 (``core.frame_blocks``; the spline a window at a time), releasing each block's pages after it: a capture's memory does
 not grow with its length, only the temporary files and the system's page cache do. The result's arrays read like any
-others. (A two-hand capture still holds each side's readings in memory while it reads the frames: ``two_hands``.)
+others.
 """
 
 from __future__ import annotations
