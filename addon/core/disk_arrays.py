@@ -40,7 +40,7 @@ def disk_array(shape: tuple[int, ...], dtype: type | np.dtype = np.float64) -> n
             _allocate(file, size)
             return _mapped(file, shape, dtype)
     except OSError as error:
-        log.warning("%s: no room for %.1f MB (%s); keeping them in memory", tempfile.gettempdir(), size / 1e6, error)
+        log.warning("%s: no room for a %.1f MB array (%s); kept in memory", tempfile.gettempdir(), size / 1e6, error)
         return np.zeros(shape, dtype=dtype)
 
 
