@@ -10,7 +10,7 @@ from addon.core.take import Take
 from addon.inference import two_hands
 from addon.inference.palm_detector import PalmDetection
 from addon.inference.pipeline import CaptureSettings, CaptureSettingsError, capture_take, run_capture
-from addon.inference.tracker import CropBox, HandTracker
+from addon.inference.tracker import HandTracker
 from addon.inference.two_hands import overlapping, palm_of, same_hand
 
 
@@ -56,10 +56,9 @@ def test_every_way_to_give_two_hands_to_two_sides_is_tried():
 def test_a_tracks_frames_without_its_hand_hold_its_nearest_frame_with_it_and_no_confidence():
     track = two_hands._Track("left", HandTracker((400, 300)))
     index = np.arange(10, 17)
-    box = CropBox.around(100.0, 100.0, 80.0)
     for frame, value in ((12, 1.0), (13, 2.0), (16, 3.0), (17, 4.0), (18, 5.0)):
         uv = np.full((21, 2), value)
-        track.rows.append(frame, two_hands._Reading(box, uv, np.full((21, 3), value), np.full(21, 0.5), None, None))
+        track.rows.append(frame, uv, np.full((21, 3), value), np.full(21, 0.5))
     track.rows.drop_last(2)  # 17 and 18 taken back, as a search's hand not found again
     readable = index != 15
     hand = two_hands._assemble(track, index, readable)

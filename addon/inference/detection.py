@@ -30,9 +30,8 @@ from ..core.crop_framing import CropFraming
 from ..core.disk_arrays import release
 from ..core.errors import HandMocapError
 from ..core.frame_blocks import gathered
-from ..core.skeleton import NUM_JOINTS
 from .crop_views import CROP_VIEWS, CropView, detect_views
-from .frame_rows import FrameRows
+from .frame_rows import JointRows
 from .frame_source import Frame, FrameSource
 from .opencv_threads import opencv_single_threaded
 from .palm_detector import PalmDetector
@@ -78,10 +77,7 @@ class _View:
 
     hand: str
     tracker: HandTracker | None
-    index: FrameRows = field(default_factory=lambda: FrameRows((), np.int64))
-    uv: FrameRows = field(default_factory=lambda: FrameRows((NUM_JOINTS, 2)))
-    xyz: FrameRows = field(default_factory=lambda: FrameRows((NUM_JOINTS, 3)))
-    confidence: FrameRows = field(default_factory=lambda: FrameRows((NUM_JOINTS,)))
+    rows: JointRows = field(default_factory=JointRows)
     handedness: list[float] = field(default_factory=list)
 
     @property
@@ -89,7 +85,7 @@ class _View:
         return self.hand == "left"
 
     def mean_confidence(self) -> float:
-        return self.confidence.mean()
+        return self.rows.confidence.mean()
 
     def right_handedness(self) -> float | None:
         """The mean probability DetNet gave this view's crops of holding a right hand (None: it has no such head)."""
@@ -133,10 +129,7 @@ def _detect(
         view.tracker.update(boxes[best], boxes[best].to_frame(found.uv[best]), found.confidence[best], searched)
         rows = [(boxes[best], found, best)]
     for index, (box, frame_found, k) in zip(indices, rows, strict=True):
-        view.index.append(index)
-        view.uv.append(box.to_frame(frame_found.uv[k]))
-        view.xyz.append(frame_found.xyz[k])
-        view.confidence.append(frame_found.confidence[k])
+        view.rows.append(index, box.to_frame(frame_found.uv[k]), frame_found.xyz[k], frame_found.confidence[k])
         if frame_found.handedness is not None:
             view.handedness.append(float(frame_found.handedness[k]))
 
@@ -291,7 +284,7 @@ def detect_sequence(
         for view in views:
             _detect(view, [f.image for f in pending], [f.index for f in pending], detect, framing, find_palms, times)
         pending.clear()
-        if len(views) > 1 and len(views[0].index) >= auto_hand_frames:
+        if len(views) > 1 and len(views[0].rows) >= auto_hand_frames:
             views = [_decide_hand(views, report)]
 
     with closing(decoded_frames(source, should_cancel, times)) as frames:
@@ -310,7 +303,7 @@ def detect_sequence(
         first, count = source.frame_range.start, source.frame_count
         raise HandMocapError(f"{source.path}: no frame from frame {first} on (the file states {count} frames)")
     view = views[0] if len(views) == 1 else _decide_hand(views, report)
-    if not len(view.index):
+    if not len(view.rows):
         raise HandMocapError(f"{source.path}: none of the selected frames could be read")
     return _assemble(view, missing)
 
@@ -325,21 +318,21 @@ def _decide_hand(views: list[_View], report: Report) -> _View:
         best = max(views, key=lambda view: view.mean_confidence())
         scores = ", ".join(f"{view.hand} {view.mean_confidence():.3f}" for view in views)
         measure = "mean confidence"
-    report("INFO", f"hand auto: {best.hand} ({measure} over {len(best.index)} frames: {scores})")
+    report("INFO", f"hand auto: {best.hand} ({measure} over {len(best.rows)} frames: {scores})")
     return best
 
 
 def _assemble(view: _View, missing: list[int]) -> SequenceDetections:
     """Per-frame arrays in frame order, unreadable frames holding the nearest earlier (else later) readable pose."""
-    read = len(view.index)
-    index = np.concatenate((view.index.take(), np.array(missing, dtype=np.int64)))
+    read = len(view.rows)
+    index = np.concatenate((view.rows.index.take(), np.array(missing, dtype=np.int64)))
     order = np.argsort(index, kind="stable")
     readable = order < read
     positions = np.arange(len(index))
     held = np.maximum.accumulate(np.where(readable, positions, -1))
     held = np.where(held < 0, np.argmax(readable), held)
     rows = order[held]  # the readable row each frame reads
-    uv, xyz, confidence = view.uv.take(), view.xyz.take(), view.confidence.take()
+    uv, xyz, confidence = view.rows.uv.take(), view.rows.xyz.take(), view.rows.confidence.take()
     if not np.array_equal(rows, positions):
         uv, xyz, confidence = (gathered(values, rows) for values in (uv, xyz, confidence))
         confidence[~readable] = 0.0

@@ -9,9 +9,12 @@ and ``take`` copies them into one array on disk.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 
 from ..core.disk_arrays import disk_array, release
+from ..core.skeleton import NUM_JOINTS
 
 BLOCK_ROWS = 4096
 """Rows a block holds: about 2 minutes of 30 fps footage."""
@@ -28,7 +31,6 @@ class FrameRows:
         self.shape, self.dtype = tuple(shape), np.dtype(dtype)
         self._blocks: list[np.ndarray] = []
         self._count = 0
-        self._total = 0.0
 
     def __len__(self) -> int:
         return self._count
@@ -40,31 +42,60 @@ class FrameRows:
         filled = self._count % BLOCK_ROWS
         if filled == 0:
             self._blocks.append(disk_array((BLOCK_ROWS, *self.shape), self.dtype))
-        block = self._blocks[-1]
-        block[filled] = row
-        self._total += float(np.sum(block[filled], dtype=np.float64))
+        self._blocks[-1][filled] = row
         self._count += 1
         if filled == BLOCK_ROWS - 1:
-            release(block)
+            release(self._blocks[-1])
 
     def drop_last(self, count: int) -> None:
         """Remove the last ``count`` rows appended (at most all of them)."""
-        kept = max(self._count - count, 0)
-        for row in range(kept, self._count):
-            self._total -= float(np.sum(self._blocks[row // BLOCK_ROWS][row % BLOCK_ROWS], dtype=np.float64))
-        self._blocks = self._blocks[: -(-kept // BLOCK_ROWS)]
-        self._count = kept
+        self._count = max(self._count - count, 0)
+        self._blocks = self._blocks[: -(-self._count // BLOCK_ROWS)]
 
     def mean(self) -> float:
         """The mean of every element appended (0 when empty)."""
-        return self._total / (self._count * int(np.prod(self.shape))) if self._count else 0.0
+        if not self._count:
+            return 0.0
+        total = sum(float(np.sum(rows, dtype=np.float64)) for _, rows in self._filled())
+        return total / (self._count * int(np.prod(self.shape)))
 
     def take(self) -> np.ndarray:
         """``(N, *shape)`` every row in order, on disk; the buffer is empty afterwards."""
-        rows = disk_array((self._count, *self.shape), self.dtype)
+        taken = disk_array((self._count, *self.shape), self.dtype)
+        for start, rows in self._filled():
+            taken[start : start + len(rows)] = rows
+            release(taken, rows)
+        self._blocks, self._count = [], 0
+        return taken
+
+    def _filled(self) -> Iterator[tuple[int, np.ndarray]]:
+        """Each block's first row number and its filled rows, in order."""
         for start, block in zip(range(0, self._count, BLOCK_ROWS), self._blocks, strict=True):
-            end = min(start + BLOCK_ROWS, self._count)
-            rows[start:end] = block[: end - start]
-            release(rows, block)
-        self._blocks, self._count, self._total = [], 0, 0.0
-        return rows
+            yield start, block[: self._count - start]
+
+
+class JointRows:
+    """DetNet's joints on the frames of one view or track, appended a frame at a time, on disk (``FrameRows``):
+    ``index`` ``(K,)`` frame numbers, ``uv`` ``(K, 21, 2)``, ``xyz`` ``(K, 21, 3)`` and ``confidence`` ``(K, 21)`` of
+    ``dtype``."""
+
+    def __init__(self, dtype: type | np.dtype = np.float32) -> None:
+        self.index = FrameRows((), np.int64)
+        self.uv = FrameRows((NUM_JOINTS, 2), dtype)
+        self.xyz = FrameRows((NUM_JOINTS, 3), dtype)
+        self.confidence = FrameRows((NUM_JOINTS,), dtype)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def append(self, index: int, uv: np.ndarray, xyz: np.ndarray, confidence: np.ndarray) -> None:
+        """Record frame ``index``'s ``(21, 2)`` uv, ``(21, 3)`` xyz and ``(21,)`` confidence."""
+        self.index.append(np.int64(index))
+        self.uv.append(uv)
+        self.xyz.append(xyz)
+        self.confidence.append(confidence)
+
+    def drop_last(self, count: int) -> None:
+        """Take back the last ``count`` frames recorded."""
+        for rows in (self.index, self.uv, self.xyz, self.confidence):
+            rows.drop_last(count)

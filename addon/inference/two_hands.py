@@ -49,7 +49,7 @@ from ..core.frame_blocks import frame_blocks, gathered
 from ..core.skeleton import NUM_JOINTS
 from .crop_views import CROP_VIEWS, CropView, detect_views
 from .detection import Detect, SequenceDetections, _crops, _run_detnet, decoded_frames
-from .frame_rows import FrameRows
+from .frame_rows import JointRows
 from .frame_source import FrameSource
 from .palm_detector import MIDDLE_MCP_KEYPOINT, WRIST_KEYPOINT, PalmDetection, PalmDetector
 from .report import Progress, Report, ShouldCancel
@@ -127,32 +127,6 @@ class _Reading:
         return float(np.clip(np.log(p / (1.0 - p)), -HANDEDNESS_CLIP, HANDEDNESS_CLIP))
 
 
-class _TrackRows:
-    """The frames a side's hand was found on and its joints there, in frame order, in temporary files (``FrameRows``):
-    ``index`` ``(K,)``, ``uv`` ``(K, 21, 2)``, ``xyz`` ``(K, 21, 3)``, ``confidence`` ``(K, 21)`` (float64)."""
-
-    def __init__(self) -> None:
-        self.index = FrameRows((), np.int64)
-        self.uv = FrameRows((NUM_JOINTS, 2), np.float64)
-        self.xyz = FrameRows((NUM_JOINTS, 3), np.float64)
-        self.confidence = FrameRows((NUM_JOINTS,), np.float64)
-
-    def __len__(self) -> int:
-        return len(self.index)
-
-    def append(self, index: int, reading: _Reading) -> None:
-        """Record ``reading`` for frame ``index`` (later than every frame recorded)."""
-        self.index.append(np.int64(index))
-        self.uv.append(reading.uv)
-        self.xyz.append(reading.xyz)
-        self.confidence.append(reading.confidence)
-
-    def drop_last(self, count: int) -> None:
-        """Take back the last ``count`` frames recorded."""
-        for rows in (self.index, self.uv, self.xyz, self.confidence):
-            rows.drop_last(count)
-
-
 @dataclass
 class _Track:
     """One side's tracker, its last reading and what it recorded (``before_tentative``: the last reading before its
@@ -166,7 +140,7 @@ class _Track:
     wait: int = 0
     backoff: int = 1
     tentative: list[int] = field(default_factory=list)
-    rows: _TrackRows = field(default_factory=_TrackRows)
+    rows: JointRows = field(default_factory=lambda: JointRows(np.float64))
 
     @property
     def mirror(self) -> bool:
@@ -286,7 +260,7 @@ class _TwoHands:
         them (``TrackerSettings.lost_after``, the tracker's search) ends the following."""
         track.tracker.update(reading.box, reading.uv, reading.confidence if found else np.zeros(NUM_JOINTS))
         if found:
-            track.rows.append(index, reading)
+            track.rows.append(index, reading.uv, reading.xyz, reading.confidence)
             track.last = reading
             track.tentative = [*track.tentative, index] if 0 < len(track.tentative) < CONFIRM_FRAMES else []
         elif track.tentative:  # a search's hand not found again on its first frames: taken back
@@ -323,7 +297,7 @@ class _TwoHands:
                 reading = given[track.side]
                 track.tracker.update(reading.box, reading.uv, reading.confidence, searched=True)
                 track.following, track.backoff, track.wait = True, 1, 0
-                track.rows.append(index, reading)
+                track.rows.append(index, reading.uv, reading.xyz, reading.confidence)
                 track.before_tentative = track.last
                 track.tentative, track.last = [index], reading
             elif track in searched:
