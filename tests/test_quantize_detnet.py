@@ -74,6 +74,27 @@ def test_the_quantised_detnet_keeps_the_contract_and_the_float_models_joints(tmp
         assert abs(getattr(found, head).mean() - getattr(expected, head).mean()) < 0.1
 
 
+def test_bias_correction_brings_the_int8_joints_and_confidences_to_the_float_models_on_other_crops(
+    tmp_path, sample_crops
+):
+    source, plain, corrected = asset_path(DETNET_MODEL), tmp_path / "plain.onnx", tmp_path / "corrected.onnx"
+    calibration, held_out = sample_crops[::2], sample_crops[1::2]
+    quantize_detnet(source, plain, calibration, {"crops": "sample"})
+    quantize_detnet(source, corrected, calibration, {"crops": "sample"}, correction_crops=calibration)
+    methods = [
+        json.loads(DetNetRunner(path).session.get_modelmeta().custom_metadata_map["quantization"])
+        for path in (plain, corrected)
+    ]
+    assert "bias_correction" not in methods[0] and methods[1]["bias_correction"].endswith("; 9 crops")
+    expected = DetNetRunner(source)(held_out)
+    found = {path: DetNetRunner(path)(held_out) for path in (plain, corrected)}
+    uv = {path: np.linalg.norm(found[path].uv - expected.uv, axis=-1).mean() for path in found}
+    shift = {path: abs(float((found[path].confidence - expected.confidence).mean())) for path in found}
+    # Measured: 2.6 → 1.6 px, and confidences 0.033 below the float model's → 0.002 above.
+    assert uv[corrected] < 0.8 * uv[plain]
+    assert shift[corrected] < 0.3 * shift[plain]
+
+
 def test_a_quantisation_beyond_its_tolerance_writes_nothing(tmp_path, sample_crops):
     out = tmp_path / "detnet_int8.onnx"
     with pytest.raises(QuantizationParityError, match="px from"):

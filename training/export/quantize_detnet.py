@@ -1,7 +1,8 @@
 """Static int8 quantisation of a DetNet ONNX file, calibrated on crops framed as it reads them.
 
     python -m training.export.quantize_detnet --onnx assets/models/detnet.onnx --data-dir RENDERS \
-        --backgrounds BACKGROUNDS --out assets/models/detnet_int8.onnx [--samples 128] [--seed 0]
+        --backgrounds BACKGROUNDS --out assets/models/detnet_int8.onnx [--samples 128] [--seed 0] \
+        [--bias-correction SAMPLES]
 
 onnxruntime's static quantisation (``quantize_static``) in the QDQ format: weights int8 per output channel,
 activations uint8 with ranges from the ``CALIBRATION_PERCENTILE`` th percentile of their values on the calibration
@@ -17,13 +18,19 @@ Every operator onnxruntime can quantise is, except (``float_nodes``):
   the presence and handedness heads read: quantised, it turned the one-hand sample's right hand into a left one
   after 20 frames in a two-hand capture (19 right, 51 left frames).
 
+Optionally (``correction_crops``, ``--bias-correction``), each convolution's bias is then corrected by its mean error
+against the float model (``bias_correction.py``; the heatmaps' on their peak, the joints' confidence). On held-out
+renders that brings the int8 model's joints from 2.7 to 1.9 px of the float model's and its confidences from 0.036
+below them to 0.002, and held-out sequences from 15.0 to 10.7 px; but the two-hand sample's right hand goes from
+7.1 to 7.6 px, past issue 38's bound, so the shipped file is not corrected (model card).
+
 The int8 model's joints are less smooth in its input than the float one's: a clip's right-hand capture and its
 mirror's left-hand one, whose crops differ by OpenCV's 1/32 px rounding, differ by 2.3 px median and 15 px at the
 95th percentile (the float model: 0.05 and 3.2 px).
 
 The command line calibrates on ``--samples`` renders of the training split composited over the training backgrounds
-(``TRAIN_BACKGROUNDS``), cropped as the model's framing says; the held-out renders and backgrounds stay for the
-evaluation.
+(``TRAIN_BACKGROUNDS``), cropped as the model's framing says, and with ``--bias-correction`` corrects the biases on
+that many others (drawn with the next seed); the held-out renders and backgrounds stay for the evaluation.
 
 The quantised file keeps the source's metadata (its contract, so a capture takes it as it takes the source; its
 ``metrics`` are the float model's) and adds ``quantization``: the method, the nodes kept float, the source file's
@@ -49,6 +56,7 @@ import onnx
 
 from addon.core.atomic import replacing
 from addon.inference.runners import DetNetRunner
+from training.export.bias_correction import correct_biases
 
 log = logging.getLogger(__name__)
 
@@ -149,14 +157,17 @@ def quantize_detnet(
     crops: np.ndarray,
     calibration: dict[str, Any],
     tolerance_px: float = DEFAULT_TOLERANCE_PX,
+    correction_crops: np.ndarray | None = None,
 ) -> float:
     """Write ``source`` quantised to int8 at ``out`` (module docstring) and return the uv distance it was checked by.
 
     Args:
         source: a float DetNet ``.onnx``.
         crops: ``(N, S, S, 3)`` uint8 RGB calibration crops, framed as ``source`` reads them.
-        calibration: a JSON-able summary of where ``crops`` came from, for the metadata.
+        calibration: a JSON-able summary of where the crops came from, for the metadata.
         tolerance_px: the largest mean uv distance between the two models on ``crops``, crop pixels.
+        correction_crops: ``(M, S, S, 3)`` uint8 RGB crops to correct the biases on (module docstring; by default
+            none: not corrected).
 
     Raises:
         QuantizationParityError: the distance exceeds ``tolerance_px`` (nothing is written).
@@ -202,6 +213,11 @@ def quantize_detnet(
         )
         model = onnx.load(quantized)
         _read_float_between_float_nodes(model, set(kept_float))
+        if correction_crops is not None:
+            correct_biases(model, onnx.load(prepared), correction_crops.astype(np.float32))
+            method["bias_correction"] = (
+                f"empirical, per output channel, the heatmaps' on their peak; {len(correction_crops)} crops"
+            )
         metadata["quantization"] = json.dumps(
             {**method, "float_nodes": kept_float, "source_sha256": _sha256(source), "calibration": calibration},
             sort_keys=True,
@@ -262,12 +278,21 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--backgrounds", type=Path, required=True, help="the background folder")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--samples", type=int, default=128, help="calibration crops")
+    parser.add_argument(
+        "--bias-correction", type=int, default=0, metavar="SAMPLES", help="correct the biases on this many crops"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tolerance-px", type=float, default=DEFAULT_TOLERANCE_PX)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     crops, summary = rendered_crops(args.data_dir, args.backgrounds, args.onnx, args.samples, args.seed)
-    quantize_detnet(args.onnx, args.out, crops, summary, args.tolerance_px)
+    correction = None
+    if args.bias_correction > 0:
+        correction, drawn = rendered_crops(
+            args.data_dir, args.backgrounds, args.onnx, args.bias_correction, args.seed + 1
+        )
+        summary["bias_correction"] = {key: drawn[key] for key in ("samples", "seed")}
+    quantize_detnet(args.onnx, args.out, crops, summary, args.tolerance_px, correction)
 
 
 if __name__ == "__main__":
