@@ -1,14 +1,15 @@
 """handmocap's capture at its default settings beside MediaPipe Hands, on the same frames in the same run.
 
     .venv/bin/python benchmarks/bench_vs_mediapipe.py [--mediapipe-python VENV/bin/python] [--repeats 3] \
-        [--crop-views N] [--precision int8|fp32] [--memory]
+        [--crop-views N] [--precision int8|fp32] [--detnet FILE] [--memory] [--held-out DIR]
 
 Two clips: the bundled sample (400 × 300, 90 frames, with its ground truth) and the same frames at 720p (scaled
 3.2× to 1280 × 960 and the middle 1280 × 720 kept: the scene as a 720p camera would film it, the hand 3.2× as many
 pixels across), written with OpenCV into a temporary folder. Each clip is read by
 
 - ``handmocap capture`` at its default settings (``run_capture`` with a fresh ``CaptureSettings``: its default
-  crop views, DetNet precision, tracker and palm detector, unless ``--crop-views`` or ``--precision`` say others;
+  crop views, DetNet precision, tracker and palm detector, unless ``--crop-views``, ``--precision`` or ``--detnet``
+  say others;
   models loaded and warmed up before the clock starts; decoding, detection, DetNet, shape, IKNet, filters and
   placement timed), and
 - MediaPipe Hands 0.10.21 in tracking mode with the full models (``benchmarks/mediapipe_peer.py video``, in the
@@ -19,6 +20,12 @@ the figure, absolute fps mean little). Printed: frames per second of each, their
 against the sample's ground truth (mean px, PCK@0.1 of 1.3 × the joint box) over the frames it found a hand in,
 and how many those were; and the peak memory of a capture of 1 and of 15 minutes of 640 × 480 (a looped clip,
 ``--memory``), each in its own process.
+
+``--held-out DIR`` also captures, untimed, with the same settings, each rendered sequence ``seq_*.mp4`` of ``DIR``
+beside its truth ``seq_*.npz`` (``benchmarks/render_shape_sequences.py``: hands of shapes, skin tones and
+backgrounds DetNet's training never saw) and prints the error over all their frames (a capture gives every frame a
+pose, holding one where it found no hand), and how many frames it found a hand in: a settings' accuracy on far more
+than the sample's 90 frames of one hand.
 """
 
 from __future__ import annotations
@@ -115,6 +122,21 @@ def time_mediapipe(video: Path, python: Path) -> tuple[float, np.ndarray, np.nda
     return result["seconds"], uv, present
 
 
+def held_out_errors(folder: Path, **options: object) -> dict[str, float]:
+    """Mean px and PCK@0.1 over every frame of the sequences in ``folder`` (``--held-out``), captured with the
+    default settings but for ``options``, and the frames found a hand in."""
+    found, truths, present = [], [], []
+    for truth_file in sorted(folder.glob("seq_*.npz")):
+        _, uv, has_hand = time_handmocap(truth_file.with_suffix(".mp4"), **options)
+        found.append(uv)
+        truths.append(CaptureResult.load(truth_file).joints_uv)
+        present.append(has_hand)
+    if not found:
+        raise SystemExit(f"{folder}: no seq_*.npz with its seq_*.mp4")
+    every = errors(np.concatenate(found), np.ones(sum(map(len, found)), bool), np.concatenate(truths))
+    return {**every, "sequences": len(found), "frames_with_hand": int(np.concatenate(present).sum())}
+
+
 def peak_memory_mb(minutes: float, folder: Path) -> float:
     """Peak resident memory (MB) of a capture of ``minutes`` of 640 × 480 footage, in a process of its own."""
     frames = [cv2.resize(frame.image, (640, 480)) for frame in open_frame_source(asset_path(SAMPLE_CLIP)).frames()]
@@ -142,8 +164,11 @@ def main() -> None:
     parser.add_argument("--memory", action="store_true", help="also the peak memory of 1 and 15 minutes")
     parser.add_argument("--crop-views", type=int, choices=CROP_VIEW_COUNTS, help="instead of the default views")
     parser.add_argument("--precision", choices=tuple(DETNET_PRECISIONS), help="instead of the default DetNet")
+    parser.add_argument("--detnet", type=Path, help="a DetNet .onnx instead of the bundled one")
+    parser.add_argument("--held-out", type=Path, help="also the error on the rendered sequences in this folder")
     args = parser.parse_args()
-    options = {name: getattr(args, name) for name in ("crop_views", "precision") if getattr(args, name) is not None}
+    names = ("crop_views", "precision", "detnet")
+    options = {name: getattr(args, name) for name in names if getattr(args, name) is not None}
     with tempfile.TemporaryDirectory() as folder:
         for name, video, truth in clips(Path(folder)):
             ours, theirs = [], []
@@ -159,6 +184,8 @@ def main() -> None:
                 line += f"; MediaPipe {frames / peer[0]:.1f} fps {errors(peer[1], peer[2], truth)}"
                 line += f"; ratio {peer[0] / best[0]:.2f}"
             print(line, flush=True)
+        if args.held_out:
+            print(f"held-out sequences: handmocap{options or ''} {held_out_errors(args.held_out, **options)}")
         if args.memory:
             one, fifteen = peak_memory_mb(1, Path(folder)), peak_memory_mb(15, Path(folder))
             print(f"peak memory: 1 min {one:.0f} MB, 15 min {fifteen:.0f} MB ({fifteen / one - 1:+.1%})")
