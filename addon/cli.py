@@ -56,6 +56,8 @@ log = logging.getLogger(__name__)
 
 _OPENCV_ERROR = 2
 """OpenCV's ``LOG_LEVEL_ERROR`` (``cv2.setLogLevel`` takes the number)."""
+DASK_LOGGERS = ("distributed", "distributed.client", "distributed.gc", "tornado", "tornado.application")
+"""The loggers importing distributed sets levels for (its ``logging`` defaults), quieted in a batch without -v."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -359,12 +361,7 @@ def _batch(args: argparse.Namespace) -> int:
     if args.format != "npz" and args.scheduler is None and importlib.util.find_spec("bpy") is None:
         raise HandMocapError(f"--format {args.format} needs Blender's bpy module (bash scripts/setup.sh blender)")
     if not args.verbose:
-        # Dask's own notes and traces (a task that failed and is retried, workers stopped by Ctrl-C, a worker's
-        # heartbeat to a local scheduler already closing, which it logs as an ERROR with a traceback on a busy
-        # machine) only with -v: each failure is in its file's report and the summary. The variable reaches the
-        # local workers too.
-        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "critical")
-        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "critical")  # for the local workers, which inherit it
     try:
         from .batch.runner import ProgressLine, check_scheduler_address, run_batch
     except ModuleNotFoundError as error:
@@ -374,6 +371,14 @@ def _batch(args: argparse.Namespace) -> int:
             "handmocap batch needs Dask (the batch extra): bash scripts/setup.sh inference batch, "
             'or pip install "handmocap[batch]"'
         ) from None
+    if not args.verbose:
+        # Dask's own notes and traces only with -v: each failure is in its file's report and the summary. They are
+        # a task that failed and is retried, workers stopped by Ctrl-C, a worker's heartbeat to a local scheduler
+        # already closing (an ERROR with a traceback on a busy machine), a Ctrl-C landing while distributed's
+        # ``sync`` starts a call (its cancel callback fails: tornado's "Exception in callback" and a traceback).
+        # Set after the import: importing distributed gives its loggers and tornado's their own levels.
+        for name in DASK_LOGGERS:
+            logging.getLogger(name).setLevel(logging.CRITICAL)
 
     if args.scheduler is not None:
         check_scheduler_address(args.scheduler)

@@ -3,6 +3,7 @@ input, resuming from the reports, a worker killed mid-task; and the jobs and rep
 
 import importlib.util
 import json
+import logging
 import os
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 from distributed import Client, LocalCluster
 
 from addon import cli
-from addon.batch import worker
+from addon.batch import runner, worker
 from addon.batch.jobs import BatchError, JobReport, collect_inputs, plan_jobs, source_hash
 from addon.core.assets import TWO_HAND_CLIP, asset_path
 from addon.core.capture_result import CaptureResult
@@ -203,3 +204,40 @@ def test_batch_with_both_hands_converts_the_two_hand_sample_into_an_fbx_of_both_
     report = JobReport.load(tmp_path / "out" / "hands.report.json")
     assert report.ok and report.hand == "right,left" and report.frames == 105
     assert report.settings["hand"] == "both" and report.absent_frames["left"] >= 20 > report.absent_frames["right"]
+
+
+@pytest.fixture
+def dask_logger_levels():
+    """Dask's and tornado's loggers at the levels importing distributed gives them (its ``logging`` defaults; a batch
+    run earlier in this process may have quieted them), put back afterwards."""
+    imported = {"distributed": "INFO", "distributed.client": "WARNING", "distributed.gc": "WARNING"}
+    imported |= {"tornado": "CRITICAL", "tornado.application": "ERROR"}
+    assert set(imported) == set(cli.DASK_LOGGERS)
+    before = {name: logging.getLogger(name).level for name in imported}
+    for name, level in imported.items():
+        logging.getLogger(name).setLevel(level)
+    yield
+    for name, level in before.items():
+        logging.getLogger(name).setLevel(level)
+
+
+def test_without_verbose_a_batch_keeps_dask_and_tornado_notes_out_of_its_output(
+    tmp_path, caplog, monkeypatch, dask_logger_levels
+):
+    """A Ctrl-C landing while distributed starts a call makes tornado log its failed cancel callback as an ERROR
+    with a traceback, and a lost result makes distributed's client warn; once seen in a batch interrupted in CI
+    (``test_hostile_inputs``). Only ``-v`` shows them."""
+    real_run_batch = runner.run_batch
+
+    def noisy_run_batch(*args, **kwargs):
+        logging.getLogger("tornado.application").error("Exception in callback: the test's")
+        logging.getLogger("distributed.client").warning("Couldn't gather 1 keys: the test's")
+        return real_run_batch(*args, **kwargs)
+
+    monkeypatch.setattr(runner, "run_batch", noisy_run_batch)
+    clip = write_video(tmp_path / "take.mp4", synthetic_frames(4, SIZE, seed=0))
+    assert cli.main(["-v", "batch", str(clip), "--out-dir", str(tmp_path / "loud"), "--crop", "full"]) == 0
+    assert caplog.text.count("the test's") == 2
+    caplog.clear()
+    assert batch([clip], tmp_path / "quiet", "--workers", "1") == 0
+    assert (tmp_path / "quiet" / "take.npz").is_file() and "the test's" not in caplog.text
