@@ -34,7 +34,7 @@ PASS_THROUGH = frozenset({"QuantizeLinear", "DequantizeLinear"})
 
 
 def correct_biases(quantized: onnx.ModelProto, source: onnx.ModelProto, images: np.ndarray) -> int:
-    """Correct the biases of ``quantized``'s convolutions in place (module docstring) and return how many moved.
+    """Correct the biases of ``quantized``'s convolutions in place (module docstring); returns how many.
 
     Args:
         quantized: the QDQ model, its convolutions named as ``source``'s.
@@ -42,8 +42,8 @@ def correct_biases(quantized: onnx.ModelProto, source: onnx.ModelProto, images: 
         images: calibration inputs for the models' one input, ``(N, ...)`` as it takes them.
 
     Raises:
-        ValueError: a convolution of ``quantized`` with a bias has no namesake in ``source``, or its bias tensor is
-            shared with another node.
+        ValueError: a convolution of ``quantized`` with a bias has no namesake in ``source``, or its bias is not a
+            stored tensor (dequantised or not) of its own.
     """
     float_outputs = {node.name: node.output[0] for node in source.graph.node if node.op_type == "Conv"}
     convs = [node for node in quantized.graph.node if node.op_type == "Conv" and len(node.input) > 2]
@@ -98,6 +98,8 @@ def _move_bias(model: onnx.ModelProto, conv: onnx.NodeProto, error: np.ndarray) 
     producers = {output: node for node in model.graph.node for output in node.output}
     initializers = {tensor.name: tensor for tensor in model.graph.initializer}
     dequantize = producers.get(conv.input[2])
+    if dequantize is not None and dequantize.op_type != "DequantizeLinear":
+        raise ValueError(f"{conv.name}'s bias is computed by a {dequantize.op_type} node, not stored")
     name = dequantize.input[0] if dequantize is not None else conv.input[2]
     readers = [node.name for node in model.graph.node if name in node.input]
     if len(readers) != 1:
