@@ -24,8 +24,8 @@ and how many those were; and the peak memory of a capture of 1 and of 15 minutes
 ``--held-out DIR`` also captures, untimed, with the same settings, each rendered sequence ``seq_*.mp4`` of ``DIR``
 beside its truth ``seq_*.npz`` (``benchmarks/render_shape_sequences.py``: hands of shapes, skin tones and
 backgrounds DetNet's training never saw) and prints the error over all their frames (a capture gives every frame a
-pose, holding one where it found no hand), and how many frames it found a hand in: a settings' accuracy on far more
-than the sample's 90 frames of one hand.
+pose, holding one where it found no hand), and how many frames it found a hand in: the settings' accuracy on far
+more frames than the sample's 90 of one hand.
 """
 
 from __future__ import annotations
