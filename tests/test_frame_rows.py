@@ -45,3 +45,16 @@ def test_the_last_rows_are_taken_back_across_a_block_boundary(monkeypatch):
     assert np.array_equal(rows.take()[:, 0], [0, 1, 2, 3, 4, 9])
     rows.drop_last(3)
     assert len(rows) == 0 and rows.take().shape == (0, 2)
+
+
+def test_the_last_rows_are_filled_across_a_block_boundary_and_the_rest_kept(monkeypatch):
+    monkeypatch.setattr(frame_rows, "BLOCK_ROWS", 4)
+    rows = FrameRows((2,), dtype=np.float64)
+    for k in range(10):
+        rows.append(np.full(2, float(k + 1)))
+    rows.fill_last(0, -1.0)
+    rows.fill_last(7, 0.0)
+    assert np.array_equal(rows.take()[:, 1], [1, 2, 3, 0, 0, 0, 0, 0, 0, 0])
+    rows.append(np.ones(2))
+    rows.fill_last(5, 0.0)  # more than there are: all of them
+    assert np.array_equal(rows.take(), np.zeros((1, 2)))

@@ -5,12 +5,18 @@ with the share of the crop the disc fills, so a crop framing the disc as the tra
 one holding it small is not, and one without it is zero.
 """
 
-import numpy as np
+from pathlib import Path
 
-from addon.inference.detection import _search
+import numpy as np
+import pytest
+
+from addon.core.crop_framing import CropFraming
+from addon.inference.detection import SequenceDetections, _search, detect_sequence
+from addon.inference.frame_source import open_frame_source
 from addon.inference.runners import Detections
 from addon.inference.timing import StageTimes
 from addon.inference.tracker import CROP_SIZE, CropBox, HandTracker, TrackerSettings, search_boxes
+from tests.media import write_video
 
 IMAGE_SIZE = (320, 240)
 DISC_CENTRE, DISC_RADIUS = (230.0, 80.0), 24.0
@@ -37,11 +43,41 @@ class DiscDetector:
         return Detections(uv, np.zeros((len(crops), 21, 3), dtype=np.float32), confidence)
 
 
-def disc_image() -> np.ndarray:
+class DiscDetNet(DiscDetector):
+    """The stand-in as ``detect_sequence`` takes a DetNet: read through the tracker's default framing."""
+
+    framing = CropFraming()
+
+
+def disc_image(centre: tuple[float, float] | None = DISC_CENTRE) -> np.ndarray:
+    """A black frame with the white disc at ``centre`` (``None``: no disc)."""
     width, height = IMAGE_SIZE
-    y, x = np.mgrid[:height, :width]
-    inside = (x - DISC_CENTRE[0]) ** 2 + (y - DISC_CENTRE[1]) ** 2 <= DISC_RADIUS**2
-    return np.repeat(np.where(inside, 255, 0).astype(np.uint8)[..., None], 3, axis=2)
+    image = np.zeros((height, width, 3), np.uint8)
+    if centre is not None:
+        y, x = np.mgrid[:height, :width]
+        image[(x - centre[0]) ** 2 + (y - centre[1]) ** 2 <= DISC_RADIUS**2] = 255
+    return image
+
+
+def tracked_discs(
+    folder: Path, centres: list[tuple[float, float] | None], start: CropBox | None = None
+) -> SequenceDetections:
+    """``detect_sequence`` with the stand-in over a video of the disc at ``centres``, frame by frame (defaults)."""
+    video = write_video(folder / "discs.avi", [disc_image(centre) for centre in centres])
+    return detect_sequence(
+        open_frame_source(video),
+        DiscDetNet(),
+        hand="right",
+        crop="track",
+        start=start,
+        tracker_settings=TrackerSettings(),
+        batch_size=1,
+        auto_hand_frames=1,
+        report=lambda level, message: None,
+        progress=lambda done, total: None,
+        should_cancel=lambda: False,
+        times=StageTimes(),
+    )
 
 
 def best_box(boxes: list[CropBox], confidence: np.ndarray) -> CropBox:
@@ -104,3 +140,25 @@ def test_the_palm_detectors_hands_are_tried_first_and_end_the_search_when_confid
     missed = CropBox.around(60, 180, 50)
     boxes, _ = _search(HandTracker(IMAGE_SIZE), disc_image(), False, DiscDetector(), lambda image: [missed], times)
     assert boxes[0] == missed and set(HandTracker(IMAGE_SIZE).search_stages()[0]) <= set(boxes)
+
+
+@pytest.mark.parametrize(
+    ("shown", "users_box", "kept"), [(1, False, False), (2, False, False), (3, False, True), (1, True, True)]
+)
+def test_a_searchs_hand_counts_once_found_on_three_frames_in_a_row_and_a_users_box_from_the_first(
+    tmp_path, shown, users_box, kept
+):
+    start = CropBox.around(*DISC_CENTRE, 1.3 * 2 * DISC_RADIUS) if users_box else None
+    found = tracked_discs(tmp_path, [DISC_CENTRE] * shown + [None] * 5, start)
+    confident = TrackerSettings().found_hand(found.confidence)
+    assert np.array_equal(confident, [kept] * shown + [False] * 5)
+    assert kept or not found.confidence[:shown].any()  # taken back: zero, as a frame without a hand reads
+
+
+def test_a_searchs_hand_gone_on_the_next_frame_is_taken_back_and_the_next_search_finds_the_real_one(tmp_path):
+    elsewhere = (80.0, 170.0)
+    found = tracked_discs(tmp_path, [DISC_CENTRE] + [elsewhere] * 9)
+    confident = TrackerSettings().found_hand(found.confidence)
+    # Frame 0's disc is gone on frame 1; the tracker keeps its box for three low frames, then searches.
+    assert np.array_equal(confident, [False] * 4 + [True] * 6) and not found.confidence[0].any()
+    assert np.allclose(found.uv[4:].mean(axis=1), elsewhere, atol=2.0)

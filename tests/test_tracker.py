@@ -205,6 +205,8 @@ def test_a_search_tries_the_last_good_box_first_and_then_the_rest_of_the_grid():
         TrackerSettings(search_scales=())
     assert tracker.is_confident(np.full(21, settings.min_confidence + 1e-3))
     assert not tracker.is_confident(np.full(21, settings.min_confidence - 1e-3))
+    tracker.forget()  # a search's hand taken back: its box is no place to start the next search
+    assert tracker.search_stages() == stages
 
 
 def test_an_upright_framing_turns_the_box_with_the_hand_and_smooths_the_turn():

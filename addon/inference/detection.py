@@ -6,10 +6,12 @@ Per frame the crop is the tracked square box (``crop="track"``) or the whole fra
 frames per DetNet call), framed as the DetNet file says (``CropFraming``: its size, and for the MediaPipe-trunk
 DetNet turned upright: tracked boxes from the previous frame's joints, whole frames from a first pass of DetNet
 over the unturned frame). When the tracker must search (the first frame without a user box, a lost hand), the palm
-detector's hands come first (``palm_detector``), then boxes near where the hand was, then a grid. DetNet reads
-every crop through ``crop_views`` (the crop and turned, zoomed copies of it, combined by the median; the
-confidence is the crop's own). A left hand's crop is mirrored before DetNet and the answer mirrored back (crop
-u → S − 1 − u, x → −x), so every value recorded here is in the true image and camera frame. With ``hand="auto"``
+detector's hands come first (``palm_detector``), then boxes near where the hand was, then a grid; the hand a
+search finds counts once found on ``TrackerSettings.confirm_frames`` frames in a row, else those frames are taken
+back (zero confidence) and the next search does not start around it. DetNet reads every crop through
+``crop_views`` (the crop and turned, zoomed copies of it, combined by the median; the confidence is the crop's
+own). A left hand's crop is mirrored before DetNet and the answer mirrored back (crop u → S − 1 − u, x → −x), so
+every value recorded here is in the true image and camera frame. With ``hand="auto"``
 both views run on the first ``auto_hand_frames`` readable frames and the one kept is the one DetNet's handedness
 head finds the more right-handed (each view's crops are the right-hand view of its hand), or, for a DetNet
 without that head, the one it is more confident in. A frame the source could not read is reported and kept in
@@ -79,6 +81,9 @@ class _View:
     tracker: HandTracker | None
     rows: JointRows = field(default_factory=JointRows)
     handedness: list[float] = field(default_factory=list)
+    unconfirmed: int = 0
+    """How many frames, the last recorded, a search's hand has been found on without yet counting (fewer than
+    ``TrackerSettings.confirm_frames``; 0: none pending)."""
 
     @property
     def mirror(self) -> bool:
@@ -127,11 +132,28 @@ def _detect(
             found = _run_detnet(detnet, _crops(boxes, images, times), view.mirror, times)
         best = int(np.argmax(found.confidence.mean(axis=1)))
         view.tracker.update(boxes[best], boxes[best].to_frame(found.uv[best]), found.confidence[best], searched)
+        _confirm(view, view.tracker, searched, view.tracker.is_confident(found.confidence[best]))
         rows = [(boxes[best], found, best)]
     for index, (box, frame_found, k) in zip(indices, rows, strict=True):
         view.rows.append(index, box.to_frame(frame_found.uv[k]), frame_found.xyz[k], frame_found.confidence[k])
         if frame_found.handedness is not None:
             view.handedness.append(float(frame_found.handedness[k]))
+
+
+def _confirm(view: _View, tracker: HandTracker, searched: bool, found: bool) -> None:
+    """Before a tracked frame is recorded: count it towards confirming the hand a search found (``searched`` and
+    ``found``: a new one), or, where the hand is not ``found`` before it is confirmed, take the frames since the
+    search back and make ``tracker`` forget the box (``TrackerSettings.confirm_frames``)."""
+    if searched:
+        view.unconfirmed = 0
+    if not found and view.unconfirmed:
+        view.rows.clear_confidence(view.unconfirmed)
+        tracker.forget()
+        view.unconfirmed = 0
+    elif found and (searched or view.unconfirmed):
+        view.unconfirmed += 1
+        if view.unconfirmed >= tracker.settings.confirm_frames:
+            view.unconfirmed = 0
 
 
 def _crops(boxes: list[CropBox], images: list[np.ndarray], times: StageTimes) -> np.ndarray:

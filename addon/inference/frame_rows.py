@@ -52,6 +52,13 @@ class FrameRows:
         self._count = max(self._count - count, 0)
         self._blocks = self._blocks[: -(-self._count // BLOCK_ROWS)]
 
+    def fill_last(self, count: int, value: float) -> None:
+        """Set every element of the last ``count`` rows appended (at most all of them) to ``value``."""
+        first = max(self._count - count, 0)
+        for start, rows in self._filled():
+            if start + len(rows) > first:
+                rows[max(first - start, 0) :] = value
+
     def mean(self) -> float:
         """The mean of every element appended (0 when empty)."""
         if not self._count:
@@ -94,6 +101,11 @@ class JointRows:
         self.uv.append(uv)
         self.xyz.append(xyz)
         self.confidence.append(confidence)
+
+    def clear_confidence(self, count: int) -> None:
+        """Zero the confidence of the last ``count`` frames recorded: kept in time, they read as frames without a
+        hand."""
+        self.confidence.fill_last(count, 0.0)
 
     def drop_last(self, count: int) -> None:
         """Take back the last ``count`` frames recorded."""

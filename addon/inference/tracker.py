@@ -198,6 +198,9 @@ class TrackerSettings:
             (or the user's start box), as multiples of its side.
         search_refinements: how many of each search stage's most confident boxes are cropped again around the
             joints found in them (``joint_crop``) before the most confident crop is chosen.
+        confirm_frames: frames in a row a hand found by a search must be found on before it counts; where it is
+            lost sooner, those frames are taken back (read as frames without a hand) and the tracker forgets the box
+            (``forget``): DetNet is now and then confident on a crop of background, seldom three frames in a row.
     """
 
     smoothing: float = 0.6
@@ -208,6 +211,7 @@ class TrackerSettings:
     search_scales: tuple[float, ...] = (1.0, 0.75, 0.5)
     local_scales: tuple[float, ...] = (1.0, 1.6)
     search_refinements: int = 3
+    confirm_frames: int = 3
 
     def __post_init__(self) -> None:
         if not self.search_scales:
@@ -273,6 +277,11 @@ class HandTracker:
             if fresh:
                 stages.append(fresh)
         return stages
+
+    def forget(self) -> None:
+        """Forget the last good box: the next search tries no boxes around it (a search's hand taken back,
+        ``TrackerSettings.confirm_frames``, was not there)."""
+        self._last_good = None
 
     def is_confident(self, confidence: np.ndarray) -> bool:
         """Whether ``(21,)`` DetNet confidence (mean ≥ ``min_confidence``) counts as the hand found."""

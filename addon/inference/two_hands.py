@@ -21,11 +21,11 @@ does); answers on one hand are grouped, and the hands found are given to the sid
 A side still looking takes only a hand clear of the one the other side follows (``OVERLAP``); with one side followed,
 a new hand goes to the other side whatever it looks like (two hands at most), unless the handedness head says it is
 the followed side's (then it is not taken). A hand a search found is kept only once it has been found on
-``CONFIRM_FRAMES`` frames in a row: else those first frames are taken back (absent), since DetNet reads a hand half
-hidden behind the other badly and seldom twice alike. The palm detector runs on every frame where a side looks, so a
-hand coming back is found on its first frames with a palm in view; where it finds no palm, the boxes around the
-side's last hand and the grid are tried, and a search of those that found nothing waits a frame longer before the
-next, doubling up to ``TrackerSettings.max_backoff``.
+``TrackerSettings.confirm_frames`` frames in a row: else those first frames are taken back (absent), since DetNet
+reads a hand half hidden behind the other badly and seldom twice alike. The palm detector runs on every frame where
+a side looks, so a hand coming back is found on its first frames with a palm in view; where it finds no palm, the
+boxes around the side's last hand and the grid are tried, and a search of those that found nothing waits a frame
+longer before the next, doubling up to ``TrackerSettings.max_backoff``.
 
 **Crossings and occlusion.** When both sides' crops read the same hand (``same_hand``: each joint of one reading
 near one of the other's, within ``SAME_HAND`` of the hand's size on average), one of them has lost its own hand
@@ -70,8 +70,6 @@ once it is clear of it."""
 SAME_PALM = 0.25
 """A palm detection whose wrist and middle-MCP keypoints lie within this fraction of a followed hand's size of its
 joints is that hand's palm."""
-CONFIRM_FRAMES = 3
-"""Frames in a row a hand found by a search must be found on before it counts (module docstring)."""
 PRESENCE_THRESHOLD = 0.2
 """Where DetNet has a presence head, a reading below this probability holds no hand. Not MediaPipe's 0.5: the
 shipped DetNet's head, held to MediaPipe's own by the distillation, reads 0.2–0.5 on many rendered frames whose
@@ -262,7 +260,8 @@ class _TwoHands:
         if found:
             track.rows.append(index, reading.uv, reading.xyz, reading.confidence)
             track.last = reading
-            track.tentative = [*track.tentative, index] if 0 < len(track.tentative) < CONFIRM_FRAMES else []
+            confirming = 0 < len(track.tentative) < self.settings.confirm_frames
+            track.tentative = [*track.tentative, index] if confirming else []
         elif track.tentative:  # a search's hand not found again on its first frames: taken back
             track.rows.drop_last(len(track.tentative))
             track.last, track.tentative = track.before_tentative, []
