@@ -2,7 +2,7 @@
 
     python -m training.export.quantize_detnet --onnx assets/models/detnet.onnx --data-dir RENDERS \
         --backgrounds BACKGROUNDS --out assets/models/detnet_int8.onnx [--samples 128] [--seed 0] \
-        [--bias-correction SAMPLES]
+        [--bias-correction SAMPLES] [--fine-tune STEPS [--fine-tune-checkpoint PATH]]
 
 onnxruntime's static quantisation (``quantize_static``) in the QDQ format: weights int8 per output channel,
 activations uint8 with ranges from the ``CALIBRATION_PERCENTILE`` th percentile of their values on the calibration
@@ -23,6 +23,9 @@ against the float model (``bias_correction.py``; the heatmaps' on their peak, th
 renders that brings the int8 model's joints from 2.7 to 1.9 px of the float model's and its confidences from 0.036
 below them to 0.002, and held-out sequences from 15.0 to 10.7 px; but the two-hand sample's right hand goes from
 7.1 to 7.6 px, past issue 38's bound, so the shipped file is not corrected (model card).
+
+Then (``fine_tune_batches``, ``--fine-tune``) the int8 weights can be fine-tuned under their own rounding to give the
+float model's maps, the activations' scales fixed (``quantization_aware.py``).
 
 The int8 model's joints are less smooth in its input than the float one's: a clip's right-hand capture and its
 mirror's left-hand one, whose crops differ by OpenCV's 1/32 px rounding, differ by 2.3 px median and 15 px at the
@@ -57,6 +60,7 @@ import onnx
 from addon.core.atomic import replacing
 from addon.inference.runners import DetNetRunner
 from training.export.bias_correction import correct_biases
+from training.export.quantization_aware import FineTuneSettings, fine_tune, write_weights
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +73,12 @@ FLOAT_TAIL_CONVS = 4
 DEFAULT_TOLERANCE_PX = 4.0
 """Largest mean uv distance between the int8 and the float model on the calibration crops, crop pixels, before the
 quantised file is refused (the shipped model's: 2.5 px on 128 renders of 224 px, where PCK@0.1 allows 18 px)."""
+
+
+FINE_TUNE_BATCH = 16
+"""Crops per step of the command line's fine-tune."""
+FINE_TUNE_NEGATIVES = 0.1
+"""Share of the fine-tune's crops without a hand (its confidences on them are held to the float model's too)."""
 
 
 class QuantizationParityError(RuntimeError):
@@ -158,6 +168,9 @@ def quantize_detnet(
     calibration: dict[str, Any],
     tolerance_px: float = DEFAULT_TOLERANCE_PX,
     correction_crops: np.ndarray | None = None,
+    fine_tune_batches: Iterator[np.ndarray] | None = None,
+    fine_tune_settings: FineTuneSettings = FineTuneSettings(),  # noqa: B008 (frozen, so a shared default is safe)
+    fine_tune_checkpoint: Path | None = None,
 ) -> float:
     """Write ``source`` quantised to int8 at ``out`` (module docstring) and return the uv distance it was checked by.
 
@@ -168,6 +181,11 @@ def quantize_detnet(
         tolerance_px: the largest mean uv distance between the two models on ``crops``, crop pixels.
         correction_crops: ``(M, S, S, 3)`` uint8 RGB crops to correct the biases on (module docstring; by default
             none: not corrected).
+        fine_tune_batches: ``(B, S, S, 3)`` float32 crops, one batch per step of a quantisation-aware fine-tune
+            (module docstring; by default none: not fine-tuned), after any bias correction (from its biases).
+        fine_tune_settings: its steps and learning rate.
+        fine_tune_checkpoint: where the fine-tune keeps its state, so that a stopped run goes on (outside the
+            repository).
 
     Raises:
         QuantizationParityError: the distance exceeds ``tolerance_px`` (nothing is written).
@@ -218,6 +236,21 @@ def quantize_detnet(
             method["bias_correction"] = (
                 f"empirical, per output channel, the heatmaps' on their peak; {len(correction_crops)} crops"
             )
+        if fine_tune_batches is not None:
+            tuned = fine_tune(
+                model,
+                onnx.load(prepared),
+                fine_tune_batches,
+                fine_tune_settings,
+                fine_tune_checkpoint,
+                lambda step, terms: log.info("fine-tune step %d: %s", step, _terms(terms)),
+            )
+            model = write_weights(model, tuned)
+            method["fine_tune"] = (
+                f"quantisation-aware, activation scales fixed; {fine_tune_settings.steps} batches, Adam at "
+                f"{fine_tune_settings.learning_rate:g}; the float model's heatmaps, location maps, uv, presence and "
+                "handedness as targets"
+            )
         metadata["quantization"] = json.dumps(
             {**method, "float_nodes": kept_float, "source_sha256": _sha256(source), "calibration": calibration},
             sort_keys=True,
@@ -242,6 +275,10 @@ def _uv_distance(source: Path, quantized: Path, crops: np.ndarray) -> float:
     """The mean over ``crops`` and joints of the uv distance between the two models, crop pixels."""
     float_uv, int8_uv = (DetNetRunner(path, threads=0)(crops).uv for path in (source, quantized))
     return float(np.linalg.norm(float_uv - int8_uv, axis=-1).mean())
+
+
+def _terms(terms: dict[str, float]) -> str:
+    return ", ".join(f"{name} {value:.4f}" for name, value in terms.items())
 
 
 def _sha256(path: Path) -> str:
@@ -271,6 +308,27 @@ def rendered_crops(
     return crops, summary
 
 
+def fine_tune_batches(
+    data_dirs: Sequence[Path], backgrounds: Path, source: Path, batch_size: int, seed: int
+) -> Iterator[np.ndarray]:
+    """Endless ``(batch_size, S, S, 3)`` float32 training crops of ``data_dirs`` over the training backgrounds, as
+    DetNet trains on them (turned about upright where ``source`` reads upright crops, jittered, occluded, a tenth
+    without a hand: ``FINE_TUNE_NEGATIVES``), for ``quantize_detnet``'s fine-tune."""
+    from training.data.augment import UPRIGHT_AUGMENT, AugmentConfig
+    from training.data.backgrounds import TRAIN_BACKGROUNDS, BackgroundPool
+    from training.data.render_dataset import RenderedHandDataset
+
+    framing = DetNetRunner(source).framing
+    pool = BackgroundPool.from_folder(backgrounds, TRAIN_BACKGROUNDS)
+    augment = UPRIGHT_AUGMENT if framing.upright else AugmentConfig()
+    dataset = RenderedHandDataset(
+        data_dirs, pool, augment=augment, framing=framing, negative_fraction=FINE_TUNE_NEGATIVES
+    )
+    generator = np.random.default_rng(seed)
+    while True:
+        yield np.ascontiguousarray(dataset.batch(generator, batch_size)["images"].numpy(), dtype=np.float32)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--onnx", type=Path, required=True, help="the float DetNet to quantise")
@@ -280,6 +338,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--samples", type=int, default=128, help="calibration crops")
     parser.add_argument(
         "--bias-correction", type=int, default=0, metavar="SAMPLES", help="correct the biases on this many crops"
+    )
+    parser.add_argument(
+        "--fine-tune", type=int, default=0, metavar="STEPS", help="quantisation-aware fine-tune for this many batches"
+    )
+    parser.add_argument("--fine-tune-batch", type=int, default=FINE_TUNE_BATCH, help="crops per fine-tune step")
+    parser.add_argument("--fine-tune-rate", type=float, default=FineTuneSettings.learning_rate)
+    parser.add_argument(
+        "--fine-tune-checkpoint", type=Path, help="the fine-tune's state, outside the repository (a run resumes it)"
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tolerance-px", type=float, default=DEFAULT_TOLERANCE_PX)
@@ -292,7 +358,14 @@ def main(argv: Sequence[str] | None = None) -> None:
             args.data_dir, args.backgrounds, args.onnx, args.bias_correction, args.seed + 1
         )
         summary["bias_correction"] = {key: drawn[key] for key in ("samples", "seed")}
-    quantize_detnet(args.onnx, args.out, crops, summary, args.tolerance_px, correction)
+    batches = None
+    if args.fine_tune > 0:
+        batches = fine_tune_batches(args.data_dir, args.backgrounds, args.onnx, args.fine_tune_batch, args.seed + 2)
+        summary["fine_tune"] = {"batch": args.fine_tune_batch, "seed": args.seed + 2, "negatives": FINE_TUNE_NEGATIVES}
+    settings = FineTuneSettings(steps=args.fine_tune, learning_rate=args.fine_tune_rate)
+    quantize_detnet(
+        args.onnx, args.out, crops, summary, args.tolerance_px, correction, batches, settings, args.fine_tune_checkpoint
+    )
 
 
 if __name__ == "__main__":

@@ -1,0 +1,184 @@
+"""Quantisation-aware fine-tuning: a QDQ file computed in torch as onnxruntime computes it, its weights trained under
+their own rounding and written back."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+from onnx import TensorProto, helper, numpy_helper
+
+from addon.core.assets import DETNET_MODEL, SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
+from addon.core.capture_result import CaptureResult
+from addon.inference.frame_source import FrameRange, open_frame_source
+from addon.inference.runners import DetNetRunner
+from addon.inference.tracker import framed_box
+from training.export.qdq_graph import QdqGraph, UnsupportedNodeError, source_weights
+from training.export.quantization_aware import FineTuneSettings, write_weights
+from training.export.quantize_detnet import quantize_detnet
+
+
+def _float_network(path: Path) -> Path:
+    """``(N, 3, 16, 16)`` → a stem convolution and ReLU, a depthwise one added back onto it, a bilinear ×2 upsampling,
+    a 1 × 1 convolution to 4 maps and their sigmoid: ``(N, 4, 32, 32)`` (the kinds of node DetNet's graph has)."""
+    rng = np.random.default_rng(0)
+    initializers = [
+        numpy_helper.from_array(rng.normal(0.0, 0.4, (8, 3, 3, 3)).astype(np.float32), "stem_w"),
+        numpy_helper.from_array(rng.normal(0.0, 0.1, 8).astype(np.float32), "stem_b"),
+        numpy_helper.from_array(rng.normal(0.0, 0.5, (8, 1, 3, 3)).astype(np.float32), "depthwise_w"),
+        numpy_helper.from_array(rng.normal(0.0, 0.1, 8).astype(np.float32), "depthwise_b"),
+        numpy_helper.from_array(rng.normal(0.0, 0.5, (4, 8, 1, 1)).astype(np.float32), "maps_w"),
+        numpy_helper.from_array(rng.normal(0.0, 0.1, 4).astype(np.float32), "maps_b"),
+        numpy_helper.from_array(np.array([1.0, 1.0, 2.0, 2.0], np.float32), "scales"),
+    ]
+    nodes = [
+        helper.make_node("Conv", ["images", "stem_w", "stem_b"], ["stem"], name="stem", pads=[1, 1, 1, 1]),
+        helper.make_node("Relu", ["stem"], ["stem_relu"], name="stem_relu"),
+        helper.make_node(
+            "Conv", ["stem_relu", "depthwise_w", "depthwise_b"], ["depthwise"], name="depthwise", pads=[1] * 4, group=8
+        ),
+        helper.make_node("Add", ["stem_relu", "depthwise"], ["residual"], name="residual"),
+        helper.make_node(
+            "Resize",
+            ["residual", "", "scales"],
+            ["upsampled"],
+            name="upsample",
+            mode="linear",
+            coordinate_transformation_mode="half_pixel",
+        ),
+        helper.make_node("Conv", ["upsampled", "maps_w", "maps_b"], ["maps"], name="maps"),
+        helper.make_node("Sigmoid", ["maps"], ["probabilities"], name="sigmoid"),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "stack",
+        [helper.make_tensor_value_info("images", TensorProto.FLOAT, ["N", 3, 16, 16])],
+        [helper.make_tensor_value_info("probabilities", TensorProto.FLOAT, ["N", 4, 32, 32])],
+        initializers,
+    )
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), path)
+    return path
+
+
+def _images(count: int, seed: int) -> np.ndarray:
+    """``(count, 3, 16, 16)`` float32 blurred noise in [0, 1]: images with structure rather than white noise."""
+    noise = np.random.default_rng(seed).random((count, 16, 16, 3)).astype(np.float32)
+    return np.stack([cv2.GaussianBlur(image, (0, 0), 1.5).transpose(2, 0, 1) for image in noise])
+
+
+def _quantised(source: Path, out: Path, images: np.ndarray) -> onnx.ModelProto:
+    """``source`` in QDQ as ``quantize_detnet`` makes it: weights int8 per channel, activations uint8."""
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+
+    class Images(CalibrationDataReader):
+        def __init__(self) -> None:
+            self.batches = iter([{"images": images}])
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            return next(self.batches, None)
+
+    quantize_static(
+        str(source),
+        str(out),
+        Images(),
+        quant_format=QuantFormat.QDQ,
+        per_channel=True,
+        activation_type=QuantType.QUInt8,
+        weight_type=QuantType.QInt8,
+    )
+    return onnx.load(out)
+
+
+def _onnxruntime(model: onnx.ModelProto, images: np.ndarray) -> np.ndarray:
+    """``model``'s first output by onnxruntime's reference kernels (graph optimisations off: no fused int8 ones)."""
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    session = ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
+    return session.run(None, {session.get_inputs()[0].name: images})[0]
+
+
+@pytest.fixture(scope="module")
+def networks(tmp_path_factory) -> tuple[onnx.ModelProto, onnx.ModelProto]:
+    folder = tmp_path_factory.mktemp("qdq")
+    source = _float_network(folder / "float.onnx")
+    return onnx.load(source), _quantised(source, folder / "int8.onnx", _images(32, seed=1))
+
+
+def test_the_torch_graph_computes_a_quantised_network_as_onnxruntime_does(networks):
+    float_model, int8_model = networks
+    images = _images(8, seed=2)
+    float_found, int8_found = (
+        QdqGraph(model)(torch.from_numpy(images))["probabilities"].detach().numpy()
+        for model in (float_model, int8_model)
+    )
+    np.testing.assert_allclose(float_found, _onnxruntime(float_model, images), atol=1e-5)
+    # A bilinear ×2 upsampling of quantised values lands a quarter of its outputs on rounding ties, which the last
+    # float bit decides; torch's and onnxruntime's interpolations differ by 5e-7, so a few ties (measured 1 % of the
+    # upsampled values, 2.7 % of the probabilities) go the other way, by one step. All else is the same.
+    difference = np.abs(int8_found - _onnxruntime(int8_model, images))
+    assert np.mean(difference < 1e-5) > 0.95 and difference.max() < 0.02
+    # The rounding is what it computes: on average it is 25 times nearer the file than the float network is
+    # (measured 1.3e-4 against 3.1e-3).
+    assert difference.mean() < 0.1 * np.abs(int8_found - float_found).mean()
+
+
+def test_float_weights_written_back_unchanged_give_the_quantised_files_own_integers(networks):
+    float_model, int8_model = networks
+    written = write_weights(int8_model, QdqGraph(int8_model, source_weights(int8_model, float_model)))
+    before = {tensor.name: numpy_helper.to_array(tensor) for tensor in int8_model.graph.initializer}
+    after = {tensor.name: numpy_helper.to_array(tensor) for tensor in written.graph.initializer}
+    assert before.keys() == after.keys()
+    for name, value in before.items():
+        # Weights and scales exactly; int32 biases to within their rounding (the quantiser's float arithmetic).
+        tolerance = 1 if value.dtype == np.int32 else 0
+        assert after[name].dtype == value.dtype
+        np.testing.assert_allclose(after[name].astype(np.float64), value.astype(np.float64), atol=tolerance, rtol=0)
+
+
+def test_an_operator_it_does_not_compute_is_refused_by_name(networks):
+    float_model, _ = networks
+    model = onnx.ModelProto()
+    model.CopyFrom(float_model)
+    model.graph.node[1].op_type = "LeakyRelu"
+    with pytest.raises(UnsupportedNodeError, match="stem_relu: operator LeakyRelu"):
+        QdqGraph(model)
+
+
+@pytest.fixture(scope="module")
+def sample_crops() -> np.ndarray:
+    """``(18, 224, 224, 3)``: every fifth frame of the sample, framed around its true joints as the tracker frames."""
+    framing = DetNetRunner(asset_path(DETNET_MODEL)).framing
+    frames = [frame.image for frame in open_frame_source(asset_path(SAMPLE_CLIP), FrameRange(step=5)).frames()]
+    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH)).joints_uv[::5]
+    return np.stack([framed_box(uv, framing, 32.0).extract(image) for image, uv in zip(frames, truth, strict=True)])
+
+
+def test_a_fine_tune_brings_the_int8_joints_to_the_float_models_and_keeps_its_state(tmp_path, sample_crops):
+    source, plain, tuned = asset_path(DETNET_MODEL), tmp_path / "plain.onnx", tmp_path / "tuned.onnx"
+    crops = sample_crops[::2]
+    batches = (crops[start : start + 3].astype(np.float32) for start in itertools.cycle(range(0, 9, 3)))
+    settings = FineTuneSettings(steps=9, learning_rate=1e-5, log_every=3)
+    quantize_detnet(source, plain, crops, {"crops": "sample"})
+    quantize_detnet(
+        source,
+        tuned,
+        crops,
+        {"crops": "sample"},
+        fine_tune_batches=batches,
+        fine_tune_settings=settings,
+        fine_tune_checkpoint=tmp_path / "fine_tune.pt",
+    )
+    method = json.loads(DetNetRunner(tuned).session.get_modelmeta().custom_metadata_map["quantization"])
+    assert method["fine_tune"].startswith("quantisation-aware") and "9 batches" in method["fine_tune"]
+    expected = DetNetRunner(source)(crops)
+    uv = {path: np.linalg.norm(DetNetRunner(path)(crops).uv - expected.uv, axis=-1).mean() for path in (plain, tuned)}
+    # Measured (the shipped int8 file, these crops): 1.98 → 1.40 px; at 1e-4 the same steps diverge (4.8 px).
+    assert uv[tuned] < 0.85 * uv[plain]
+    assert torch.load(tmp_path / "fine_tune.pt", weights_only=True)["step"] == 9
