@@ -15,7 +15,7 @@ import pytest
 import torch
 from onnx import TensorProto, helper, numpy_helper
 
-from addon.core.assets import DETNET_MODEL, SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
+from addon.core.assets import DETNET_INT8_MODEL, DETNET_MODEL, SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
 from addon.core.capture_result import CaptureResult
 from addon.inference.frame_source import FrameRange, open_frame_source
 from addon.inference.runners import DetNetRunner
@@ -158,6 +158,21 @@ def sample_crops() -> np.ndarray:
     frames = [frame.image for frame in open_frame_source(asset_path(SAMPLE_CLIP), FrameRange(step=5)).frames()]
     truth = CaptureResult.load(asset_path(SAMPLE_TRUTH)).joints_uv[::5]
     return np.stack([framed_box(uv, framing, 32.0).extract(image) for image, uv in zip(frames, truth, strict=True)])
+
+
+def test_the_shipped_int8_detnet_in_torch_reads_crops_as_the_capture_does(sample_crops):
+    model = onnx.load(asset_path(DETNET_INT8_MODEL))
+    crops = sample_crops.astype(np.float32)
+    with torch.no_grad():
+        found = QdqGraph(model)(torch.from_numpy(crops))
+    expected = DetNetRunner(asset_path(DETNET_INT8_MODEL))(sample_crops)
+    # A rounding tie decided the other way moves a joint by up to a heatmap cell, and DetNet's int8 joints are that
+    # sensitive: measured 0.46 px (onnxruntime's fused kernels and its reference ones differ by 0.7 px on renders).
+    distance = np.linalg.norm(found["uv"].numpy() - expected.uv, axis=-1).mean()
+    # On average the confidences agree: the runner keeps the file's float convolutions float, as the graph does
+    # (with onnxruntime's WeightBiasQuantization they run int8: measured 0.0003, and 0.021 with it).
+    shift = float(found["confidence"].numpy().mean() - expected.confidence.mean())
+    assert distance < 1.5 and abs(shift) < 0.005
 
 
 def test_a_fine_tune_brings_the_int8_joints_to_the_float_models_and_keeps_its_state(tmp_path, sample_crops):

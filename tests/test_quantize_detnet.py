@@ -107,4 +107,7 @@ def test_the_shipped_int8_detnet_is_the_shipped_float_one_quantised():
     quantization = json.loads(metadata["quantization"])
     assert quantization["source_sha256"] == hashlib.sha256(asset_path(DETNET_MODEL).read_bytes()).hexdigest()
     assert quantization["calibration"]["samples"] == 128
+    # As the model card's command makes it: bias-corrected on 256 crops, then fine-tuned for 800 batches.
+    assert quantization["calibration"]["bias_correction"]["samples"] == 256
+    assert "800 batches" in quantization["fine_tune"]
     _check_float_probabilities(asset_path(DETNET_INT8_MODEL))

@@ -36,7 +36,7 @@ def test_main_command_runs_on_the_sample_and_is_compared_with_its_truth(tmp_path
     assert np.array_equal(result.frame_index, truth.frame_index) and result.image_size == truth.image_size
     error_px = np.linalg.norm(result.joints_uv - truth.joints_uv, axis=-1)
     record_property("mean_2d_error_px", float(error_px.mean()))
-    # The first-frame search finds the hand (6.1 px mean measured with the shipped models; ~150 px hand box).
+    # The first-frame search finds the hand (5.9 px mean measured with the shipped models; ~150 px hand box).
     assert error_px.mean() < 20.0
     assert error_px[-10:].mean() < 20.0
 
@@ -90,7 +90,7 @@ def test_capture_from_the_first_frames_box_tracks_the_hand_through_the_sample(tm
     assert cli.main(["capture", str(asset_path(SAMPLE_CLIP)), "-o", str(out), "--box", box]) == 0
     error_px = np.linalg.norm(CaptureResult.load(out).joints_uv - truth.joints_uv, axis=-1)
     record_property("mean_2d_error_px_from_box", float(error_px.mean()))
-    # Measured 6.1 px mean with the shipped models; the hand's box is ~150 px across.
+    # Measured 5.9 px mean with the shipped models; the hand's box is ~150 px across.
     assert error_px.mean() < 20.0
     assert error_px[-10:].mean() < 20.0  # still on the hand at the end of the clip
 

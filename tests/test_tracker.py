@@ -152,6 +152,22 @@ def test_smoothing_damps_jitter():
     assert np.std(np.array(centres)[20:], axis=0).max() < 0.6 * 4.0
 
 
+def test_the_box_grows_with_the_hand_at_the_smoothing_and_shrinks_more_slowly():
+    image_size = (640, 480)
+    hand = hand_track(1, image_size)[0]
+    centre = hand.mean(axis=0)
+    settings = TrackerSettings(smoothing=0.6, shrink_smoothing=0.2)
+    start = framed_box(hand, CropFraming(), settings.min_size)
+    for scale, weight in ((1.5, 0.6), (0.5, 0.2)):
+        tracker = HandTracker(image_size, settings, start=start)
+        moved = (hand - centre) * scale + centre + 10.0
+        tracker.update(tracker.box, moved, np.full(21, 0.9))
+        target = framed_box(moved, CropFraming(), settings.min_size)
+        assert tracker.box.side == pytest.approx(start.side * (target.side / start.side) ** weight)
+        # The centre follows at the smoothing either way.
+        assert tracker.box.centre_x == pytest.approx(start.centre_x + 0.6 * (target.centre_x - start.centre_x))
+
+
 def test_lost_hand_triggers_searches_that_back_off():
     image_size = (320, 240)
     settings = TrackerSettings(lost_after=3, max_backoff=12)
@@ -213,7 +229,8 @@ def test_an_upright_framing_turns_the_box_with_the_hand_and_smooths_the_turn():
     image_size = (640, 480)
     rest = hand_track(1, image_size)[0]
     wrist, middle_mcp = REFERENCE_BONE
-    tracker = HandTracker(image_size, TrackerSettings(smoothing=1.0), CropBox.around(320, 240, 200), UPRIGHT)
+    unsmoothed = TrackerSettings(smoothing=1.0, shrink_smoothing=1.0)
+    tracker = HandTracker(image_size, unsmoothed, CropBox.around(320, 240, 200), UPRIGHT)
     assert tracker.box.crop_size == 224  # the user's box, read at the model's size
     centre = rest.mean(axis=0)
     for degrees in (0.0, 50.0, 120.0):

@@ -68,7 +68,7 @@ def test_each_hand_is_captured_as_well_as_the_one_hand_sample_without_a_swap_or_
     assert take.sides == ("right", "left") and take.num_frames == truth.num_frames == 105
     assert np.array_equal(take.frame_index, truth.frame_index)
     one_error = np.linalg.norm(one.joints_uv - one_truth.joints_uv, axis=-1).mean(axis=1)
-    # The one-hand sample's error where its capture found the hand: 6.0 px (6.1 px over all frames).
+    # The one-hand sample's error where its capture found the hand: 5.9 px (it finds it on all 90 frames).
     reference = float(one_error[one.presence].mean())
     record_property("one_hand_mean_2d_error_px", reference)
     for side in take.sides:

@@ -34,6 +34,13 @@ PROVIDERS: dict[str, tuple[str, ...]] = {
     "cuda": ("CUDAExecutionProvider", "CPUExecutionProvider"),
 }
 
+DISABLED_OPTIMIZERS = ("WeightBiasQuantization",)
+"""onnxruntime graph optimisations the sessions leave out. ``WeightBiasQuantization`` (onnxruntime 1.20 and later)
+quantises, per tensor, the float weights of every convolution that reads a quantised input, so the convolutions the
+int8 DetNet keeps float on purpose (``training.export.quantize_detnet``) would run int8 all the same: on 384 held-out
+renders it put the shipped file's confidences 0.035 below the float model's instead of 0.015, its presence 0.056
+from it instead of 0.038. Float files have no such convolution; older onnxruntime has no such optimisation."""
+
 DETNET_BATCH = 16
 """Crops per DetNet call when more are given at once (bounds the session's working memory)."""
 
@@ -100,7 +107,9 @@ def open_session(
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     options.log_severity_level = 3
     try:
-        session = onnxruntime.InferenceSession(str(path), options, providers=list(PROVIDERS[provider]))
+        session = onnxruntime.InferenceSession(
+            str(path), options, providers=list(PROVIDERS[provider]), disabled_optimizers=list(DISABLED_OPTIMIZERS)
+        )
     except Exception as error:  # onnxruntime raises its own untyped errors for files it cannot parse
         raise ModelFileError(f"{path}: not a readable ONNX model ({error})") from None
     metadata = session.get_modelmeta().custom_metadata_map

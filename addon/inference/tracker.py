@@ -187,7 +187,10 @@ class TrackerSettings:
 
     Attributes:
         smoothing: weight of the new box against the previous one per frame (1: no smoothing); applied to the
-            centre, the turn and, in log space, to the side.
+            centre, the turn and, in log space, to a side that grows.
+        shrink_smoothing: the same weight for a side that shrinks. A hand closing into a fist draws its joints
+            together within a few frames, and a crop that follows them as fast leaves the wrist and the fingers'
+            backs at its edge, where DetNet reads worst (the two-hand sample's fist: 5 → 15 px in five frames).
         min_size: smallest crop side, pixels of the original frame.
         min_confidence: a frame whose mean joint confidence is below this counts as low.
         lost_after: consecutive low frames after which the tracker searches again.
@@ -204,6 +207,7 @@ class TrackerSettings:
     """
 
     smoothing: float = 0.6
+    shrink_smoothing: float = 0.2
     min_size: float = 32.0
     min_confidence: float = 0.3
     lost_after: int = 3
@@ -321,10 +325,11 @@ class HandTracker:
         target = framed_box(uv, self.framing, settings.min_size)
         if not searched:
             weight = settings.smoothing
+            side_weight = settings.shrink_smoothing if target.side < used.side else weight
             target = CropBox.around(
                 used.centre_x + weight * (target.centre_x - used.centre_x),
                 used.centre_y + weight * (target.centre_y - used.centre_y),
-                math.exp(math.log(used.side) + weight * (math.log(target.side) - math.log(used.side))),
+                math.exp(math.log(used.side) + side_weight * (math.log(target.side) - math.log(used.side))),
                 wrap_angle(used.angle + weight * wrap_angle(target.angle - used.angle)),
                 target.crop_size,
             )

@@ -28,6 +28,8 @@ import onnx
 import onnxruntime as ort
 from onnx import numpy_helper
 
+from addon.inference.runners import DISABLED_OPTIMIZERS
+
 BATCH = 16
 """Images per onnxruntime call while measuring."""
 PASS_THROUGH = frozenset({"QuantizeLinear", "DequantizeLinear"})
@@ -82,7 +84,12 @@ def _statistics(model: onnx.ModelProto, tensors: Sequence[tuple[str, bool]], ima
     exposed.graph.output.extend(onnx.ValueInfoProto(name=name) for name, _ in tensors)
     options = ort.SessionOptions()
     options.log_severity_level = 3
-    session = ort.InferenceSession(exposed.SerializeToString(), options, providers=["CPUExecutionProvider"])
+    session = ort.InferenceSession(
+        exposed.SerializeToString(),
+        options,
+        providers=["CPUExecutionProvider"],
+        disabled_optimizers=list(DISABLED_OPTIMIZERS),  # as the capture runs it
+    )
     input_name = session.get_inputs()[0].name
     reducers = [np.max if peak else np.mean for _, peak in tensors]
     totals = [np.float64(0.0)] * len(tensors)

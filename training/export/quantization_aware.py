@@ -27,6 +27,7 @@ import torch
 from onnx import numpy_helper
 
 from addon.core.atomic import replacing
+from addon.inference.runners import DISABLED_OPTIMIZERS
 
 from .qdq_graph import WEIGHT_LEVELS, QdqGraph, source_weights, weight_channels_scale
 
@@ -60,7 +61,9 @@ class FloatTeacher:
         for name in MAP_TENSORS:
             if name not in present:
                 model.graph.output.append(onnx.helper.make_tensor_value_info(name, onnx.TensorProto.FLOAT, None))
-        self.session = onnxruntime.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+        self.session = onnxruntime.InferenceSession(
+            model.SerializeToString(), providers=["CPUExecutionProvider"], disabled_optimizers=list(DISABLED_OPTIMIZERS)
+        )
         self.names = [output.name for output in self.session.get_outputs()]
 
     def __call__(self, images: np.ndarray) -> dict[str, torch.Tensor]:

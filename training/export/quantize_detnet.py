@@ -19,17 +19,15 @@ Every operator onnxruntime can quantise is, except (``float_nodes``):
   after 20 frames in a two-hand capture (19 right, 51 left frames).
 
 Optionally (``correction_crops``, ``--bias-correction``), each convolution's bias is then corrected by its mean error
-against the float model (``bias_correction.py``; the heatmaps' on their peak, the joints' confidence). On held-out
-renders that brings the int8 model's joints from 2.7 to 1.9 px of the float model's and its confidences from 0.036
-below them to 0.002, and held-out sequences from 15.0 to 10.7 px; but the two-hand sample's right hand goes from
-7.1 to 7.6 px, past issue 38's bound, so the shipped file is not corrected (model card).
+against the float model (``bias_correction.py``; the heatmaps' on their peak, the joints' confidence). Then
+(``fine_tune_batches``, ``--fine-tune``) the int8 weights can be fine-tuned under their own rounding to give the
+float model's maps, the activations' scales fixed (``quantization_aware.py``). On 384 held-out renders read as the
+capture reads them, the int8 joints lie 2.5 px from the float model's uncorrected, 2.0 px corrected and 1.8 px
+corrected and fine-tuned for 800 batches, which is how the shipped file was made (model card, its command).
 
-Then (``fine_tune_batches``, ``--fine-tune``) the int8 weights can be fine-tuned under their own rounding to give the
-float model's maps, the activations' scales fixed (``quantization_aware.py``).
-
-The int8 model's joints are less smooth in its input than the float one's: a clip's right-hand capture and its
-mirror's left-hand one, whose crops differ by OpenCV's 1/32 px rounding, differ by 2.3 px median and 15 px at the
-95th percentile (the float model: 0.05 and 3.2 px).
+The first int8 file (neither corrected nor fine-tuned) read joints less smoothly in its input than the float one: a
+clip's right-hand capture and its mirror's left-hand one, whose crops differ by OpenCV's 1/32 px rounding, differed
+by 2.3 px median and 15 px at the 95th percentile (the float model: 0.05 and 3.2 px).
 
 The command line calibrates on ``--samples`` renders of the training split composited over the training backgrounds
 (``TRAIN_BACKGROUNDS``), cropped as the model's framing says, and with ``--bias-correction`` corrects the biases on

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import bpy  # noqa: F401  (the bpy wheel's mathutils can be imported only once bpy is)
 import mathutils
 import numpy as np
 
