@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 import onnx
 import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
+from tests.qdq_models import blurred_images, quantised
 from training.export.bias_correction import correct_biases
 
 CONVS = ("stem", "depthwise", "heatmaps")
@@ -49,37 +49,6 @@ def _float_network(path: Path) -> Path:
     return path
 
 
-def _images(count: int, seed: int) -> np.ndarray:
-    """``(count, 3, 24, 24)`` float32 blurred noise in [0, 1], images with structure rather than white noise."""
-    noise = np.random.default_rng(seed).random((count, 24, 24, 3)).astype(np.float32)
-    return np.stack([cv2.GaussianBlur(image, (0, 0), 1.5).transpose(2, 0, 1) for image in noise])
-
-
-def _quantised(source: Path, out: Path, images: np.ndarray) -> onnx.ModelProto:
-    """``source`` in QDQ, weights int8 per channel, activations uint8 from MinMax ranges, ``heatmaps`` kept float
-    (its bias stays a float tensor, as DetNet's float tail's do)."""
-    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
-
-    class Images(CalibrationDataReader):
-        def __init__(self) -> None:
-            self.batches = iter([{"images": images}])
-
-        def get_next(self) -> dict[str, np.ndarray] | None:
-            return next(self.batches, None)
-
-    quantize_static(
-        str(source),
-        str(out),
-        Images(),
-        quant_format=QuantFormat.QDQ,
-        per_channel=True,
-        activation_type=QuantType.QUInt8,
-        weight_type=QuantType.QInt8,
-        nodes_to_exclude=["heatmaps", "sigmoid"],
-    )
-    return onnx.load(out)
-
-
 def _shifts(model: onnx.ModelProto, reference: onnx.ModelProto, images: np.ndarray) -> dict[str, np.ndarray]:
     """Per convolution, ``(C,)``: the mean over ``images`` of each channel's mean (``heatmaps``: peak) in ``model``
     minus that in ``reference``."""
@@ -104,9 +73,11 @@ def _shifts(model: onnx.ModelProto, reference: onnx.ModelProto, images: np.ndarr
 @pytest.fixture(scope="module")
 def networks(tmp_path_factory) -> tuple[onnx.ModelProto, onnx.ModelProto, np.ndarray]:
     folder = tmp_path_factory.mktemp("bias")
-    calibration = _images(64, seed=1)
+    calibration = blurred_images(64, 24, seed=1)
     source = _float_network(folder / "float.onnx")
-    return onnx.load(source), _quantised(source, folder / "int8.onnx", calibration), calibration
+    # ``heatmaps`` kept float: its bias stays a float tensor, as those of DetNet's float tail do.
+    int8 = quantised(source, folder / "int8.onnx", calibration, float_nodes=("heatmaps", "sigmoid"))
+    return onnx.load(source), int8, calibration
 
 
 def test_the_corrected_network_has_no_shift_left_on_its_calibration_images(networks):
@@ -128,7 +99,7 @@ def test_the_correction_holds_on_other_images_and_brings_the_peak_probability_cl
     corrected = onnx.ModelProto()
     corrected.CopyFrom(quantised)
     correct_biases(corrected, reference, calibration)
-    held_out = _images(64, seed=2)
+    held_out = blurred_images(64, 24, seed=2)
     before, after = _shifts(quantised, reference, held_out), _shifts(corrected, reference, held_out)
     for conv in CONVS:
         assert np.abs(after[conv]).mean() < 0.5 * np.abs(before[conv]).mean(), conv

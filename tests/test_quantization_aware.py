@@ -7,7 +7,6 @@ import itertools
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import onnx
 import onnxruntime as ort
@@ -15,11 +14,9 @@ import pytest
 import torch
 from onnx import TensorProto, helper, numpy_helper
 
-from addon.core.assets import DETNET_INT8_MODEL, DETNET_MODEL, SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
-from addon.core.capture_result import CaptureResult
-from addon.inference.frame_source import FrameRange, open_frame_source
+from addon.core.assets import DETNET_INT8_MODEL, DETNET_MODEL, asset_path
 from addon.inference.runners import DetNetRunner
-from addon.inference.tracker import framed_box
+from tests.qdq_models import blurred_images, quantised
 from training.export.qdq_graph import QdqGraph, UnsupportedNodeError, source_weights
 from training.export.quantization_aware import FineTuneSettings, write_weights
 from training.export.quantize_detnet import quantize_detnet
@@ -67,35 +64,6 @@ def _float_network(path: Path) -> Path:
     return path
 
 
-def _images(count: int, seed: int) -> np.ndarray:
-    """``(count, 3, 16, 16)`` float32 blurred noise in [0, 1]: images with structure rather than white noise."""
-    noise = np.random.default_rng(seed).random((count, 16, 16, 3)).astype(np.float32)
-    return np.stack([cv2.GaussianBlur(image, (0, 0), 1.5).transpose(2, 0, 1) for image in noise])
-
-
-def _quantised(source: Path, out: Path, images: np.ndarray) -> onnx.ModelProto:
-    """``source`` in QDQ as ``quantize_detnet`` makes it: weights int8 per channel, activations uint8."""
-    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
-
-    class Images(CalibrationDataReader):
-        def __init__(self) -> None:
-            self.batches = iter([{"images": images}])
-
-        def get_next(self) -> dict[str, np.ndarray] | None:
-            return next(self.batches, None)
-
-    quantize_static(
-        str(source),
-        str(out),
-        Images(),
-        quant_format=QuantFormat.QDQ,
-        per_channel=True,
-        activation_type=QuantType.QUInt8,
-        weight_type=QuantType.QInt8,
-    )
-    return onnx.load(out)
-
-
 def _onnxruntime(model: onnx.ModelProto, images: np.ndarray) -> np.ndarray:
     """``model``'s first output by onnxruntime's reference kernels (graph optimisations off: no fused int8 ones)."""
     options = ort.SessionOptions()
@@ -108,12 +76,12 @@ def _onnxruntime(model: onnx.ModelProto, images: np.ndarray) -> np.ndarray:
 def networks(tmp_path_factory) -> tuple[onnx.ModelProto, onnx.ModelProto]:
     folder = tmp_path_factory.mktemp("qdq")
     source = _float_network(folder / "float.onnx")
-    return onnx.load(source), _quantised(source, folder / "int8.onnx", _images(32, seed=1))
+    return onnx.load(source), quantised(source, folder / "int8.onnx", blurred_images(32, 16, seed=1))
 
 
 def test_the_torch_graph_computes_a_quantised_network_as_onnxruntime_does(networks):
     float_model, int8_model = networks
-    images = _images(8, seed=2)
+    images = blurred_images(8, 16, seed=2)
     float_found, int8_found = (
         QdqGraph(model)(torch.from_numpy(images))["probabilities"].detach().numpy()
         for model in (float_model, int8_model)
@@ -149,15 +117,6 @@ def test_an_operator_it_does_not_compute_is_refused_by_name(networks):
     model.graph.node[1].op_type = "LeakyRelu"
     with pytest.raises(UnsupportedNodeError, match="stem_relu: operator LeakyRelu"):
         QdqGraph(model)
-
-
-@pytest.fixture(scope="module")
-def sample_crops() -> np.ndarray:
-    """``(18, 224, 224, 3)``: every fifth frame of the sample, framed around its true joints as the tracker frames."""
-    framing = DetNetRunner(asset_path(DETNET_MODEL)).framing
-    frames = [frame.image for frame in open_frame_source(asset_path(SAMPLE_CLIP), FrameRange(step=5)).frames()]
-    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH)).joints_uv[::5]
-    return np.stack([framed_box(uv, framing, 32.0).extract(image) for image, uv in zip(frames, truth, strict=True)])
 
 
 def test_the_shipped_int8_detnet_in_torch_reads_crops_as_the_capture_does(sample_crops):

@@ -9,21 +9,9 @@ import numpy as np
 import onnx
 import pytest
 
-from addon.core.assets import DETNET_INT8_MODEL, DETNET_MODEL, SAMPLE_CLIP, SAMPLE_TRUTH, asset_path
-from addon.core.capture_result import CaptureResult
-from addon.inference.frame_source import FrameRange, open_frame_source
+from addon.core.assets import DETNET_INT8_MODEL, DETNET_MODEL, asset_path
 from addon.inference.runners import DetNetRunner
-from addon.inference.tracker import framed_box
 from training.export.quantize_detnet import QuantizationParityError, quantize_detnet
-
-
-@pytest.fixture(scope="module")
-def sample_crops() -> np.ndarray:
-    """``(18, 224, 224, 3)``: every fifth frame of the sample, framed around its true joints as the tracker frames."""
-    framing = DetNetRunner(asset_path(DETNET_MODEL)).framing
-    frames = [frame.image for frame in open_frame_source(asset_path(SAMPLE_CLIP), FrameRange(step=5)).frames()]
-    truth = CaptureResult.load(asset_path(SAMPLE_TRUTH)).joints_uv[::5]
-    return np.stack([framed_box(uv, framing, 32.0).extract(image) for image, uv in zip(frames, truth, strict=True)])
 
 
 def _node_types(path) -> set[str]:
