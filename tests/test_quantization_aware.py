@@ -3,7 +3,7 @@ their own rounding and written back."""
 
 from __future__ import annotations
 
-import itertools
+import dataclasses
 import json
 from pathlib import Path
 
@@ -18,7 +18,7 @@ from addon.core.assets import DETNET_INT8_MODEL, DETNET_MODEL, asset_path
 from addon.inference.runners import DetNetRunner
 from tests.qdq_models import blurred_images, quantised
 from training.export.qdq_graph import QdqGraph, UnsupportedNodeError, source_weights
-from training.export.quantization_aware import FineTuneSettings, write_weights
+from training.export.quantization_aware import FineTuneSettings, fine_tune, write_weights
 from training.export.quantize_detnet import quantize_detnet
 
 
@@ -119,6 +119,18 @@ def test_an_operator_it_does_not_compute_is_refused_by_name(networks):
         QdqGraph(model)
 
 
+def test_weights_quantised_along_another_axis_than_their_output_channels_are_refused(networks):
+    _, quantized = networks
+    model = onnx.ModelProto()
+    model.CopyFrom(quantized)
+    int8 = {tensor.name for tensor in model.graph.initializer if tensor.data_type == TensorProto.INT8}
+    weight = next(node for node in model.graph.node if node.op_type == "DequantizeLinear" and node.input[0] in int8)
+    weight.attribute.append(helper.make_attribute("axis", 1))
+    del weight.attribute[:-1]
+    with pytest.raises(UnsupportedNodeError, match="along another axis than 0"):
+        QdqGraph(model)
+
+
 def test_the_shipped_int8_detnet_in_torch_reads_crops_as_the_capture_does(sample_crops):
     model = onnx.load(asset_path(DETNET_INT8_MODEL))
     crops = sample_crops.astype(np.float32)
@@ -134,25 +146,63 @@ def test_the_shipped_int8_detnet_in_torch_reads_crops_as_the_capture_does(sample
     assert distance < 1.5 and abs(shift) < 0.005
 
 
-def test_a_fine_tune_brings_the_int8_joints_to_the_float_models_and_keeps_its_state(tmp_path, sample_crops):
+def test_a_fine_tune_brings_the_int8_joints_to_the_float_models_on_other_crops(tmp_path, sample_crops):
     source, plain, tuned = asset_path(DETNET_MODEL), tmp_path / "plain.onnx", tmp_path / "tuned.onnx"
-    crops = sample_crops[::2]
-    batches = (crops[start : start + 3].astype(np.float32) for start in itertools.cycle(range(0, 9, 3)))
-    settings = FineTuneSettings(steps=9, learning_rate=1e-5, log_every=3)
-    quantize_detnet(source, plain, crops, {"crops": "sample"})
+    trained, held_out = sample_crops[::2], sample_crops[1::2]
+
+    def batch_of_step(step: int) -> np.ndarray:
+        return trained[3 * (step % 3) : 3 * (step % 3) + 3].astype(np.float32)
+
+    settings = FineTuneSettings(steps=9, learning_rate=3e-5, log_every=3)
+    quantize_detnet(source, plain, trained, {"crops": "sample"})
     quantize_detnet(
         source,
         tuned,
-        crops,
+        trained,
         {"crops": "sample"},
-        fine_tune_batches=batches,
+        fine_tune_batches=batch_of_step,
         fine_tune_settings=settings,
         fine_tune_checkpoint=tmp_path / "fine_tune.pt",
     )
     method = json.loads(DetNetRunner(tuned).session.get_modelmeta().custom_metadata_map["quantization"])
     assert method["fine_tune"].startswith("quantisation-aware") and "9 batches" in method["fine_tune"]
-    expected = DetNetRunner(source)(crops)
-    uv = {path: np.linalg.norm(DetNetRunner(path)(crops).uv - expected.uv, axis=-1).mean() for path in (plain, tuned)}
-    # Measured (the shipped int8 file, these crops): 1.98 → 1.40 px; at 1e-4 the same steps diverge (4.8 px).
-    assert uv[tuned] < 0.85 * uv[plain]
+    expected = DetNetRunner(source)(held_out)
+    uv = {
+        path: np.linalg.norm(DetNetRunner(path)(held_out).uv - expected.uv, axis=-1).mean() for path in (plain, tuned)
+    }
+    # Measured on the crops between those trained on: 2.82 → 2.40 px (at 1e-5, 2.77 px: too few steps to show).
+    assert uv[tuned] < 0.9 * uv[plain]
     assert torch.load(tmp_path / "fine_tune.pt", weights_only=True)["step"] == 9
+
+
+def test_a_stopped_fine_tune_resumes_as_the_run_that_was_not_stopped_and_refuses_other_settings(tmp_path, sample_crops):
+    source, plain = asset_path(DETNET_MODEL), tmp_path / "plain.onnx"
+    quantize_detnet(source, plain, sample_crops[::2], {"crops": "sample"})
+    quantized, float_model = onnx.load(plain), onnx.load(source)
+    crops = sample_crops.astype(np.float32)
+    settings = FineTuneSettings(steps=4, learning_rate=1e-5, log_every=2)
+
+    def batch_of_step(step: int) -> np.ndarray:
+        return crops[2 * step : 2 * step + 2]
+
+    class StoppedError(Exception):
+        """The run stopped, as a killed one would, after its checkpoint at step 2."""
+
+    def stopped_at_step_2(step: int) -> np.ndarray:
+        if step == 2:
+            raise StoppedError
+        return batch_of_step(step)
+
+    whole = fine_tune(quantized, float_model, batch_of_step, settings)
+    checkpoint = tmp_path / "runs" / "fine_tune.pt"  # its folder made by the run
+    with pytest.raises(StoppedError):
+        fine_tune(quantized, float_model, stopped_at_step_2, settings, checkpoint, data={"crops": "sample"})
+    assert torch.load(checkpoint, weights_only=True)["step"] == 2
+    faster = dataclasses.replace(settings, learning_rate=2e-5)
+    with pytest.raises(ValueError, match="'learning_rate' was 1e-05, now 2e-05"):
+        fine_tune(quantized, float_model, batch_of_step, faster, checkpoint, data={"crops": "sample"})
+    with pytest.raises(ValueError, match="'data'"):
+        fine_tune(quantized, float_model, batch_of_step, settings, checkpoint, data={"crops": "other"})
+    resumed = fine_tune(quantized, float_model, batch_of_step, settings, checkpoint, data={"crops": "sample"})
+    for name, weight in whole.state_dict().items():
+        assert torch.equal(resumed.state_dict()[name], weight), name

@@ -38,7 +38,7 @@ DISABLED_OPTIMIZERS = ("WeightBiasQuantization",)
 """onnxruntime graph optimisations the sessions leave out. ``WeightBiasQuantization`` (onnxruntime 1.20 and later)
 quantises, per tensor, the float weights of every convolution that reads a quantised input, so the convolutions the
 int8 DetNet keeps float on purpose (``training.export.quantize_detnet``) would run int8 all the same: on 384 held-out
-renders it put the shipped file's confidences 0.035 below the float model's instead of 0.015, its presence 0.056
+renders it put the first int8 file's confidences 0.035 below the float model's instead of 0.015, its presence 0.056
 from it instead of 0.038. Float files have no such convolution; older onnxruntime has no such optimisation."""
 
 DETNET_BATCH = 16

@@ -186,11 +186,12 @@ class TrackerSettings:
     """How the crop follows the hand.
 
     Attributes:
-        smoothing: weight of the new box against the previous one per frame (1: no smoothing); applied to the
-            centre, the turn and, in log space, to a side that grows.
-        shrink_smoothing: the same weight for a side that shrinks. A hand closing into a fist draws its joints
-            together within a few frames, and a crop that follows them as fast leaves the wrist and the fingers'
-            backs at its edge, where DetNet reads worst (the two-hand sample's fist: 5 → 15 px in five frames).
+        smoothing: weight of the new box against the previous one per frame (1: none); applied to the centre,
+            the turn and, in log space, to a side that grows.
+        shrink_smoothing: the same weight for a side that shrinks (both 1: no smoothing). A hand closing into a
+            fist draws its joints together within a few frames, and a crop that follows them as fast leaves the
+            wrist and the fingers' backs at its edge, where DetNet reads worst (the two-hand sample's fist: 5 → 15
+            px in five frames).
         min_size: smallest crop side, pixels of the original frame.
         min_confidence: a frame whose mean joint confidence is below this counts as low.
         lost_after: consecutive low frames after which the tracker searches again.

@@ -2,8 +2,8 @@
 
 Static quantisation's rounding does not average out per output channel: a channel whose weights all round the same
 way, or whose input lost its small values to the activation's step, comes out shifted on every pixel, and the
-shifts add up along the network (the int8 DetNet's joints: 2.7 px from the float model's on held-out renders, its
-confidences 0.036 lower). Bias correction (Nagel et al., "Data-Free Quantization Through Weight Equalization and
+shifts add up along the network (the first int8 DetNet's joints: 2.5 px from the float model's on held-out renders,
+its confidences 0.015 lower). Bias correction (Nagel et al., "Data-Free Quantization Through Weight Equalization and
 Bias Correction", ICCV 2019, the empirical variant) measures each channel's shift on calibration images and takes it
 off the channel's bias:
 
@@ -29,6 +29,8 @@ import onnxruntime as ort
 from onnx import numpy_helper
 
 from addon.inference.runners import DISABLED_OPTIMIZERS
+
+from .qdq_graph import tensor_producers
 
 BATCH = 16
 """Images per onnxruntime call while measuring."""
@@ -62,7 +64,7 @@ def correct_biases(quantized: onnx.ModelProto, source: onnx.ModelProto, images: 
 
 def _read_by_sigmoid(model: onnx.ModelProto) -> set[str]:
     """Names of the convolutions whose output a ``Sigmoid`` reads, directly or through Quantize/Dequantize nodes."""
-    producers = {output: node for node in model.graph.node for output in node.output}
+    producers = tensor_producers(model.graph)
     read: set[str] = set()
     for node in model.graph.node:
         if node.op_type != "Sigmoid":
@@ -102,7 +104,7 @@ def _statistics(model: onnx.ModelProto, tensors: Sequence[tuple[str, bool]], ima
 
 def _move_bias(model: onnx.ModelProto, conv: onnx.NodeProto, error: np.ndarray) -> None:
     """Take ``error`` (``(C,)``, output units) off ``conv``'s bias, quantised or float (module docstring)."""
-    producers = {output: node for node in model.graph.node for output in node.output}
+    producers = tensor_producers(model.graph)
     initializers = {tensor.name: tensor for tensor in model.graph.initializer}
     dequantize = producers.get(conv.input[2])
     if dequantize is not None and dequantize.op_type != "DequantizeLinear":

@@ -12,10 +12,10 @@ node in torch with its weights as float parameters, each read through the roundi
 - a bias is read as it is (its rounding, at ``10⁻⁵`` or finer of the activations' steps, is below the kernels').
 
 ``source_weights`` reads the float weights to start the parameters from out of the float file (the quantised file
-holds them rounded);
-``quantized_weights`` writes the parameters back into the quantised file's int8 and int32 initialisers, at scales
-recomputed from them, the activations' scales untouched. Read-outs computed after the maps are nodes like any other,
-so a loss can be taken on any named tensor of the graph (``forward(images, names)``).
+holds them rounded); ``quantization_aware.write_weights`` writes the parameters back into the quantised file's int8
+and int32 initialisers, at scales recomputed from them, the activations' scales untouched. Read-outs computed after
+the maps are nodes like any other, so a loss can be taken on any named tensor of the graph (``forward(images,
+names)``).
 """
 
 from __future__ import annotations
@@ -59,11 +59,6 @@ def _reduce(function: Callable[..., torch.Tensor]) -> Callable[..., torch.Tensor
         return function(data, dim=dims, keepdim=bool(attributes.get("keepdims", 1)))
 
     return reduce
-
-
-def _reduce_max(attributes: dict[str, Any], data: torch.Tensor, axes: torch.Tensor | None = None) -> torch.Tensor:
-    dims = _axes(axes) or list(range(data.dim()))
-    return torch.amax(data, dim=dims, keepdim=bool(attributes.get("keepdims", 1)))
 
 
 def _conv(attributes: dict[str, Any], x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None = None) -> torch.Tensor:
@@ -162,7 +157,7 @@ _OPERATORS: dict[str, Callable[..., torch.Tensor]] = {
     "LessOrEqual": _elementwise(torch.le),
     "Min": _elementwise(lambda *inputs: torch.stack(torch.broadcast_tensors(*inputs)).amin(dim=0)),
     "Mul": _elementwise(torch.mul),
-    "ReduceMax": _reduce_max,
+    "ReduceMax": _reduce(torch.amax),
     "ReduceMean": _reduce(torch.mean),
     "ReduceSum": _reduce(torch.sum),
     "Relu": _elementwise(torch.relu),
@@ -176,7 +171,8 @@ _OPERATORS: dict[str, Callable[..., torch.Tensor]] = {
 }
 
 
-def _producers(graph: onnx.GraphProto) -> dict[str, onnx.NodeProto]:
+def tensor_producers(graph: onnx.GraphProto) -> dict[str, onnx.NodeProto]:
+    """Each tensor ``graph``'s nodes compute → the node that computes it."""
     return {output: node for node in graph.node for output in node.output}
 
 
@@ -204,7 +200,23 @@ class QdqGraph(nn.Module):
         self.input_name = graph.input[0].name
         self.output_names = [output.name for output in graph.output]
         initialisers = {tensor.name: numpy_helper.to_array(tensor) for tensor in graph.initializer}
-        producers = _producers(graph)
+        producers = tensor_producers(graph)
+        self.weight_dequantizers = {
+            node.output[0]: node
+            for node in self.nodes
+            if node.op_type == "DequantizeLinear" and initialisers.get(node.input[0], np.zeros(0)).dtype == np.int8
+        }
+        self.bias_dequantizers = {
+            node.output[0]
+            for node in self.nodes
+            if node.op_type == "DequantizeLinear" and initialisers.get(node.input[0], np.zeros(0)).dtype == np.int32
+        }
+        for node in self.nodes:
+            if node.op_type not in _OPERATORS and node.op_type not in ("QuantizeLinear", "DequantizeLinear"):
+                raise UnsupportedNodeError(f"node {node.name}: operator {node.op_type}")
+        for node in self.weight_dequantizers.values():
+            if initialisers[node.input[1]].ndim and _attributes(node).get("axis", 1) != 0:
+                raise UnsupportedNodeError(f"node {node.name}: int8 weights per channel along another axis than 0")
         self.parameter_of: dict[str, str] = {}
         """A weight's or bias's tensor name → the name of its parameter in ``self.weights``."""
         self.weights = nn.ParameterDict()
@@ -225,19 +237,6 @@ class QdqGraph(nn.Module):
         self.constants = {
             name: torch.from_numpy(np.array(value)) for name, value in initialisers.items() if value.dtype != np.int8
         }
-        self.weight_dequantizers = {
-            node.output[0]: node
-            for node in self.nodes
-            if node.op_type == "DequantizeLinear" and initialisers.get(node.input[0], np.zeros(0)).dtype == np.int8
-        }
-        self.bias_dequantizers = {
-            node.output[0]
-            for node in self.nodes
-            if node.op_type == "DequantizeLinear" and initialisers.get(node.input[0], np.zeros(0)).dtype == np.int32
-        }
-        for node in self.nodes:
-            if node.op_type not in _OPERATORS and node.op_type not in ("QuantizeLinear", "DequantizeLinear"):
-                raise UnsupportedNodeError(f"node {node.name}: operator {node.op_type}")
 
     @staticmethod
     def _dequantized(node: onnx.NodeProto, initialisers: Mapping[str, np.ndarray]) -> np.ndarray:

@@ -1,8 +1,9 @@
 """Quantisation-aware fine-tuning of an int8 DetNet: its weights learn to give the float model's maps under the
 file's own rounding, its activations' scales fixed.
 
-Static quantisation leaves DetNet's int8 joints 2.7 px from the float model's on held-out renders, and most of that
-is the activations' rounding, which no choice of weight rounding or bias undoes (model card). Here the quantised
+Static quantisation leaves DetNet's int8 joints 2.5 px from the float model's on held-out renders, bias correction
+2.0 px, and most of what is left is the activations' rounding, which no choice of weight rounding or bias undoes
+(``HISTORY.md``). Here the quantised
 file runs in torch (``QdqGraph``: activations rounded at the file's scales, weights at the scales their values
 give), starting from the float weights, and is trained to match the float model on rendered crops (the teacher,
 run by onnxruntime): its heatmaps, location maps and uv, and the presence and handedness heads. The weights go
@@ -10,15 +11,19 @@ back into the file's int8 and int32 initialisers (``write_weights``); nothing el
 runs it as before, at the same speed.
 
 The distillation needs no labels: the float model is the target, so the int8 model can at best reach it (it does
-not learn anything new about hands, and cannot be trained past what the float file knows).
+not learn anything new about hands, and cannot be trained past what the float file knows). Step ``k`` trains on
+batch ``k`` (``batch_of_step``), so a run stopped and resumed from its checkpoint trains as one that was not.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import onnx
@@ -28,8 +33,9 @@ from onnx import numpy_helper
 
 from addon.core.atomic import replacing
 from addon.inference.runners import DISABLED_OPTIMIZERS
+from training.runs.loop import check_same_settings, load_checkpoint
 
-from .qdq_graph import WEIGHT_LEVELS, QdqGraph, source_weights, weight_channels_scale
+from .qdq_graph import WEIGHT_LEVELS, QdqGraph, source_weights, tensor_producers, weight_channels_scale
 
 MAP_TENSORS = ("sigmoid_2", "conv2d_61")
 """The exported DetNet's heatmaps (after their sigmoid) and location maps, by tensor name, matched as maps."""
@@ -46,7 +52,7 @@ class FineTuneSettings:
     """How ``fine_tune`` trains: Adam for ``steps`` batches, its learning rate from ``learning_rate`` down to 0 on a
     half cosine (the weights settle on their rounding at the end), logging every ``log_every``."""
 
-    steps: int = 600
+    steps: int = 800
     learning_rate: float = 1e-5
     log_every: int = 20
 
@@ -92,20 +98,24 @@ def distillation_loss(
 def fine_tune(
     quantized: onnx.ModelProto,
     source: onnx.ModelProto,
-    batches: Iterator[np.ndarray],
+    batch_of_step: Callable[[int], np.ndarray],
     settings: FineTuneSettings = FineTuneSettings(),  # noqa: B008 (frozen, so a shared default is safe)
     checkpoint: Path | None = None,
     on_log: Callable[[int, dict[str, float]], None] | None = None,
+    data: dict[str, Any] | None = None,
 ) -> QdqGraph:
     """Train ``quantized``'s weights (started from ``source``'s float ones) to give ``source``'s outputs.
 
     Args:
         quantized: the QDQ file ``source`` was quantised to.
         source: the float DetNet file.
-        batches: ``(B, S, S, 3)`` float32 RGB crops in 0–255, framed as the model reads them, one per step.
+        batch_of_step: step ``k`` → its ``(B, S, S, 3)`` float32 RGB crops in 0–255, framed as the model reads them.
         checkpoint: where to keep the weights, the optimiser and the step (outside the repository); a run whose
-            checkpoint exists goes on from it.
-        on_log: called every ``settings.log_every`` steps with the step and the mean of the loss terms since.
+            checkpoint exists goes on from it, refused (``ValueError``, naming the field) where the two files,
+            ``settings`` (but ``log_every``) or ``data`` differ from those it was saved with.
+        on_log: called every ``settings.log_every`` steps, and at the last, with the step and the mean of the loss
+            terms over the steps since the last call.
+        data: a JSON-able description of what ``batch_of_step`` draws from, checked on a resume.
 
     Returns:
         The trained graph (``write_weights`` puts its weights into the file).
@@ -113,18 +123,21 @@ def fine_tune(
     graph = QdqGraph(quantized, source_weights(quantized, source))
     teacher = FloatTeacher(source)
     optimiser = torch.optim.Adam(graph.parameters(), lr=settings.learning_rate)
+    run = _run_description(quantized, source, settings, data or {})
     step = 0
     if checkpoint is not None and checkpoint.exists():
-        state = torch.load(checkpoint, weights_only=True)
+        state = load_checkpoint(checkpoint)
+        check_same_settings("fine-tune", state.get("run", {}), run, checkpoint)
         graph.load_state_dict(state["graph"])
         optimiser.load_state_dict(state["optimiser"])
         step = int(state["step"])
     wanted = MAP_TENSORS + HEAD_OUTPUTS + ("uv",)
     totals: dict[str, float] = {}
+    logged_at = step
     while step < settings.steps:
         for group in optimiser.param_groups:
             group["lr"] = settings.learning_rate * 0.5 * (1.0 + math.cos(math.pi * step / settings.steps))
-        images = next(batches)
+        images = batch_of_step(step)
         target = teacher(images)
         loss, terms = distillation_loss(graph(torch.from_numpy(images), wanted), target)
         optimiser.zero_grad(set_to_none=True)
@@ -132,15 +145,30 @@ def fine_tune(
         optimiser.step()
         step += 1
         for name, value in terms.items():
-            totals[name] = totals.get(name, 0.0) + value / settings.log_every
+            totals[name] = totals.get(name, 0.0) + value
         if step % settings.log_every == 0 or step == settings.steps:
             if on_log is not None:
-                on_log(step, totals)
-            totals = {}
+                on_log(step, {name: value / (step - logged_at) for name, value in totals.items()})
+            totals, logged_at = {}, step
             if checkpoint is not None:
+                checkpoint.parent.mkdir(parents=True, exist_ok=True)
+                state = {"graph": graph.state_dict(), "optimiser": optimiser.state_dict(), "step": step, "run": run}
                 with replacing(checkpoint) as staged:
-                    torch.save({"graph": graph.state_dict(), "optimiser": optimiser.state_dict(), "step": step}, staged)
+                    torch.save(state, staged)
     return graph
+
+
+def _run_description(
+    quantized: onnx.ModelProto, source: onnx.ModelProto, settings: FineTuneSettings, data: dict[str, Any]
+) -> dict[str, Any]:
+    """What a resumed fine-tune must share with the run that saved the checkpoint: both files (sha256 of their
+    serialised graphs and weights), the settings but ``log_every``, and the data's description."""
+    fingerprints = {
+        f"{name}_sha256": hashlib.sha256(model.SerializeToString(deterministic=True)).hexdigest()
+        for name, model in (("quantized", quantized), ("source", source))
+    }
+    tuned = {key: value for key, value in dataclasses.asdict(settings).items() if key != "log_every"}
+    return {**fingerprints, **tuned, "data": data}
 
 
 def write_weights(quantized: onnx.ModelProto, graph: QdqGraph) -> onnx.ModelProto:
@@ -150,7 +178,7 @@ def write_weights(quantized: onnx.ModelProto, graph: QdqGraph) -> onnx.ModelProt
     model = onnx.ModelProto()
     model.CopyFrom(quantized)
     initialisers = {tensor.name: tensor for tensor in model.graph.initializer}
-    producers = {output: node for node in model.graph.node for output in node.output}
+    producers = tensor_producers(model.graph)
 
     def store(name: str, value: np.ndarray) -> None:
         dtype = numpy_helper.to_array(initialisers[name]).dtype

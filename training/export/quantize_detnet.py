@@ -48,7 +48,7 @@ import json
 import logging
 import shutil
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +58,7 @@ import onnx
 from addon.core.atomic import replacing
 from addon.inference.runners import DetNetRunner
 from training.export.bias_correction import correct_biases
+from training.export.qdq_graph import tensor_producers
 from training.export.quantization_aware import FineTuneSettings, fine_tune, write_weights
 
 log = logging.getLogger(__name__)
@@ -70,7 +71,7 @@ FLOAT_TAIL_CONVS = 4
 """How many of the last convolutions on the smallest map stay float (module docstring)."""
 DEFAULT_TOLERANCE_PX = 4.0
 """Largest mean uv distance between the int8 and the float model on the calibration crops, crop pixels, before the
-quantised file is refused (the shipped model's: 2.5 px on 128 renders of 224 px, where PCK@0.1 allows 18 px)."""
+quantised file is refused (the first shipped file's: 2.5 px on 128 renders of 224 px, where PCK@0.1 allows 18 px)."""
 
 
 FINE_TUNE_BATCH = 16
@@ -136,7 +137,7 @@ def _read_float_between_float_nodes(model: onnx.ModelProto, kept_float: set[str]
     onnxruntime's quantiser gives a tensor that any quantised node reads one Q/DQ pair and moves every reader onto
     it, the float ones too: the heatmaps, which the heads' quantised convolutions read, would reach the read-out in
     steps of 1/255 (module docstring). Readers that are quantised keep the pair."""
-    producers = {output: node for node in model.graph.node for output in node.output}
+    producers = tensor_producers(model.graph)
     float_source: dict[str, str] = {}
     for node in model.graph.node:
         if node.op_type != "DequantizeLinear" or node.input[0] not in producers:
@@ -166,7 +167,7 @@ def quantize_detnet(
     calibration: dict[str, Any],
     tolerance_px: float = DEFAULT_TOLERANCE_PX,
     correction_crops: np.ndarray | None = None,
-    fine_tune_batches: Iterator[np.ndarray] | None = None,
+    fine_tune_batches: Callable[[int], np.ndarray] | None = None,
     fine_tune_settings: FineTuneSettings = FineTuneSettings(),  # noqa: B008 (frozen, so a shared default is safe)
     fine_tune_checkpoint: Path | None = None,
 ) -> float:
@@ -179,8 +180,9 @@ def quantize_detnet(
         tolerance_px: the largest mean uv distance between the two models on ``crops``, crop pixels.
         correction_crops: ``(M, S, S, 3)`` uint8 RGB crops to correct the biases on (module docstring; by default
             none: not corrected).
-        fine_tune_batches: ``(B, S, S, 3)`` float32 crops, one batch per step of a quantisation-aware fine-tune
-            (module docstring; by default none: not fine-tuned), after any bias correction (from its biases).
+        fine_tune_batches: step → its ``(B, S, S, 3)`` float32 crops, for a quantisation-aware fine-tune (module
+            docstring; by default none: not fine-tuned) after any bias correction (from its biases); its run is
+            described, for a resume's check, by ``calibration["fine_tune"]``.
         fine_tune_settings: its steps and learning rate.
         fine_tune_checkpoint: where the fine-tune keeps its state, so that a stopped run goes on (outside the
             repository).
@@ -242,6 +244,7 @@ def quantize_detnet(
                 fine_tune_settings,
                 fine_tune_checkpoint,
                 lambda step, terms: log.info("fine-tune step %d: %s", step, _terms(terms)),
+                {key: calibration.get(key) for key in ("renders", "backgrounds", "fine_tune")},
             )
             model = write_weights(model, tuned)
             method["fine_tune"] = (
@@ -308,9 +311,10 @@ def rendered_crops(
 
 def fine_tune_batches(
     data_dirs: Sequence[Path], backgrounds: Path, source: Path, batch_size: int, seed: int
-) -> Iterator[np.ndarray]:
-    """Endless ``(batch_size, S, S, 3)`` float32 training crops of ``data_dirs`` over the training backgrounds, as
-    DetNet trains on them (turned about upright where ``source`` reads upright crops, jittered, occluded, a tenth
+) -> Callable[[int], np.ndarray]:
+    """Step ``k`` → its ``(batch_size, S, S, 3)`` float32 training crops of ``data_dirs`` over the training
+    backgrounds, drawn with the generator seeded ``(seed, k)`` (a resumed run gets the batches it would have had),
+    as DetNet trains on them (turned about upright where ``source`` reads upright crops, jittered, occluded, a tenth
     without a hand: ``FINE_TUNE_NEGATIVES``), for ``quantize_detnet``'s fine-tune."""
     from training.data.augment import UPRIGHT_AUGMENT, AugmentConfig
     from training.data.backgrounds import TRAIN_BACKGROUNDS, BackgroundPool
@@ -322,9 +326,12 @@ def fine_tune_batches(
     dataset = RenderedHandDataset(
         data_dirs, pool, augment=augment, framing=framing, negative_fraction=FINE_TUNE_NEGATIVES
     )
-    generator = np.random.default_rng(seed)
-    while True:
-        yield np.ascontiguousarray(dataset.batch(generator, batch_size)["images"].numpy(), dtype=np.float32)
+
+    def batch_of_step(step: int) -> np.ndarray:
+        batch = dataset.batch(np.random.default_rng((seed, step)), batch_size)
+        return np.ascontiguousarray(batch["images"].numpy(), dtype=np.float32)
+
+    return batch_of_step
 
 
 def main(argv: Sequence[str] | None = None) -> None:

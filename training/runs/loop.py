@@ -357,9 +357,9 @@ def _check_resumable(checkpoint: dict[str, Any], task: TrainingTask, config: Loo
     _check_same_model(checkpoint, task, path)
     saved_loop = {k: v for k, v in checkpoint["loop_config"].items() if k != "steps"}
     wanted_loop = {k: v for k, v in dataclasses.asdict(config).items() if k != "steps"}
-    _check_same("loop", saved_loop, wanted_loop, path)
+    check_same_settings("loop", saved_loop, wanted_loop, path)
     wanted_data = task.data_description()
-    _check_same(
+    check_same_settings(
         "data",
         {key: checkpoint["data"].get(key) for key in RESUME_CHECKED_DATA},
         {key: wanted_data.get(key) for key in RESUME_CHECKED_DATA},
@@ -375,10 +375,11 @@ def check_task(checkpoint: dict[str, Any], task_name: str, path: Path) -> None:
 
 def _check_same_model(checkpoint: dict[str, Any], task: TrainingTask, path: Path) -> None:
     check_task(checkpoint, task.name, path)
-    _check_same("model", checkpoint["model_config"], task.model_config(), path)
+    check_same_settings("model", checkpoint["model_config"], task.model_config(), path)
 
 
-def _check_same(label: str, old: dict[str, Any], new: dict[str, Any], path: Path) -> None:
+def check_same_settings(label: str, old: dict[str, Any], new: dict[str, Any], path: Path) -> None:
+    """Refuse to resume (``ValueError``, naming ``path`` and the field) where a saved setting is not the new one."""
     for key in sorted(old.keys() | new.keys()):
         if old.get(key) != new.get(key):
             raise ValueError(
