@@ -3,12 +3,11 @@ file's own rounding, its activations' scales fixed.
 
 Static quantisation leaves DetNet's int8 joints 2.5 px from the float model's on held-out renders, bias correction
 2.0 px, and most of what is left is the activations' rounding, which no choice of weight rounding or bias undoes
-(``HISTORY.md``). Here the quantised
-file runs in torch (``QdqGraph``: activations rounded at the file's scales, weights at the scales their values
-give), starting from the float weights, and is trained to match the float model on rendered crops (the teacher,
-run by onnxruntime): its heatmaps, location maps and uv, and the presence and handedness heads. The weights go
-back into the file's int8 and int32 initialisers (``write_weights``); nothing else in it changes, so onnxruntime
-runs it as before, at the same speed.
+(``HISTORY.md``). Here the quantised file runs in torch (``QdqGraph``: activations rounded at the file's scales,
+weights at the scales their values give), starting from the float weights, and is trained to match the float model
+on rendered crops (the teacher, run by onnxruntime): its heatmaps, location maps and uv, and the presence and
+handedness heads. The weights go back into the file's int8 and int32 initialisers (``write_weights``); nothing else
+in it changes, so onnxruntime runs it as before, at the same speed.
 
 The distillation needs no labels: the float model is the target, so the int8 model can at best reach it (it does
 not learn anything new about hands, and cannot be trained past what the float file knows). Step ``k`` trains on
