@@ -181,8 +181,8 @@ def quantize_detnet(
         correction_crops: ``(M, S, S, 3)`` uint8 RGB crops to correct the biases on (module docstring; by default
             none: not corrected).
         fine_tune_batches: step → its ``(B, S, S, 3)`` float32 crops, for a quantisation-aware fine-tune (module
-            docstring; by default none: not fine-tuned) after any bias correction (from its biases); its run is
-            described, for a resume's check, by ``calibration["fine_tune"]``.
+            docstring; by default none: not fine-tuned) after any bias correction (from its biases); a resume
+            checks that ``calibration``'s ``renders``, ``backgrounds`` and ``fine_tune`` (batch, seed) are its run's.
         fine_tune_settings: its steps and learning rate.
         fine_tune_checkpoint: where the fine-tune keeps its state, so that a stopped run goes on (outside the
             repository).
