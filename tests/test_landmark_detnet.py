@@ -110,8 +110,22 @@ def test_a_cut_at_14_freezes_the_14_stage_too_and_distils_from_there(toy):
         assert output.frozen_features.shape == (2, 112, 14, 14)
         terms = distillation_losses(output, FrozenOriginal(), DistillationWeights())
     assert all(abs(float(value)) < 1e-6 for value in terms.values())
+
+
+def test_a_cut_at_7_freezes_the_whole_trunk_and_leaves_detnets_heads_to_learn(toy):
+    torch.manual_seed(0)
+    model = LandmarkDetNet(DetNetConfig(variant="mediapipe", frozen_until=7))
+    cut_at_14 = LandmarkDetNet(DetNetConfig(variant="mediapipe", frozen_until=14), pretrained=False)
+    assert len(model.frozen_parameters()) > len(cut_at_14.frozen_parameters())
+    images = toy.batch(np.random.default_rng(2), 2)["images"]
+    output = model(images)
+    assert output.frozen_features.shape == (2, 192, 7, 7)
+    (output.heatmaps.sum() + output.location_maps.sum()).backward()
+    assert model.laterals["7"][0].weight.grad is not None
+    # DetNet's losses reach no trunk weight: what trains there are only MediaPipe's own heads, under distillation.
+    assert all(p.grad is None for p in model.trunk.parameters())
     with pytest.raises(ValueError, match="frozen_until"):
-        LandmarkDetNet(DetNetConfig(variant="mediapipe", frozen_until=7))
+        LandmarkDetNet(DetNetConfig(variant="mediapipe", frozen_until=56))
 
 
 def test_the_anchored_readout_reads_the_maps_near_mediapipes_landmark_and_falls_back_to_it():

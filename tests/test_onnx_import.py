@@ -10,7 +10,7 @@ from onnx import numpy_helper
 
 from addon.core.assets import DETNET_MODEL, IKNET_MODEL, asset_path
 from addon.core.crop_framing import CropFraming
-from training import train_iknet
+from training import train_detnet, train_iknet
 from training.data.detnet_data import ToyHandConfig, ToyHandDataset
 from training.export.export_model import export_detnet, readout_parity, sample_hand_crops
 from training.export.metadata import read_metadata
@@ -143,3 +143,27 @@ def test_a_file_without_one_of_the_trunks_own_layers_is_refused_by_name(tmp_path
     crops = sample_hand_crops(CropFraming.from_metadata(read_metadata(asset_path(DETNET_MODEL))))
     with pytest.raises(ValueError, match=re.escape(f"no initializer {missing!r}")):
         detnet_checkpoint_from_onnx(broken, crops)
+
+
+def test_wheel_trunk_takes_only_the_shipped_files_heads_onto_mediapipes_own_trunk(tmp_path, capsys):
+    shipped = asset_path(DETNET_MODEL)
+    config = DetNetConfig(variant="mediapipe", frozen_until=7)
+    task = DetNetTask(
+        config, ToyHandDataset(ToyHandConfig(crop_size=CropFraming.from_metadata(read_metadata(shipped)).size))
+    )
+    as_shipped = load_source(shipped, task)
+    source = load_source(shipped, task, wheel_trunk=True)
+    wheel = LandmarkDetNet(config).state_dict()
+
+    assert source["model_config"]["frozen_until"] == 7 and as_shipped["model_config"]["frozen_until"] == 14
+    trunk = [key for key in wheel if key.startswith("trunk.")]
+    assert all(torch.equal(source["model"][key], wheel[key]) for key in trunk)
+    assert any(not torch.equal(as_shipped["model"][key], wheel[key]) for key in trunk)  # the file trained its trunk
+    heads = [key for key in wheel if not key.startswith("trunk.")]
+    assert all(torch.equal(source["model"][key], as_shipped["model"][key]) for key in heads)
+
+    with pytest.raises(SystemExit):
+        train_detnet.main(["--run-dir", str(tmp_path / "run"), "--variant", "mediapipe", "--wheel-trunk"])
+    assert "--wheel-trunk takes the heads from --init-from: name one" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="--wheel-trunk needs a mediapipe DetNet"):
+        load_source(shipped, DetNetTask(DetNetConfig(variant="lite"), ToyHandDataset()), wheel_trunk=True)

@@ -15,6 +15,8 @@ stopped run resumes where it stopped. ``--init-from`` takes another run's checkp
 (the pinned wheel is fetched once, ``training.convert``), reads 224 px upright crops turned by up to ±30° in
 training (as the tracker gives them), and adds the distillation terms of ``training.losses.lwf`` to DetNet's loss. Keep
 it in float32 (no ``--bf16``): autocast moves the converted network's landmarks by up to 20 px and is no faster here.
+``--wheel-trunk`` takes only the heads from ``--init-from``: the trunk is MediaPipe's again, as the wheel holds it, so
+a net whose trunk was trained can go on with more of it frozen (``--frozen-until``).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from .export.onnx_import import detnet_checkpoint_from_onnx
 from .losses.detnet_losses import DetNetLossWeights, detnet_losses
 from .losses.lwf import DistillationWeights, FrozenOriginal, distillation_losses
 from .models.detnet import DetNetConfig, readout
-from .models.landmark_detnet import FROZEN_SIDES, LandmarkDetNetOutput
+from .models.landmark_detnet import FROZEN_SIDES, LandmarkDetNet, LandmarkDetNetOutput
 from .models.variants import DETNET_VARIANTS, build_detnet, variant_framing
 from .runs.loop import LoopConfig, load_checkpoint
 from .runs.loop_cli import add_loop_arguments, train_from_arguments
@@ -124,16 +126,30 @@ CALIBRATION_CROPS = 64
 """Training crops whose statistics a DetNet rebuilt from ONNX takes as its BatchNorm statistics."""
 
 
-def load_source(path: Path, task: DetNetTask) -> dict[str, Any]:
+def load_source(path: Path, task: DetNetTask, wheel_trunk: bool = False) -> dict[str, Any]:
     """The checkpoint ``--init-from`` names, or one rebuilt from an exported ``.onnx`` DetNet.
 
     The rebuilt net's BatchNorm statistics come from ``CALIBRATION_CROPS`` crops of ``task``'s data (batch
-    generator seeded 0; ``training.export.onnx_import``).
+    generator seeded 0; ``training.export.onnx_import``). With ``wheel_trunk`` (a ``mediapipe`` source and task)
+    the source's trunk weights are replaced by MediaPipe's own and its ``frozen_until`` by ``task``'s: only its
+    heads carry over.
     """
+    refusal = f"{path}: --wheel-trunk needs a mediapipe DetNet and --variant mediapipe"
+    if wheel_trunk and task.config.variant != "mediapipe":
+        raise ValueError(refusal)
     if path.suffix != ".onnx":
-        return load_checkpoint(path)
-    images = task.batch(np.random.default_rng(0), CALIBRATION_CROPS)["images"]
-    return detnet_checkpoint_from_onnx(path, images)
+        source = load_checkpoint(path)
+    else:
+        images = task.batch(np.random.default_rng(0), CALIBRATION_CROPS)["images"]
+        source = detnet_checkpoint_from_onnx(path, images)
+    if wheel_trunk:
+        if source["model_config"].get("variant") != "mediapipe":
+            raise ValueError(refusal)
+        wheel = LandmarkDetNet(task.config).state_dict()
+        trunk = {key: value for key, value in wheel.items() if key.startswith("trunk.")}
+        source["model"] = {**source["model"], **trunk}
+        source["model_config"] = {**source["model_config"], "frozen_until": task.config.frozen_until}
+    return source
 
 
 def build_dataset(args: argparse.Namespace, parser: argparse.ArgumentParser) -> DetNetDataset:
@@ -192,6 +208,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="weight of the heatmap term; above 1 makes up for the sigmoid's small slope while the maps are flat",
     )
     parser.add_argument("--heatmap-bce", action="store_true", help="cross-entropy heatmap term (DetNetLossWeights)")
+    parser.add_argument(
+        "--wheel-trunk",
+        action="store_true",
+        help="mediapipe variant, with --init-from: only its heads; the trunk is MediaPipe's as the wheel holds it",
+    )
     defaults = LoopConfig(steps=20_000, batch_size=32, learning_rate=1e-3, warmup_steps=500, checkpoint_every=500)
     add_loop_arguments(parser, defaults)
     return parser
@@ -208,7 +229,9 @@ def main(argv: list[str] | None = None) -> None:
     parser = build_parser()
     args = parser.parse_args(argv)
     task = build_task(args, parser)
-    train_from_arguments(task, args, parser, load_source=lambda path: load_source(path, task))
+    if args.wheel_trunk and args.init_from is None:
+        parser.error("--wheel-trunk takes the heads from --init-from: name one")
+    train_from_arguments(task, args, parser, load_source=lambda path: load_source(path, task, args.wheel_trunk))
 
 
 if __name__ == "__main__":

@@ -45,8 +45,8 @@ class FrozenOriginal:
 
     @torch.no_grad()
     def outputs(self, frozen_features: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """Trunk features where the fine-tuned net's frozen part ends (``(N, 40, 28, 28)`` or ``(N, 112, 14, 14)``) →
-        landmarks, presence, handedness, world, shaped as ``LandmarkDetNetOutput`` holds them."""
+        """Trunk features where the fine-tuned net's frozen part ends (``(N, 40, 28, 28)``, ``(N, 112, 14, 14)`` or
+        ``(N, 192, 7, 7)``) → landmarks, presence, handedness, world, shaped as ``LandmarkDetNetOutput`` holds them."""
         self.network.to(frozen_features.device)
         start = self._starts[frozen_features.shape[-1]]
         values = self.network.run({start: frozen_features.float()}, self.network.spec.outputs)

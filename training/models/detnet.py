@@ -56,7 +56,7 @@ class DetNetConfig:
         heatmap_prior: initial heatmap value everywhere (the bias of the sigmoid's input), so training
             starts near the mostly-zero targets instead of at 0.5.
         frozen_until: the ``mediapipe`` variant only: the side of the last trunk stage whose weights stay
-            MediaPipe's (28 or 14; ``landmark_detnet.TAPS``).
+            MediaPipe's (28, 14 or 7; ``landmark_detnet.TAPS``).
     """
 
     variant: str = "lite"

@@ -12,9 +12,9 @@ hand presence, handedness, 21 world landmarks in metres). Here:
 - its own heads stay, so the fine-tuned net still says whether a hand is there and which one, and its landmarks
   can be held to the frozen original's on every training image (learning without forgetting, ``training.losses.lwf``);
 - the layers up to the stage ``DetNetConfig.frozen_until`` names (by default the stem and the stages to 28 × 28;
-  or also the 14 × 14 stage) keep MediaPipe's weights: they are not trained, which also makes a training step
-  cheaper (no gradient through them) and lets the frozen original's forward pass start from the features this net
-  computed there.
+  or also the 14 × 14 stage, or the whole trunk to 7 × 7) keep MediaPipe's weights: they are not trained, which
+  also makes a training step cheaper (no gradient through them) and lets the frozen original's forward pass start
+  from the features this net computed there.
 
 Contract: input ``(N, 224, 224, 3)`` RGB, NHWC, uint8 or float in [0, 255] (÷ 255 inside); the crop framed
 upright at ``FRAMING`` (``addon.core.crop_framing``). Joints in DESIGN.md order; xyz as ``detnet``'s.
@@ -43,9 +43,9 @@ most accurate on held-out renders (PCK@0.1 of the 1.3× box: 0.54 at 1.3, 0.58 a
 MAP_SIZE = 28
 MAP_STRIDE = FRAMING.size // MAP_SIZE
 TAPS = {28: "model_1/model/add_1/add", 14: "model_1/model/add_5/add", 7: "model_1/model/add_8/add"}
-"""The trunk's feature tensors the heads read, by map side; the frozen part of the trunk ends at one of the first
-two (``DetNetConfig.frozen_until``)."""
-FROZEN_SIDES = (28, 14)
+"""The trunk's feature tensors the heads read, by map side; the frozen part of the trunk ends at one of them
+(``DetNetConfig.frozen_until``)."""
+FROZEN_SIDES = (28, 14, 7)
 FEATURE_CHANNELS = 64
 HEAD_CHANNELS = 64
 TRUNK_LEARNING_RATE_SCALE = 0.1
@@ -57,7 +57,7 @@ class LandmarkDetNetOutput(NamedTuple):
     28 × 28), then MediaPipe's heads: ``landmarks`` ``(N, 21, 3)`` (crop pixels x, y and a relative depth in the
     same scale), ``presence`` ``(N,)`` and ``handedness`` ``(N,)`` probabilities (a right hand, the crop
     unmirrored), ``world`` ``(N, 21, 3)`` metres; and ``frozen_features``, the trunk's features where its frozen
-    part ends (``(N, 40, 28, 28)`` or ``(N, 112, 14, 14)``; the distillation starts there)."""
+    part ends (``(N, 40, 28, 28)``, ``(N, 112, 14, 14)`` or ``(N, 192, 7, 7)``; the distillation starts there)."""
 
     heatmaps: torch.Tensor
     delta_maps: torch.Tensor
