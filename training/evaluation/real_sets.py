@@ -2,6 +2,11 @@
 
     .venv/bin/python -m training.evaluation.real_sets hand-graph-cnn --folder CHECKOUT/data/real_world_testset \\
         --side left
+    .venv/bin/python -m training.evaluation.real_sets cmu-manual --git-dir CPM_PYTORCH.git --out REAL/cmu_manual
+
+The smaller sets from samples and test fixtures (``cmu-manual``, ``uci-hand``, ``panoptic-sample``,
+``coco-wholebody-1000``, ``tfjs-hands``, ``tfjs-asl-video``) are read from their repositories' git directories at
+pinned commits: ``training.evaluation.fixture_sets``.
 
 **hand-graph-cnn** (github:3d-hand-shape/hand-graph-cnn, ``data/real_world_testset``; the authors' real-world test
 set, 583 photos of one hand): ``images/*.jpg`` are square crops of the camera's frames, ``params.mat`` holds each
@@ -28,6 +33,8 @@ import numpy as np
 from scipy.io import loadmat
 
 from addon.core.skeleton import NUM_JOINTS
+
+from .fixture_sets import FIXTURE_SETS, write_fixture_set
 
 HAND_GRAPH_CNN_SOURCE = "github:3d-hand-shape/hand-graph-cnn data/real_world_testset (params.mat, pose_gt.mat, images/)"
 
@@ -70,19 +77,28 @@ def hand_graph_cnn_labels(folder: Path, side: str | None) -> dict[str, Any]:
     return {"label_kind": "human-labelled dataset", "source": HAND_GRAPH_CNN_SOURCE, "images": images}
 
 
-def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("set", choices=("hand-graph-cnn",), help="which repository's files")
-    parser.add_argument("--folder", type=Path, required=True, help="the set's folder in a checkout")
-    parser.add_argument("--side", choices=("left", "right"), help="the hands' side, where known")
-    return parser.parse_args(argv)
-
-
 def main(argv: Sequence[str] | None = None) -> None:
-    args = parse_args(argv)
-    labels = hand_graph_cnn_labels(args.folder, args.side)
-    (args.folder / "labels_21kp.json").write_text(json.dumps(labels) + "\n")
-    print(f"{args.folder / 'labels_21kp.json'}: {len(labels['images'])} labelled hands")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("set", choices=("hand-graph-cnn", *FIXTURE_SETS), help="which repository's files")
+    parser.add_argument("--folder", type=Path, help="hand-graph-cnn: the set's folder in a checkout")
+    parser.add_argument("--side", choices=("left", "right"), help="hand-graph-cnn: the hands' side, where known")
+    parser.add_argument("--git-dir", type=Path, nargs="+", help="the other sets: their repositories' git directories")
+    parser.add_argument("--out", type=Path, help="the other sets: the folder to write")
+    args = parser.parse_args(argv)
+    try:
+        if args.set == "hand-graph-cnn":
+            if args.folder is None:
+                parser.error("hand-graph-cnn needs --folder")
+            labels = hand_graph_cnn_labels(args.folder, args.side)
+            (args.folder / "labels_21kp.json").write_text(json.dumps(labels) + "\n")
+            written, count = args.folder / "labels_21kp.json", len(labels["images"])
+        else:
+            if args.git_dir is None or args.out is None:
+                parser.error(f"{args.set} needs --git-dir and --out")
+            written, count = args.out / "labels_21kp.json", write_fixture_set(args.set, args.git_dir, args.out)
+    except ValueError as error:
+        parser.error(str(error))
+    print(f"{written}: {count} labelled hands")
 
 
 if __name__ == "__main__":
