@@ -1,7 +1,9 @@
+import argparse
 import hashlib
 import json
 import re
 
+import numpy as np
 import onnx
 import onnxruntime
 import pytest
@@ -13,12 +15,15 @@ from addon.core.crop_framing import CropFraming
 from training import train_detnet, train_iknet
 from training.data.detnet_data import ToyHandConfig, ToyHandDataset
 from training.export.export_model import export_detnet, readout_parity, sample_hand_crops
+from training.export.iknet_import import iknet_checkpoint_from_onnx
 from training.export.metadata import read_metadata
 from training.export.onnx_import import detnet_checkpoint_from_onnx
 from training.models.detnet import DetNet, DetNetConfig, DetNetInference
+from training.models.iknet import IKNet, IKNetConfig
 from training.models.landmark_detnet import LandmarkDetNet, LandmarkDetNetInference
 from training.models.variants import build_detnet
 from training.runs.loop import LoopConfig, load_checkpoint, train
+from training.runs.loop_cli import add_loop_arguments, train_from_arguments
 from training.train_detnet import DetNetTask, load_source
 
 ONE_STEP = LoopConfig(steps=1, batch_size=2, learning_rate=1e-5, warmup_steps=1, log_every=1, checkpoint_every=1)
@@ -123,10 +128,43 @@ def test_only_a_trained_detnet_file_can_be_rebuilt(tmp_path):
             detnet_checkpoint_from_onnx(path, crops)
 
 
-def test_a_trainer_without_an_onnx_loader_refuses_an_exported_model(tmp_path, capsys):
+def test_the_shipped_iknet_rebuilt_from_onnx_computes_what_the_file_does_and_fine_tunes(tmp_path):
+    shipped = asset_path(IKNET_MODEL)
+    task = train_iknet.IKNetTask()
+    checkpoint = train_iknet.load_source(shipped, task)
+    iknet = IKNet(IKNetConfig(**checkpoint["model_config"]))
+    iknet.load_state_dict(checkpoint["model"])
+    features = task.batch(np.random.default_rng(0), train_iknet.CALIBRATION_SAMPLES)["features"]
+    session = onnxruntime.InferenceSession(str(shipped), providers=["CPUExecutionProvider"])
+    (expected,) = session.run(None, {"features": features.numpy()})
+    with torch.no_grad():
+        np.testing.assert_allclose(iknet.eval()(features).numpy(), expected, atol=1e-4)
+        # In training, BatchNorm normalises by the batch: on the calibration batch, by the statistics it took.
+        np.testing.assert_allclose(iknet.train()(features).numpy(), expected, atol=5e-3)
+    hidden = [layer.weight for layer in iknet.layers if isinstance(layer, torch.nn.Linear)][:-1]
+    assert all(torch.allclose(weight.norm(dim=1), torch.full((1024,), 3**-0.5)) for weight in hidden)
+
+    train_iknet.main(
+        ["--run-dir", str(tmp_path / "run"), "--init-from", str(shipped), "--steps", "1", "--batch-size", "64",
+         "--warmup-steps", "1", "--no-progress"]
+    )  # fmt: skip
+    tuned = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert tuned["step"] == 1 and tuned["first_batch"] == checkpoint["first_batch"] + checkpoint["step"]
+    assert tuned["data"]["initialised_from"]["checkpoint"].startswith(f"{shipped} (sha256 ")
+
+
+def test_an_iknet_file_is_refused_where_a_detnet_is_wanted_and_the_other_way_round(tmp_path):
+    with pytest.raises(ValueError, match=r"detnet\.onnx: not a trained handmocap IKNet"):
+        iknet_checkpoint_from_onnx(asset_path(DETNET_MODEL), torch.zeros(4, 84, 3))
+
+
+def test_a_trainer_without_an_onnx_loader_refuses_an_exported_model(tmp_path):
+    parser = argparse.ArgumentParser()
+    add_loop_arguments(parser, LoopConfig())
+    args = parser.parse_args(["--run-dir", str(tmp_path / "run"), "--init-from", str(asset_path(IKNET_MODEL))])
     with pytest.raises(SystemExit):
-        train_iknet.main(["--run-dir", str(tmp_path / "run"), "--init-from", str(asset_path(IKNET_MODEL))])
-    assert "iknet.onnx: this trainer starts only from a run's checkpoint.pt" in capsys.readouterr().err
+        train_from_arguments(train_iknet.IKNetTask(), args, parser)
+    assert not (tmp_path / "run").exists()
 
 
 def test_a_file_without_one_of_the_trunks_own_layers_is_refused_by_name(tmp_path):

@@ -7,7 +7,8 @@ checkpoint, the loss CSV and its plot, and a stopped run resumes where it stoppe
 With ``--posdata FILE`` (repeatable; ``training.evaluation.posdata``: DetNet's predictions on the training renders, the
 paper's 3DPosData) a share ``--posdata-fraction`` of every batch (default 0.5) is drawn from those files instead,
 their input built from DetNet's xyz as the product builds it; the rest still comes from the pose sampler.
-Fine-tune a trained run with ``--init-from RUN/checkpoint.pt --posdata posdata.npz`` into a new ``--run-dir``.
+Fine-tune a trained run with ``--init-from RUN/checkpoint.pt --posdata posdata.npz`` into a new ``--run-dir``, or
+the shipped model with ``--init-from assets/models/iknet.onnx`` (``training.export.iknet_import`` rebuilds it).
 """
 
 from __future__ import annotations
@@ -24,10 +25,11 @@ from addon.core.hand_model import HandModel, default_hand_model
 
 from .data.ik_data import IKSamples, JointNoiseConfig, corrupt_joints, make_ik_samples
 from .evaluation.posdata import PosData, load_posdata
+from .export.iknet_import import iknet_checkpoint_from_onnx
 from .losses.iknet_losses import IKLossWeights, iknet_losses
 from .models.iknet import IKNet, IKNetConfig
 from .render.pose_sampler import PoseSampler, PoseSamplerConfig
-from .runs.loop import LoopConfig
+from .runs.loop import LoopConfig, load_checkpoint
 from .runs.loop_cli import add_loop_arguments, train_from_arguments
 
 DEFAULT_POSDATA_FRACTION = 0.5
@@ -112,6 +114,18 @@ def _as_batch(parts: list[IKSamples]) -> dict[str, torch.Tensor]:
     }
 
 
+CALIBRATION_SAMPLES = 512
+"""Training samples whose statistics an IKNet rebuilt from ONNX takes as its BatchNorm statistics."""
+
+
+def load_source(path: Path, task: IKNetTask) -> dict[str, Any]:
+    """The checkpoint ``--init-from`` names, or one rebuilt from an exported ``.onnx`` IKNet, its BatchNorm
+    statistics from ``CALIBRATION_SAMPLES`` of ``task``'s batches (generator seeded 0; ``iknet_import``)."""
+    if path.suffix != ".onnx":
+        return load_checkpoint(path)
+    return iknet_checkpoint_from_onnx(path, task.batch(np.random.default_rng(0), CALIBRATION_SAMPLES)["features"])
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     defaults = LoopConfig(steps=60_000, batch_size=512, learning_rate=1e-3, warmup_steps=500, checkpoint_every=1000)
@@ -135,7 +149,7 @@ def main(argv: list[str] | None = None) -> None:
     task = IKNetTask(
         IKNetConfig(width=args.width), hand_model=hand_model, posdata=posdata, posdata_fraction=args.posdata_fraction
     )
-    train_from_arguments(task, args, parser)
+    train_from_arguments(task, args, parser, load_source=lambda path: load_source(path, task))
 
 
 if __name__ == "__main__":

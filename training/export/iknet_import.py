@@ -1,0 +1,139 @@
+"""A training checkpoint rebuilt from an exported IKNet, so that a fine-tune can start from the shipped file.
+
+The export folds each hidden layer's BatchNorm into the Linear before it (``W' = W·γ/√(σ² + ε)``, ``b'`` likewise),
+as it folds DetNet's into its convolutions; ``training.export.onnx_import`` says how such a layer is unfolded so
+that it computes ``W'·x + b'`` in evaluation and, on the calibration batch, in training too. Here, per hidden unit,
+with ``y = W'·x`` over calibration features of mean ``m`` and variance ``v`` and a scale ``s > 0``::
+
+    W = s·W',  bias = 0,  running mean = s·m,  running variance = s²·v,  γ = √(v + ε/s²),  β = b' + m
+
+``s`` gives each row of ``W`` the norm ``nn.Linear``'s initialisation gives it on average (``√(1/3)``), so a
+fine-tune's learning rate moves the weights as much as it would in a run from scratch. The output layer has no
+BatchNorm and is copied. The optimiser's moments are not in the file: a run started from it warms up afresh.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnx
+import onnxruntime
+import torch
+from onnx import numpy_helper
+from torch import nn
+
+from ..models.iknet import IKNet, IKNetConfig
+from ..runs.lineage import SOURCE_KEY, flat_lineage
+
+PARITY_TOLERANCE = 1e-4
+"""The largest difference in rotations (quaternion components) between the rebuilt net and the file."""
+INITIAL_ROW_NORM = math.sqrt(1.0 / 3.0)
+"""The expected norm of a row of ``nn.Linear``'s default (Kaiming-uniform, a = √5) weights, whatever its width."""
+
+
+def iknet_checkpoint_from_onnx(path: Path, calibration_features: torch.Tensor) -> dict[str, Any]:
+    """The ``training.runs.loop`` checkpoint fields a fine-tune starts from, rebuilt from an exported IKNet.
+
+    ``calibration_features`` are ``(N, 84, 3)`` IKNet inputs (a training batch, N of 256 or more) whose statistics
+    become the BatchNorm statistics (module docstring). The result has ``task``, ``model_config``, ``model``,
+    ``name`` (the path with the file's SHA-256 prefix and training commit), ``step``, ``first_batch`` (the
+    ancestors' steps), ``data`` (the file's ``training_data``, lineage flat) and ``metrics``, as
+    ``onnx_import.detnet_checkpoint_from_onnx`` gives them. Raises ``ValueError`` naming the file when it is not a
+    trained handmocap IKNet, its weights do not fit the model it names, or the rebuilt net's rotations on the
+    calibration features differ from onnxruntime's on the file by more than ``PARITY_TOLERANCE``.
+    """
+    raw = path.read_bytes()
+    model_file = onnx.load_from_string(raw)
+    metadata = {prop.key: prop.value for prop in model_file.metadata_props}
+    training_config = json.loads(metadata.get("training_config", "{}"))
+    if metadata.get("handmocap.model") != "iknet" or not {"model", "step"} <= training_config.keys():
+        raise ValueError(f"{path}: not a trained handmocap IKNet (no model and step in its training_config)")
+    try:
+        iknet = IKNet(IKNetConfig(**training_config["model"]))
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{path}: its model config {training_config['model']} is not an IKNet's: {error}") from None
+    arrays = {tensor.name: numpy_helper.to_array(tensor) for tensor in model_file.graph.initializer}
+    _load_folded_layers(iknet, arrays, path)
+    _calibrate(iknet, calibration_features)
+    _check_parity(iknet, raw, calibration_features, path)
+    data = flat_lineage(json.loads(metadata.get("training_data", "{}")))
+    digest = hashlib.sha256(raw).hexdigest()[:12]
+    return {
+        "task": "iknet",
+        "model_config": training_config["model"],
+        "model": iknet.state_dict(),
+        "name": f"{path} (sha256 {digest}…, training commit {metadata.get('training_commit', 'unknown')})",
+        "step": int(training_config["step"]),
+        "first_batch": sum(int(ancestor["step"]) for ancestor in data.get(SOURCE_KEY, [])),
+        "data": data,
+        "metrics": json.loads(metadata.get("metrics", "{}")),
+    }
+
+
+def _pairs(iknet: IKNet) -> list[tuple[nn.Linear, nn.BatchNorm1d]]:
+    return [(a, b) for a, b in itertools.pairwise(iknet.layers) if isinstance(b, nn.BatchNorm1d)]
+
+
+def _load_folded_layers(iknet: IKNet, arrays: dict[str, np.ndarray], path: Path) -> None:
+    """Copy the file's folded weights and biases into every Linear; the BatchNorm after one takes the bias as β."""
+    after = {linear: batchnorm for linear, batchnorm in _pairs(iknet)}
+    with torch.no_grad():
+        for index, layer in enumerate(iknet.layers):
+            if not isinstance(layer, nn.Linear):
+                continue
+            weight, bias = (arrays.get(f"layers.{index}.{name}") for name in ("weight", "bias"))
+            if weight is None or bias is None or weight.shape != tuple(layer.weight.shape):
+                found = None if weight is None else weight.shape
+                raise ValueError(f"{path}: layers.{index} should be {tuple(layer.weight.shape)}, found {found}")
+            layer.weight.copy_(torch.from_numpy(weight.copy()))
+            if layer in after:
+                layer.bias.zero_()
+                batchnorm = after[layer]
+                batchnorm.weight.fill_(1.0)
+                batchnorm.bias.copy_(torch.from_numpy(bias.copy()))
+            else:
+                layer.bias.copy_(torch.from_numpy(bias.copy()))
+
+
+def _calibrate(iknet: IKNet, features: torch.Tensor) -> None:
+    """Scale each hidden row to ``INITIAL_ROW_NORM`` and give its BatchNorm that row's statistics on ``features``
+    (module docstring); the layers are taken in order, each seeing the previous layers already unfolded."""
+    pairs = _pairs(iknet)
+    statistics: dict[nn.Module, tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def record(linear: nn.Module, _inputs: tuple[torch.Tensor, ...], output: torch.Tensor) -> None:
+        statistics[linear] = (output.mean(dim=0), output.var(dim=0, unbiased=False))
+
+    hooks = [linear.register_forward_hook(record) for linear, _ in pairs]
+    iknet.eval()
+    try:
+        with torch.no_grad():
+            iknet(features)
+    finally:
+        for hook in hooks:
+            hook.remove()
+    with torch.no_grad():
+        for linear, batchnorm in pairs:
+            mean, variance = statistics[linear]
+            scale = INITIAL_ROW_NORM / linear.weight.norm(dim=1).clamp_min(1e-12)
+            linear.weight.mul_(scale[:, None])
+            batchnorm.running_mean.copy_(scale * mean)
+            batchnorm.running_var.copy_(scale.square() * variance)
+            batchnorm.weight.copy_(torch.sqrt(variance + batchnorm.eps / scale.square()))
+            batchnorm.bias.add_(mean)
+
+
+def _check_parity(iknet: IKNet, raw: bytes, features: torch.Tensor, path: Path) -> None:
+    session = onnxruntime.InferenceSession(raw, providers=["CPUExecutionProvider"])
+    (expected,) = session.run(None, {session.get_inputs()[0].name: features.numpy().astype(np.float32)})
+    with torch.no_grad():
+        rebuilt = iknet.eval()(features).numpy()
+    error = float(np.abs(rebuilt - expected).max())
+    if error > PARITY_TOLERANCE:
+        raise ValueError(f"{path}: the rebuilt IKNet's rotations differ from the file's by {error:.2e}")
