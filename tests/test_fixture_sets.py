@@ -105,12 +105,18 @@ def test_the_asl_clips_every_13th_frame_is_decoded_with_the_landmarks_expected_f
 
 
 def test_a_missing_commit_or_a_wrong_count_of_repositories_is_named(tmp_path, capsys):
-    commit_tree(tmp_path / "repo", {"README": "nothing here"})
+    commit = commit_tree(tmp_path / "repo", {"README": "nothing here"})
+    git_dir = tmp_path / "repo" / ".git"
     with pytest.raises(SystemExit):
-        real_sets.main(["uci-hand", "--git-dir", str(tmp_path / "repo"), "--out", str(tmp_path / "set")])
+        real_sets.main(["uci-hand", "--git-dir", str(git_dir), "--out", str(tmp_path / "set")])
     error = capsys.readouterr().err
-    assert f"{tmp_path / 'repo'}: git show c5f887d21ddfac8c5bb0cc961e2c4b8bce265292:dataset/UCIHand" in error
-    assert not (tmp_path / "set").exists()
+    assert f"{git_dir}: git show c5f887d21ddfac8c5bb0cc961e2c4b8bce265292:dataset/UCIHand" in error
+    assert ("does not exist" in error or "invalid object name" in error) and not (tmp_path / "set").exists()
+    with pytest.raises(ValueError, match=f"dataset/CMUHand/label is missing or empty at {commit}"):
+        write_fixture_set("cmu-manual", [git_dir], tmp_path / "set", [commit])
+    with pytest.raises(SystemExit):
+        real_sets.main(["uci-hand", "--git-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path / "set")])
+    assert "nowhere: git show" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         real_sets.main(["coco-wholebody-1000", "--git-dir", str(tmp_path / "repo"), "--out", str(tmp_path / "set")])
     assert "coco-wholebody-1000 reads 2 repositories (jin-s13/COCO-WholeBody, PINTO0309/" in capsys.readouterr().err

@@ -140,7 +140,7 @@ def test_the_shipped_iknet_rebuilt_from_onnx_computes_what_the_file_does_and_fin
     with torch.no_grad():
         np.testing.assert_allclose(iknet.eval()(features).numpy(), expected, atol=1e-4)
         # In training, BatchNorm normalises by the batch: on the calibration batch, by the statistics it took.
-        np.testing.assert_allclose(iknet.train()(features).numpy(), expected, atol=5e-3)
+        np.testing.assert_allclose(iknet.train()(features).numpy(), expected, atol=2e-4)
     hidden = [layer.weight for layer in iknet.layers if isinstance(layer, torch.nn.Linear)][:-1]
     assert all(torch.allclose(weight.norm(dim=1), torch.full((1024,), 3**-0.5)) for weight in hidden)
 
@@ -153,17 +153,22 @@ def test_the_shipped_iknet_rebuilt_from_onnx_computes_what_the_file_does_and_fin
     assert tuned["data"]["initialised_from"]["checkpoint"].startswith(f"{shipped} (sha256 ")
 
 
-def test_an_iknet_file_is_refused_where_a_detnet_is_wanted_and_the_other_way_round(tmp_path):
+def test_a_detnet_or_a_broken_file_is_refused_where_an_iknet_is_wanted(tmp_path):
     with pytest.raises(ValueError, match=r"detnet\.onnx: not a trained handmocap IKNet"):
         iknet_checkpoint_from_onnx(asset_path(DETNET_MODEL), torch.zeros(4, 84, 3))
+    broken = tmp_path / "broken.onnx"
+    broken.write_bytes(b"not a protobuf")
+    with pytest.raises(ValueError, match=r"broken\.onnx: not a handmocap ONNX model"):
+        iknet_checkpoint_from_onnx(broken, torch.zeros(4, 84, 3))
 
 
-def test_a_trainer_without_an_onnx_loader_refuses_an_exported_model(tmp_path):
+def test_a_trainer_without_an_onnx_loader_refuses_an_exported_model(tmp_path, capsys):
     parser = argparse.ArgumentParser()
     add_loop_arguments(parser, LoopConfig())
     args = parser.parse_args(["--run-dir", str(tmp_path / "run"), "--init-from", str(asset_path(IKNET_MODEL))])
     with pytest.raises(SystemExit):
         train_from_arguments(train_iknet.IKNetTask(), args, parser)
+    assert "iknet.onnx: this trainer starts only from a run's checkpoint.pt" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
 
 
@@ -202,6 +207,6 @@ def test_wheel_trunk_takes_only_the_shipped_files_heads_onto_mediapipes_own_trun
 
     with pytest.raises(SystemExit):
         train_detnet.main(["--run-dir", str(tmp_path / "run"), "--variant", "mediapipe", "--wheel-trunk"])
-    assert "--wheel-trunk takes the heads from --init-from: name one" in capsys.readouterr().err
+    assert "--wheel-trunk takes the heads from --init-from onto a --variant mediapipe DetNet" in capsys.readouterr().err
     with pytest.raises(ValueError, match="--wheel-trunk needs a mediapipe DetNet"):
         load_source(shipped, DetNetTask(DetNetConfig(variant="lite"), ToyHandDataset()), wheel_trunk=True)

@@ -228,9 +228,9 @@ def build_task(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Det
 def main(argv: list[str] | None = None) -> None:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.wheel_trunk and (args.init_from is None or args.variant != "mediapipe"):
+        parser.error("--wheel-trunk takes the heads from --init-from onto a --variant mediapipe DetNet: name both")
     task = build_task(args, parser)
-    if args.wheel_trunk and args.init_from is None:
-        parser.error("--wheel-trunk takes the heads from --init-from: name one")
     train_from_arguments(task, args, parser, load_source=lambda path: load_source(path, task, args.wheel_trunk))
 
 

@@ -7,8 +7,8 @@ order in every source is DESIGN.md's (wrist, then each finger from the thumb, ba
 Coordinates are the image's pixels (x right, y down); a joint a source leaves unlabelled is ``[0, 0, 0]``.
 
 - ``cmu-manual``: HowieMa/CPM_Pytorch ``dataset/CMUHand``: 368 px crops the repository made of CMU's hand database
-  (manual annotations), labels ``{"hand_pts_crop": 21 × [x, y]}``; a point outside the crop is unlabelled; the side
-  from the file name's ``_l`` / ``_r``.
+  (manual annotations), labels ``{"hand_pts_crop": 21 × [x, y]}``; a point outside the crop is unlabelled, and a
+  crop whose wrist or middle MCP is outside is left out; the side from the file name's ``_l`` / ``_r``.
 - ``uci-hand``: the same repository's ``dataset/UCIHand`` sequence 001L0, 256 px frames ``L####.jpg`` and one label
   file keyed by frame number (a frame without a label is left out).
 - ``panoptic-sample``: HowieMa/NSRMhand ``data_sample/cmuhand``, two CMU Panoptic crops and their labels.
@@ -58,7 +58,10 @@ class GitTree:
 
     def _git(self, *arguments: str) -> bytes:
         command = ["git", "--git-dir", str(self.git_dir), *arguments]
-        result = subprocess.run(command, capture_output=True, check=False)
+        try:
+            result = subprocess.run(command, capture_output=True, check=False)
+        except FileNotFoundError:
+            raise ValueError(f"{self.git_dir}: git is not on PATH (these sets are read with git show)") from None
         if result.returncode != 0:
             detail = result.stderr.decode(errors="replace").strip().splitlines()
             raise ValueError(f"{self.git_dir}: git {' '.join(arguments)}: {detail[-1] if detail else 'failed'}")
@@ -67,10 +70,20 @@ class GitTree:
     def read(self, path: str) -> bytes:
         return self._git("show", f"{self.commit}:{path}")
 
-    def files(self, folder: str) -> list[str]:
-        """The paths of the files directly inside ``folder``, sorted."""
-        listing = self._git("ls-tree", "--name-only", self.commit, folder.rstrip("/") + "/").decode()
-        return sorted(listing.split())
+    def json(self, path: str) -> Any:
+        """The JSON file at ``path``; ``ValueError`` naming the repository and the file if it is not JSON."""
+        try:
+            return json.loads(self.read(path))
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{self.git_dir} {path}: not JSON ({error})") from None
+
+    def entries(self, folder: str) -> list[str]:
+        """The paths of the files and folders directly inside ``folder``, sorted; ``ValueError`` if there are none."""
+        listing = self._git("ls-tree", "-z", "--name-only", self.commit, folder.rstrip("/") + "/").decode()
+        entries = sorted(name for name in listing.split("\0") if name)
+        if not entries:
+            raise ValueError(f"{self.git_dir}: {folder} is missing or empty at {self.commit}")
+        return entries
 
 
 @dataclass
@@ -90,9 +103,12 @@ class FixtureSet:
     assemble: Callable[[Sequence[GitTree]], Assembled]
 
 
-def _hand(points: Sequence[Sequence[float]], side: str | None, labelled: Sequence[bool] | None = None) -> Hand:
+def _hand(
+    points: Sequence[Sequence[float]], side: str | None, where: str, labelled: Sequence[bool] | None = None
+) -> Hand:
+    """``points`` (21 × [x, y, …]) as a ``Hand``; ``where`` names the label file in the error if they are not 21."""
     if len(points) != NUM_JOINTS:
-        raise ValueError(f"{len(points)} joints, expected {NUM_JOINTS}")
+        raise ValueError(f"{where}: {len(points)} joints, expected {NUM_JOINTS}")
     flags = labelled if labelled is not None else [True] * NUM_JOINTS
     keypoints = [[float(x), float(y), 1] if ok else [0.0, 0.0, 0] for (x, y, *_), ok in zip(points, flags, strict=True)]
     return {"kp": keypoints, "side": side}
@@ -101,54 +117,66 @@ def _hand(points: Sequence[Sequence[float]], side: str | None, labelled: Sequenc
 def cmu_manual(trees: Sequence[GitTree]) -> Assembled:
     (tree,) = trees
     photos, hands = {}, {}
-    for label_path in tree.files("dataset/CMUHand/label"):
+    for label_path in tree.entries("dataset/CMUHand/label"):
         stem = PurePosixPath(label_path).stem
-        points = json.loads(tree.read(label_path))["hand_pts_crop"]
+        where = f"{tree.git_dir} {label_path}"
+        points = tree.json(label_path).get("hand_pts_crop")
+        if points is None or stem[-2:] not in ("_l", "_r"):
+            raise ValueError(f"{where}: expected hand_pts_crop in a file named *_l or *_r")
         photo = tree.read(f"dataset/CMUHand/data/{stem}.jpg")
-        height, width = _image_size(photo, label_path)
+        height, width = _image_size(photo, where)
         inside = [0 <= x < width and 0 <= y < height for x, y in points]
         if not (inside[0] and inside[MIDDLE_MCP]):
             continue
         name = f"images/{stem}.jpg"
         photos[name] = photo
-        hands[name] = [_hand(points, {"l": "left", "r": "right"}[stem[-1]], inside)]
+        hands[name] = [_hand(points, {"l": "left", "r": "right"}[stem[-1]], where, inside)]
     return Assembled(photos, hands)
 
 
 def uci_hand(trees: Sequence[GitTree]) -> Assembled:
     (tree,) = trees
-    labels = json.loads(tree.read("dataset/UCIHand/label/001L0.json"))
+    label_path = "dataset/UCIHand/label/001L0.json"
+    labels = tree.json(label_path)
     photos, hands = {}, {}
-    for path in tree.files("dataset/UCIHand/data/001L0"):
+    for path in tree.entries("dataset/UCIHand/data/001L0"):
         frame = PurePosixPath(path).name
         if frame[1:5] not in labels:
             continue
         name = f"images/001L0/{frame}"
         photos[name] = tree.read(path)
-        hands[name] = [_hand(labels[frame[1:5]], None)]
+        hands[name] = [_hand(labels[frame[1:5]], None, f"{tree.git_dir} {label_path}")]
     return Assembled(photos, hands)
 
 
 def panoptic_sample(trees: Sequence[GitTree]) -> Assembled:
     (tree,) = trees
-    labels = json.loads(tree.read("data_sample/cmuhand/labels.json"))
+    label_path = "data_sample/cmuhand/labels.json"
+    labels = tree.json(label_path)
     photos = {f"images/{name}": tree.read(f"data_sample/cmuhand/imgs/{name}") for name in sorted(labels)}
-    return Assembled(photos, {f"images/{name}": [_hand(points, None)] for name, points in sorted(labels.items())})
+    where = f"{tree.git_dir} {label_path}"
+    return Assembled(
+        photos, {f"images/{name}": [_hand(points, None, where)] for name, points in sorted(labels.items())}
+    )
 
 
 def coco_wholebody_1000(trees: Sequence[GitTree]) -> Assembled:
     labels_tree, photo_tree = trees
-    truth = json.loads(labels_tree.read("evaluation/example_gt.json"))
-    (image,) = [image for image in truth["images"] if image["id"] == 1000]
+    label_path = "evaluation/example_gt.json"
+    where = f"{labels_tree.git_dir} {label_path}"
+    truth = labels_tree.json(label_path)
+    images = [image for image in truth.get("images", []) if image.get("id") == 1000]
+    if len(images) != 1:
+        raise ValueError(f"{where}: expected one image of id 1000, found {len(images)}")
     hands = []
-    for annotation in (a for a in truth["annotations"] if a["image_id"] == 1000):
+    for annotation in (a for a in truth.get("annotations", []) if a.get("image_id") == 1000):
         for part, side in (("lefthand", "left"), ("righthand", "right")):
             flat = np.asarray(annotation[f"{part}_kpts"], dtype=np.float64).reshape(NUM_JOINTS, 3)
             labelled = flat[:, 2] > 0
             if annotation[f"{part}_valid"] and labelled[0] and labelled[MIDDLE_MCP]:
-                hands.append(_hand((flat[:, :2] * COCO_PHOTO_SCALE).tolist(), side, labelled.tolist()))
-    name = f"images/{image['file_name']}"
-    return Assembled({name: photo_tree.read(f"images/{image['file_name']}")}, {name: hands})
+                hands.append(_hand((flat[:, :2] * COCO_PHOTO_SCALE).tolist(), side, where, labelled.tolist()))
+    name = f"images/{images[0]['file_name']}"
+    return Assembled({name: photo_tree.read(name)}, {name: hands})
 
 
 TFJS_HANDS_TEST = "hand-pose-detection/src/tfjs/tfjs_test.ts"
@@ -163,12 +191,14 @@ def tfjs_hands(trees: Sequence[GitTree]) -> Assembled:
     expected = json.loads(re.sub(r",\s*\]", "]", found.group(1)))
     name = "images/hands.jpg"
     photo = tree.read("hand-pose-detection/test_data/hands.jpg")
-    return Assembled({name: photo}, {name: [_hand(points, None) for points in expected]})
+    where = f"{tree.git_dir} {TFJS_HANDS_TEST}"
+    return Assembled({name: photo}, {name: [_hand(points, None, where) for points in expected]})
 
 
 def tfjs_asl_video(trees: Sequence[GitTree]) -> Assembled:
     (tree,) = trees
-    expected = json.loads(tree.read("hand-pose-detection/test_data/asl_hand.full.json"))
+    label_path = "hand-pose-detection/test_data/asl_hand.full.json"
+    expected = tree.json(label_path)
     with tempfile.TemporaryDirectory() as folder:
         clip = Path(folder) / "asl_hand.25fps.mp4"
         clip.write_bytes(tree.read("hand-pose-detection/test_data/asl_hand.25fps.mp4"))
@@ -181,7 +211,7 @@ def tfjs_asl_video(trees: Sequence[GitTree]) -> Assembled:
             if index % ASL_FRAME_STEP == 0 and index < len(expected):
                 name = f"frames/frame_{index:04d}.png"
                 photos[name] = cv2.imencode(".png", frame)[1].tobytes()
-                hands[name] = [_hand(expected[index], None)]
+                hands[name] = [_hand(expected[index], None, f"{tree.git_dir} {label_path} frame {index}")]
             index += 1
         capture.release()
     if index != len(expected):
@@ -189,10 +219,10 @@ def tfjs_asl_video(trees: Sequence[GitTree]) -> Assembled:
     return Assembled(photos, hands)
 
 
-def _image_size(data: bytes, label_path: str) -> tuple[int, int]:
+def _image_size(data: bytes, where: str) -> tuple[int, int]:
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if image is None:
-        raise ValueError(f"{label_path}: its photo is not a readable image")
+        raise ValueError(f"{where}: its photo is not a readable image")
     return image.shape[0], image.shape[1]
 
 
@@ -233,6 +263,7 @@ def write_fixture_set(name: str, git_dirs: Sequence[Path], out: Path, commits: S
     pinned = commits or [commit for _, commit in fixture.repositories]
     trees = [GitTree(Path(folder), commit) for folder, commit in zip(git_dirs, pinned, strict=True)]
     assembled = fixture.assemble(trees)
+    out.mkdir(parents=True, exist_ok=True)
     for photo, data in assembled.photos.items():
         (out / photo).parent.mkdir(parents=True, exist_ok=True)
         (out / photo).write_bytes(data)

@@ -96,7 +96,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             if args.git_dir is None or args.out is None:
                 parser.error(f"{args.set} needs --git-dir and --out")
             written, count = args.out / "labels_21kp.json", write_fixture_set(args.set, args.git_dir, args.out)
-    except ValueError as error:
+    except (OSError, ValueError) as error:
         parser.error(str(error))
     print(f"{written}: {count} labelled hands")
 

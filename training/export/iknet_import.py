@@ -49,9 +49,14 @@ def iknet_checkpoint_from_onnx(path: Path, calibration_features: torch.Tensor) -
     calibration features differ from onnxruntime's on the file by more than ``PARITY_TOLERANCE``.
     """
     raw = path.read_bytes()
-    model_file = onnx.load_from_string(raw)
-    metadata = {prop.key: prop.value for prop in model_file.metadata_props}
-    training_config = json.loads(metadata.get("training_config", "{}"))
+    try:
+        model_file = onnx.load_from_string(raw)
+        metadata = {prop.key: prop.value for prop in model_file.metadata_props}
+        training_config = json.loads(metadata.get("training_config", "{}"))
+        data = flat_lineage(json.loads(metadata.get("training_data", "{}")))
+        metrics = json.loads(metadata.get("metrics", "{}"))
+    except Exception as error:  # protobuf's DecodeError, JSON's: either way not a file of ours
+        raise ValueError(f"{path}: not a handmocap ONNX model ({error})") from None
     if metadata.get("handmocap.model") != "iknet" or not {"model", "step"} <= training_config.keys():
         raise ValueError(f"{path}: not a trained handmocap IKNet (no model and step in its training_config)")
     try:
@@ -62,7 +67,6 @@ def iknet_checkpoint_from_onnx(path: Path, calibration_features: torch.Tensor) -
     _load_folded_layers(iknet, arrays, path)
     _calibrate(iknet, calibration_features)
     _check_parity(iknet, raw, calibration_features, path)
-    data = flat_lineage(json.loads(metadata.get("training_data", "{}")))
     digest = hashlib.sha256(raw).hexdigest()[:12]
     return {
         "task": "iknet",
@@ -72,7 +76,7 @@ def iknet_checkpoint_from_onnx(path: Path, calibration_features: torch.Tensor) -
         "step": int(training_config["step"]),
         "first_batch": sum(int(ancestor["step"]) for ancestor in data.get(SOURCE_KEY, [])),
         "data": data,
-        "metrics": json.loads(metadata.get("metrics", "{}")),
+        "metrics": metrics,
     }
 
 
@@ -88,9 +92,10 @@ def _load_folded_layers(iknet: IKNet, arrays: dict[str, np.ndarray], path: Path)
             if not isinstance(layer, nn.Linear):
                 continue
             weight, bias = (arrays.get(f"layers.{index}.{name}") for name in ("weight", "bias"))
-            if weight is None or bias is None or weight.shape != tuple(layer.weight.shape):
-                found = None if weight is None else weight.shape
-                raise ValueError(f"{path}: layers.{index} should be {tuple(layer.weight.shape)}, found {found}")
+            wanted = (tuple(layer.weight.shape), tuple(layer.bias.shape))
+            found = tuple(None if array is None else array.shape for array in (weight, bias))
+            if found != wanted:
+                raise ValueError(f"{path}: layers.{index} weight and bias should be {wanted}, found {found}")
             layer.weight.copy_(torch.from_numpy(weight.copy()))
             if layer in after:
                 layer.bias.zero_()
@@ -103,8 +108,13 @@ def _load_folded_layers(iknet: IKNet, arrays: dict[str, np.ndarray], path: Path)
 
 def _calibrate(iknet: IKNet, features: torch.Tensor) -> None:
     """Scale each hidden row to ``INITIAL_ROW_NORM`` and give its BatchNorm that row's statistics on ``features``
-    (module docstring); the layers are taken in order, each seeing the previous layers already unfolded."""
+    (module docstring). The statistics come from one pass of the folded net: each BatchNorm first computes exactly
+    ``W'·x + b'`` (running mean 0, running variance ``1 − ε``, γ 1), so every layer sees the inputs it will see."""
     pairs = _pairs(iknet)
+    with torch.no_grad():
+        for _, batchnorm in pairs:
+            batchnorm.running_mean.zero_()
+            batchnorm.running_var.fill_(1.0 - batchnorm.eps)
     statistics: dict[nn.Module, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def record(linear: nn.Module, _inputs: tuple[torch.Tensor, ...], output: torch.Tensor) -> None:
