@@ -14,7 +14,6 @@ BatchNorm and is copied. The optimiser's moments are not in the file: a run star
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import json
 import math
@@ -29,7 +28,7 @@ from onnx import numpy_helper
 from torch import nn
 
 from ..models.iknet import IKNet, IKNetConfig
-from ..runs.lineage import SOURCE_KEY, flat_lineage
+from .onnx_import import checkpoint_from_export
 
 PARITY_TOLERANCE = 1e-4
 """The largest difference in rotations (quaternion components) between the rebuilt net and the file."""
@@ -41,10 +40,8 @@ def iknet_checkpoint_from_onnx(path: Path, calibration_features: torch.Tensor) -
     """The ``training.runs.loop`` checkpoint fields a fine-tune starts from, rebuilt from an exported IKNet.
 
     ``calibration_features`` are ``(N, 84, 3)`` IKNet inputs (a training batch, N of 256 or more) whose statistics
-    become the BatchNorm statistics (module docstring). The result has ``task``, ``model_config``, ``model``,
-    ``name`` (the path with the file's SHA-256 prefix and training commit), ``step``, ``first_batch`` (the
-    ancestors' steps), ``data`` (the file's ``training_data``, lineage flat) and ``metrics``, as
-    ``onnx_import.detnet_checkpoint_from_onnx`` gives them. Raises ``ValueError`` naming the file when it is not a
+    become the BatchNorm statistics (module docstring). The result has the fields of
+    ``onnx_import.checkpoint_from_export``. Raises ``ValueError`` naming the file when it is not a
     trained handmocap IKNet, its weights do not fit the model it names, or the rebuilt net's rotations on the
     calibration features differ from onnxruntime's on the file by more than ``PARITY_TOLERANCE``.
     """
@@ -53,8 +50,6 @@ def iknet_checkpoint_from_onnx(path: Path, calibration_features: torch.Tensor) -
         model_file = onnx.load_from_string(raw)
         metadata = {prop.key: prop.value for prop in model_file.metadata_props}
         training_config = json.loads(metadata.get("training_config", "{}"))
-        data = flat_lineage(json.loads(metadata.get("training_data", "{}")))
-        metrics = json.loads(metadata.get("metrics", "{}"))
     except Exception as error:  # protobuf's DecodeError, JSON's: either way not a file of ours
         raise ValueError(f"{path}: not a handmocap ONNX model ({error})") from None
     if metadata.get("handmocap.model") != "iknet" or not {"model", "step"} <= training_config.keys():
@@ -67,17 +62,7 @@ def iknet_checkpoint_from_onnx(path: Path, calibration_features: torch.Tensor) -
     _load_folded_layers(iknet, arrays, path)
     _calibrate(iknet, calibration_features)
     _check_parity(iknet, raw, calibration_features, path)
-    digest = hashlib.sha256(raw).hexdigest()[:12]
-    return {
-        "task": "iknet",
-        "model_config": training_config["model"],
-        "model": iknet.state_dict(),
-        "name": f"{path} (sha256 {digest}…, training commit {metadata.get('training_commit', 'unknown')})",
-        "step": int(training_config["step"]),
-        "first_batch": sum(int(ancestor["step"]) for ancestor in data.get(SOURCE_KEY, [])),
-        "data": data,
-        "metrics": metrics,
-    }
+    return checkpoint_from_export("iknet", path, raw, metadata, iknet)
 
 
 def _pairs(iknet: IKNet) -> list[tuple[nn.Linear, nn.BatchNorm1d]]:

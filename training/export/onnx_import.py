@@ -64,11 +64,8 @@ def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) ->
 
     ``calibration_images`` are ``(N, S, S, 3)`` RGB crops in [0, 255] at the variant's crop size ``S`` (128, or 224
     for ``mediapipe``; training batches, N of 32 or more)
-    whose per-channel statistics become the BatchNorm statistics (module docstring). The result has
-    ``task``, ``model_config``, ``model`` (state dict), ``name`` (the path with the file's SHA-256 prefix and
-    training commit, since a shipped file is replaced in place), ``step`` (the exported run's own steps),
-    ``first_batch`` (its ancestors' steps, so a fine-tune draws batches past the whole lineage's) and
-    ``data`` (the file's ``training_data``, lineage flat). Raises ``ValueError`` naming the file when it is not
+    whose per-channel statistics become the BatchNorm statistics (module docstring). The result has the fields of
+    ``checkpoint_from_export``. Raises ``ValueError`` naming the file when it is not
     a trained handmocap DetNet with folded BatchNorms, its weights do not fit the model it names, or the rebuilt
     net's read-out (``readout.uv_source``'s, for a mediapipe DetNet) on the sample clip's hand crops, framed as the
     file's ``crop.*`` say, differs from onnxruntime's on the file by more than 1e-4.
@@ -88,18 +85,34 @@ def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) ->
     pairs = _load_folded_weights(detnet, model_file, path)
     _calibrate(detnet, pairs, calibration_images)
     _check_parity(detnet, path, metadata)
-    data = flat_lineage(json.loads(metadata.get("training_data", "{}")))
-    commit = metadata.get("training_commit", "unknown")
+    return checkpoint_from_export("detnet", path, raw, metadata, detnet)
+
+
+def checkpoint_from_export(
+    task: str, path: Path, raw: bytes, metadata: dict[str, str], model: nn.Module
+) -> dict[str, Any]:
+    """The ``training.runs.loop`` checkpoint fields of the exported ``task`` model in ``path`` (its bytes ``raw``,
+    its ``metadata_props`` ``metadata``), whose weights ``model`` now holds: ``task``, ``model_config``, ``model``
+    (state dict), ``name`` (the path with the file's SHA-256 prefix and training commit, since a shipped file is
+    replaced in place), ``step`` (the exported run's own steps), ``first_batch`` (its ancestors' steps, so a
+    fine-tune draws batches past the whole lineage's), ``data`` (the file's ``training_data``, lineage flat) and
+    ``metrics``. Raises ``ValueError`` naming the file where its provenance is not JSON."""
+    try:
+        training_config = json.loads(metadata["training_config"])
+        data = flat_lineage(json.loads(metadata.get("training_data", "{}")))
+        metrics = json.loads(metadata.get("metrics", "{}"))
+    except (KeyError, ValueError) as error:
+        raise ValueError(f"{path}: its provenance metadata is not readable ({error})") from None
     digest = hashlib.sha256(raw).hexdigest()[:12]
     return {
-        "task": "detnet",
+        "task": task,
         "model_config": training_config["model"],
-        "model": detnet.state_dict(),
-        "name": f"{path} (sha256 {digest}…, training commit {commit})",
+        "model": model.state_dict(),
+        "name": f"{path} (sha256 {digest}…, training commit {metadata.get('training_commit', 'unknown')})",
         "step": int(training_config["step"]),
         "first_batch": sum(int(ancestor["step"]) for ancestor in data.get(SOURCE_KEY, [])),
         "data": data,
-        "metrics": json.loads(metadata.get("metrics", "{}")),
+        "metrics": metrics,
     }
 
 
