@@ -28,7 +28,7 @@ from onnx import numpy_helper
 from torch import nn
 
 from ..models.iknet import IKNet, IKNetConfig
-from .onnx_import import checkpoint_from_export
+from .onnx_import import calibrate_unfolded, checkpoint_from_export
 
 PARITY_TOLERANCE = 1e-4
 """The largest difference in rotations (quaternion components) between the rebuilt net and the file."""
@@ -60,7 +60,7 @@ def iknet_checkpoint_from_onnx(path: Path, calibration_features: torch.Tensor) -
         raise ValueError(f"{path}: its model config {training_config['model']} is not an IKNet's: {error}") from None
     arrays = {tensor.name: numpy_helper.to_array(tensor) for tensor in model_file.graph.initializer}
     _load_folded_layers(iknet, arrays, path)
-    _calibrate(iknet, calibration_features)
+    calibrate_unfolded(iknet, _pairs(iknet), calibration_features, lambda _weight: INITIAL_ROW_NORM)
     _check_parity(iknet, raw, calibration_features, path)
     return checkpoint_from_export("iknet", path, raw, metadata, iknet)
 
@@ -70,7 +70,8 @@ def _pairs(iknet: IKNet) -> list[tuple[nn.Linear, nn.BatchNorm1d]]:
 
 
 def _load_folded_layers(iknet: IKNet, arrays: dict[str, np.ndarray], path: Path) -> None:
-    """Copy the file's folded weights and biases into every Linear; the BatchNorm after one takes the bias as β."""
+    """Copy the file's folded weights and biases into every Linear; the BatchNorm after one takes the bias as β and
+    is left computing ``x + b'`` (γ 1, mean 0, variance 1 − ε), as ``onnx_import.calibrate_unfolded`` expects."""
     after = {linear: batchnorm for linear, batchnorm in _pairs(iknet)}
     with torch.no_grad():
         for index, layer in enumerate(iknet.layers):
@@ -87,41 +88,10 @@ def _load_folded_layers(iknet: IKNet, arrays: dict[str, np.ndarray], path: Path)
                 batchnorm = after[layer]
                 batchnorm.weight.fill_(1.0)
                 batchnorm.bias.copy_(torch.from_numpy(bias.copy()))
+                batchnorm.running_mean.zero_()
+                batchnorm.running_var.fill_(1.0 - batchnorm.eps)
             else:
                 layer.bias.copy_(torch.from_numpy(bias.copy()))
-
-
-def _calibrate(iknet: IKNet, features: torch.Tensor) -> None:
-    """Scale each hidden row to ``INITIAL_ROW_NORM`` and give its BatchNorm that row's statistics on ``features``
-    (module docstring). The statistics come from one pass of the folded net: each BatchNorm first computes exactly
-    ``W'·x + b'`` (running mean 0, running variance ``1 − ε``, γ 1), so every layer sees the inputs it will see."""
-    pairs = _pairs(iknet)
-    with torch.no_grad():
-        for _, batchnorm in pairs:
-            batchnorm.running_mean.zero_()
-            batchnorm.running_var.fill_(1.0 - batchnorm.eps)
-    statistics: dict[nn.Module, tuple[torch.Tensor, torch.Tensor]] = {}
-
-    def record(linear: nn.Module, _inputs: tuple[torch.Tensor, ...], output: torch.Tensor) -> None:
-        statistics[linear] = (output.mean(dim=0), output.var(dim=0, unbiased=False))
-
-    hooks = [linear.register_forward_hook(record) for linear, _ in pairs]
-    iknet.eval()
-    try:
-        with torch.no_grad():
-            iknet(features)
-    finally:
-        for hook in hooks:
-            hook.remove()
-    with torch.no_grad():
-        for linear, batchnorm in pairs:
-            mean, variance = statistics[linear]
-            scale = INITIAL_ROW_NORM / linear.weight.norm(dim=1).clamp_min(1e-12)
-            linear.weight.mul_(scale[:, None])
-            batchnorm.running_mean.copy_(scale * mean)
-            batchnorm.running_var.copy_(scale.square() * variance)
-            batchnorm.weight.copy_(torch.sqrt(variance + batchnorm.eps / scale.square()))
-            batchnorm.bias.add_(mean)
 
 
 def _check_parity(iknet: IKNet, raw: bytes, features: torch.Tensor, path: Path) -> None:

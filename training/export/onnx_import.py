@@ -31,6 +31,7 @@ import hashlib
 import itertools
 import json
 import math
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -83,7 +84,7 @@ def detnet_checkpoint_from_onnx(path: Path, calibration_images: torch.Tensor) ->
     except (TypeError, ValueError) as error:
         raise ValueError(f"{path}: its model config {training_config['model']} is not a DetNet's: {error}") from None
     pairs = _load_folded_weights(detnet, model_file, path)
-    _calibrate(detnet, pairs, calibration_images)
+    calibrate_unfolded(detnet, pairs, calibration_images, _initial_norm)
     _check_parity(detnet, path, metadata)
     return checkpoint_from_export("detnet", path, raw, metadata, detnet)
 
@@ -123,7 +124,7 @@ def _load_folded_weights(
     layers; returns the (conv, BatchNorm) pairs.
 
     Each BatchNorm is left computing ``x + b'`` (γ 1, β the folded bias, mean 0, variance 1 − ε), so the
-    net already matches the file in evaluation; ``_calibrate`` then gives it real statistics. A layer of
+    net already matches the file in evaluation; ``calibrate_unfolded`` then gives it real statistics. A layer of
     ``READOUT_ONLY_TRUNK_LAYERS`` the file does not hold keeps the wheel's weights (module docstring); any other
     missing one raises, naming it.
     """
@@ -185,29 +186,34 @@ def _batchnorm_after_conv(model: nn.Module) -> dict[nn.Conv2d, nn.BatchNorm2d]:
     return followers
 
 
-def _calibrate(
-    detnet: DetNet | LandmarkDetNet, pairs: list[tuple[nn.Conv2d, nn.BatchNorm2d]], calibration_images: torch.Tensor
+def calibrate_unfolded(
+    model: nn.Module,
+    pairs: Sequence[tuple[nn.Module, nn.Module]],
+    inputs: torch.Tensor,
+    initial_norm: Callable[[torch.Tensor], float],
 ) -> None:
-    """Scale each convolution channel to its initial norm and give its BatchNorm the scaled channel's statistics
-    over ``calibration_images`` (module docstring)."""
+    """Scale each output channel of every layer in ``pairs`` (a convolution or Linear, then the BatchNorm folded into
+    it, left computing ``x + b'``; channels on dim 1 of the layer's output) to ``initial_norm(weight)``, and give the
+    BatchNorm that channel's statistics over one pass of ``model`` on ``inputs`` (module docstring)."""
     statistics: dict[nn.Module, tuple[torch.Tensor, torch.Tensor]] = {}
 
-    def record(conv: nn.Module, _inputs: tuple[torch.Tensor, ...], output: torch.Tensor) -> None:
-        statistics[conv] = (output.mean(dim=(0, 2, 3)), output.var(dim=(0, 2, 3), unbiased=False))
+    def record(layer: nn.Module, _inputs: tuple[torch.Tensor, ...], output: torch.Tensor) -> None:
+        dims = [dim for dim in range(output.dim()) if dim != 1]
+        statistics[layer] = (output.mean(dim=dims), output.var(dim=dims, unbiased=False))
 
-    hooks = [conv.register_forward_hook(record) for conv, _ in pairs]
-    detnet.eval()
+    hooks = [layer.register_forward_hook(record) for layer, _ in pairs]
+    model.eval()
     try:
         with torch.no_grad():
-            detnet(calibration_images)
+            model(inputs)
     finally:
         for hook in hooks:
             hook.remove()
     with torch.no_grad():
-        for conv, batchnorm in pairs:
-            mean, variance = statistics[conv]
-            scale = _initial_norm(conv.weight) / conv.weight.flatten(1).norm(dim=1).clamp_min(1e-12)
-            conv.weight.mul_(scale[:, None, None, None])
+        for layer, batchnorm in pairs:
+            mean, variance = statistics[layer]
+            scale = initial_norm(layer.weight) / layer.weight.flatten(1).norm(dim=1).clamp_min(1e-12)
+            layer.weight.mul_(scale.view(-1, *[1] * (layer.weight.dim() - 1)))
             batchnorm.running_mean.copy_(scale * mean)
             batchnorm.running_var.copy_(scale.square() * variance)
             batchnorm.weight.copy_(torch.sqrt(variance + batchnorm.eps / scale.square()))
